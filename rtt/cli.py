@@ -1,0 +1,47 @@
+"""`rtt` command line. Each subcommand lives in its own module and registers itself here."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+# Modules that add a subcommand: each has `register(subparsers)` which adds its parser and
+# sets `func` (a callable taking the parsed args and returning an exit status).
+_COMMANDS = [
+    "rtt.run_cmd",
+    "rtt.scenarios_cmd",
+    "rtt.plan_bench",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    import importlib
+
+    parser = argparse.ArgumentParser(
+        prog="rtt",
+        description="Resilient multi-robot target tracking with sensing and communication "
+        "danger zones.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in _COMMANDS:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:
+                raise
+            continue  # a subcommand not written yet
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,93 @@
+"""Range/bearing sensor: measurement model, Jacobian and distance-dependent noise.
+
+Every function here is written with plain arithmetic plus the `exp`/`sqrt` of the module
+passed as `xp`, so the same formula serves numpy (the EKF, the world) and CasADi symbols (the
+planner). One formula, two evaluators: the planner's objective is the EKF's covariance
+recursion, not a copy of it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+# Keeps |d| away from zero so the Jacobian stays finite when a robot sits on a target.
+DIST_EPS2 = 1e-4
+# Floor of the inverse variance: far targets still carry a sliver of information.
+INFO_FLOOR = 1e-4
+
+
+@dataclass(frozen=True)
+class Channel:
+    """Inverse variance of one channel: `peak * exp(-shape * |d|) + 1e-4`."""
+
+    peak: float = 15.0
+    shape: float = 0.2
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    range: Channel = Channel()
+    bearing: Channel = Channel()
+
+
+def inverse_variances(dist, model: SensorModel, xp=np):
+    """(1/σ_r², 1/σ_b²) at distance `dist`."""
+    q_r = model.range.peak * xp.exp(-model.range.shape * dist) + INFO_FLOOR
+    q_b = model.bearing.peak * xp.exp(-model.bearing.shape * dist) + INFO_FLOOR
+    return q_r, q_b
+
+
+def information_entries(dx, dy, model: SensorModel, xp=np):
+    """Unique entries (a, b, c) of Hᵀ R⁻¹ H = [[a, b], [b, c]] for d = robot − target.
+
+    With h_r = −d/n and h_b = Rot d / n² (n² = d·d + 1e-4), h_r h_rᵀ = d dᵀ / n² and
+    h_b h_bᵀ = (|d|² I − d dᵀ) / n⁴, so the 2×2 information needs no matrix products.
+    """
+    dd = dx * dx + dy * dy
+    n2 = dd + DIST_EPS2
+    q_r, q_b = inverse_variances(xp.sqrt(n2), model, xp)
+    r_w = q_r / n2
+    b_w = q_b / (n2 * n2)
+    a = r_w * dx * dx + b_w * (dd - dx * dx)
+    b = (r_w - b_w) * dx * dy
+    c = r_w * dy * dy + b_w * (dd - dy * dy)
+    return a, b, c
+
+
+def jacobian(robot: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """H (2×2): rows ∂range/∂p and ∂bearing/∂p at target position p."""
+    d = np.asarray(robot, float) - np.asarray(target, float)
+    n2 = float(d @ d) + DIST_EPS2
+    n = math.sqrt(n2)
+    return np.array([-d / n, np.array([d[1], -d[0]]) / n2])
+
+
+def noise_cov(robot: np.ndarray, target: np.ndarray, model: SensorModel) -> np.ndarray:
+    """R (2×2, diagonal) for a measurement of `target` from `robot`."""
+    d = np.asarray(robot, float) - np.asarray(target, float)
+    q_r, q_b = inverse_variances(math.sqrt(float(d @ d) + DIST_EPS2), model)
+    return np.diag([1.0 / q_r, 1.0 / q_b])
+
+
+def predict_measurement(robot: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """h(p) = [range, bearing], bearing = atan2 of the target seen from the robot."""
+    e = np.asarray(target, float) - np.asarray(robot, float)
+    return np.array([math.hypot(e[0], e[1]), math.atan2(e[1], e[0])])
+
+
+def measure(robot: np.ndarray, target: np.ndarray, model: SensorModel,
+            rng: np.random.Generator) -> np.ndarray:
+    """A noisy [range, bearing] reading of the true target."""
+    std = np.sqrt(np.diag(noise_cov(robot, target, model)))
+    z = predict_measurement(robot, target) + std * rng.standard_normal(2)
+    z[1] = wrap_angle(z[1])
+    return z
+
+
+def wrap_angle(a: float) -> float:
+    """Angle in (−π, π]."""
+    w = math.remainder(a, 2.0 * math.pi)
+    return math.pi if w == -math.pi else w
