@@ -1,0 +1,50 @@
+"""What a robot does alone in one step, when jammed or its plan is stale, without I/O.
+
+It runs its own EKF (seeded with the last group estimate it had) on its own readings and
+solves the single-robot plan (c* = 0, its own zones). Jammed and sensing-attacked, it drops
+the trace term and escapes with least effort.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tracking.ekf import Estimate, Reading, predict, update
+from tracking.methods import KnowledgePolicy, Method, ZoneKnowledge
+from tracking.plan_inputs import plan_input, shape_for
+from tracking.planner import PlanResult, planner_for
+from tracking.scenario import Scenario
+
+
+@dataclass
+class SoloOutput:
+    command: np.ndarray
+    estimate: Estimate
+    plan: PlanResult
+    escaping: bool
+
+
+class SoloStep:
+    def __init__(self, scenario: Scenario, method: Method | str, robot: int):
+        self.sc = scenario
+        self.policy = KnowledgePolicy.of(method)
+        self.robot = robot
+        self.planner = planner_for(shape_for(scenario, 1), scenario.dt, scenario.sensor)
+
+    def step(self, estimate: Estimate, position: np.ndarray, sensing_ok: bool,
+             readings: list[Reading], knowledge: ZoneKnowledge) -> SoloOutput:
+        sc, pol = self.sc, self.policy
+        est = update(predict(estimate, sc.estimator.Q), readings if sensing_ok else [], sc.sensor)
+        if not pol.uses_zones:
+            knowledge = ZoneKnowledge()
+        elif pol.all_known:
+            knowledge = ZoneKnowledge(frozenset(range(len(sc.sensing_zones))),
+                                      frozenset(range(len(sc.comm_zones))))
+        escaping = not sensing_ok
+        inp = plan_input(sc, [self.robot], {self.robot: position}, [self.robot],
+                         {self.robot: sensing_ok}, predict(est, sc.estimator.Q),
+                         {self.robot: knowledge}, single=True, escape=escaping)
+        result = self.planner.solve(inp)
+        return SoloOutput(result.u[0].copy(), est, result, escaping)

@@ -1,0 +1,64 @@
+"""Turn what a coordinator or a lone robot knows into the planner's parameters.
+
+The group plan, the jammed single-robot plan and the escape-only plan are one CasADi
+problem family; they differ only in the parameters built here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from .ekf import Estimate
+from .methods import ZoneKnowledge
+from .planner import PlanInput, PlanShape, Weights
+from .scenario import Scenario
+
+
+def shape_for(scenario: Scenario, robots: int) -> PlanShape:
+    return PlanShape(robots=robots, targets=len(scenario.targets),
+                     sensing_slots=len(scenario.sensing_zones),
+                     comm_slots=len(scenario.comm_zones))
+
+
+def _weights(scenario: Scenario, escape: bool) -> Weights:
+    w = scenario.planner.weights
+    return Weights(control=w.control, trace=0.0 if escape else w.trace,
+                   sensing_slack=w.sensing_slack, comm_slack=w.comm_slack)
+
+
+def plan_input(scenario: Scenario, robot_ids: Sequence[int], positions: Mapping[int, np.ndarray],
+               active: Sequence[int], can_sense: Mapping[int, bool], prior: Estimate,
+               knowledge: Mapping[int, ZoneKnowledge], *, single: bool = False,
+               escape: bool = False) -> PlanInput:
+    """Parameters for planning `robot_ids` (the planner's rows, in order).
+
+    `prior` is the estimate predicted to the next step (P + Q); `knowledge[i]` holds the
+    zones robot i plans around. Rows of robots not in `active` are held still.
+    """
+    ids = list(robot_ids)
+    act = np.array([i in set(active) for i in ids])
+    sens_mask = np.array([[l in knowledge[i].sensing for l in range(len(scenario.sensing_zones))]
+                          for i in ids], bool).reshape(len(ids), -1)
+    comm_mask = np.array([[k in knowledge[i].comm for k in range(len(scenario.comm_zones))]
+                          for i in ids], bool).reshape(len(ids), -1)
+    pl = scenario.planner
+    return PlanInput(
+        positions=np.array([positions[i] for i in ids], float).reshape(len(ids), 2),
+        u_max=np.array([scenario.robots[i].u_max for i in ids], float),
+        bounds=scenario.bounds.as_tuple(),
+        active=act,
+        can_sense=np.array([bool(can_sense.get(i, False)) for i in ids]),
+        assignment=np.array([scenario.assignment[i] for i in ids], float),
+        target_means=prior.means,
+        target_prior_covs=prior.covs,
+        sensing_zones=list(scenario.sensing_zones),
+        comm_zones=list(scenario.comm_zones),
+        sensing_mask=sens_mask,
+        comm_mask=comm_mask,
+        eps_sensing=pl.eps_sensing,
+        eps_comm=pl.eps_comm_single if single else pl.eps_comm,
+        weights=_weights(scenario, escape),
+        use_c_star=not single,
+    )
