@@ -1,0 +1,284 @@
+"""Bus: one process's zenoh session, with the codec, the link gate and liveliness around it.
+
+```python
+with Bus(loopback_settings(p0, [p1]), run, "robot/0", gate=LinkGate(now)) as bus:
+    bus.subscribe(keys.team_exprs(run)[1])
+    bus.publish(keys.robot_pose(run, 0), Pose(0, step, pos, cmd, "nominal", t=t))
+    msg = bus.recv(timeout=0.1)
+```
+Zenoh callbacks only enqueue the raw sample; decoding, validation, gating and counting
+happen on the caller's thread in `recv`/`drain`.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import itertools
+import logging
+import queue
+import threading
+import time
+from typing import Any, Iterable
+
+import zenoh
+
+from . import keys
+from .codec import DEFAULT_LIMITS, Decoder, Limits, RejectCounter, Rejected, encode
+from .config import SessionSettings
+from .gate import IN, OUT, PASS, LinkGate
+from .membership import MembershipWatcher, declare_alive
+from .messages import Header
+
+log = logging.getLogger("transport.bus")
+
+_log_once = threading.Lock()
+_log_ready = False
+
+
+def init_zenoh_logging(level: str = "error") -> None:
+    """zenoh's Rust log, from RUST_LOG if set, else `level`; once per process."""
+    global _log_ready
+    with _log_once:
+        if not _log_ready:
+            try:
+                zenoh.init_log_from_env_or(level)
+            except Exception:  # already initialised by someone else
+                pass
+            _log_ready = True
+
+
+class Bus:
+    def __init__(
+        self,
+        settings: SessionSettings,
+        run: str,
+        src: str,
+        *,
+        gate: LinkGate | None = None,
+        limits: Limits = DEFAULT_LIMITS,
+        alive: tuple[str, Any] | None = None,
+        seq_start: int | None = None,
+        queue_size: int = 100_000,
+        congestion: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
+        express: bool = True,
+    ):
+        """`src`: "world" or "robot/<id>", the sender this process publishes as.
+        `alive`: (role, id) to declare a liveliness token for, or None.
+        `seq_start`: first sequence number; by default wall-clock µs, so a restarted process
+        keeps increasing past what receivers saw from its previous life.
+        `congestion`: BLOCK by default, since a lost Tick would stall lockstep.
+        `express`: send without batching (lower latency, small messages)."""
+        self.settings = settings
+        self.run = keys.check_run(run)
+        self.src = src
+        self.gate = gate
+        self.counter = RejectCounter()
+        self.decoder = Decoder(limits, run=self.run, counter=self.counter)
+        self._alive_id = alive
+        start = time.time_ns() // 1000 if seq_start is None else int(seq_start)
+        self._seq = itertools.count(start)
+        self._seq_lock = threading.Lock()
+        self._raw: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._ready: collections.deque = collections.deque()
+        self._congestion = congestion
+        self._express = express
+        self._session: zenoh.Session | None = None
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._subscribers: list = []
+        self._token = None
+        self._watcher: MembershipWatcher | None = None
+        self.overflow = 0  # samples lost because the raw queue was full
+        self.sent = 0
+
+    # ---------------------------------------------------------------- lifecycle
+    def open(self) -> "Bus":
+        init_zenoh_logging()
+        self._session = zenoh.open(self.settings.to_zenoh_config())
+        try:
+            if self._alive_id is not None:
+                role, ident = self._alive_id
+                self._token = declare_alive(self._session, self.run, role, ident)
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def close(self) -> None:
+        """Undeclare everything and close the session; safe to call twice."""
+        items = [self._watcher, self._token, *self._subscribers, *self._publishers.values()]
+        self._watcher, self._token = None, None
+        self._subscribers, self._publishers = [], {}
+        for item in items:
+            if item is None:
+                continue
+            try:
+                (item.close if isinstance(item, MembershipWatcher) else item.undeclare)()
+            except Exception as e:  # keep closing the rest
+                log.debug("undeclare failed: %s", e)
+        session, self._session = self._session, None
+        if session is not None:
+            session.close()
+
+    def __enter__(self) -> "Bus":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            raise RuntimeError("bus is not open")
+        return self._session
+
+    # ---------------------------------------------------------------- sending
+    def _publisher(self, key: str) -> zenoh.Publisher:
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self.session.declare_publisher(key, congestion_control=self._congestion, express=self._express)
+            self._publishers[key] = pub
+        return pub
+
+    def _put(self, key: str, payload: bytes) -> None:
+        self._publisher(key).put(payload)
+        self.sent += 1
+
+    def stamp(self, key: str, msg: Header) -> Header:
+        """A copy of `msg` with this bus's `src` and its next `seq`."""
+        sender = keys.parse(key).sender
+        if sender != self.src:
+            raise ValueError(f"{self.src} may not publish on {key} (a key of {sender})")
+        with self._seq_lock:
+            seq = next(self._seq)
+        return dataclasses.replace(msg, src=self.src, seq=seq)
+
+    def publish(self, key: str, msg: Header) -> str:
+        """Stamp, encode and send (through the gate for team keys). Returns the gate's verdict:
+        "pass" (sent), "hold" (delayed; a later recv/drain/poll sends it) or "drop"."""
+        key = str(key)
+        return self.publish_raw(key, encode(self.stamp(key, msg)))
+
+    def publish_raw(self, key: str, payload: bytes) -> str:
+        """Send bytes as they are (gate still applies): tests and tools only."""
+        key = str(key)
+        verdict = self.gate.admit(OUT, key, payload) if self.gate is not None else PASS
+        if verdict == PASS:
+            self._put(key, payload)
+        return verdict
+
+    def wait_matching(self, key: str, timeout: float) -> bool:
+        """Wait until some subscriber anywhere matches `key`: a start-up barrier so the first
+        message is not published into the void."""
+        pub = self._publisher(str(key))
+        seen = threading.Event()
+        listener = pub.declare_matching_listener(lambda status: seen.set() if status.matching else None)
+        try:
+            return pub.matching_status.matching or seen.wait(timeout)
+        finally:
+            listener.undeclare()
+
+    # ---------------------------------------------------------------- receiving
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            self._raw.put_nowait(sample)
+        except queue.Full:
+            self.overflow += 1
+
+    def subscribe(self, key_expr: str | Iterable[str], *, local: bool = False) -> None:
+        """Subscribe; samples go to this bus's one queue. `local=False` skips what this very
+        session publishes (a robot does not need its own radio echo)."""
+        exprs = [key_expr] if isinstance(key_expr, str) else list(key_expr)
+        origin = zenoh.Locality.ANY if local else zenoh.Locality.REMOTE
+        for expr in exprs:
+            self._subscribers.append(
+                self.session.declare_subscriber(expr, self._on_sample, allowed_origin=origin)
+            )
+
+    def _decode(self, key: str, payload: bytes) -> Header | None:
+        try:
+            return self.decoder.decode(key, payload)
+        except Rejected:
+            return None
+
+    def poll(self) -> int:
+        """Release messages the gate held that are now due; returns how many."""
+        if self.gate is None:
+            return 0
+        released = self.gate.poll()
+        for direction, key, payload in released:
+            if direction == OUT:
+                self._put(key, payload)
+            else:
+                msg = self._decode(key, payload)
+                if msg is not None:
+                    self._ready.append((key, msg))
+        return len(released)
+
+    def _take(self, sample) -> tuple[str, Header] | None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            return None
+        key = str(sample.key_expr)
+        payload = sample.payload.to_bytes()
+        if self.gate is not None and self.gate.admit(IN, key, payload) != PASS:
+            return None
+        msg = self._decode(key, payload)
+        return None if msg is None else (key, msg)
+
+    def recv_keyed(self, timeout: float | None = None) -> tuple[str, Header] | None:
+        """Next valid message with its key, waiting up to `timeout` s (None: forever)."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            self.poll()
+            if self._ready:
+                return self._ready.popleft()
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                # one non-blocking look so timeout=0 still reads what is already queued
+                try:
+                    sample = self._raw.get_nowait()
+                except queue.Empty:
+                    return None
+            else:
+                wait = left
+                if self.gate is not None and self.gate.pending:
+                    wait = 0.005 if wait is None else min(wait, 0.005)  # held messages come due
+                try:
+                    sample = self._raw.get(timeout=wait)
+                except queue.Empty:
+                    continue
+            item = self._take(sample)
+            if item is not None:
+                return item
+
+    def recv(self, timeout: float | None = None) -> Header | None:
+        item = self.recv_keyed(timeout)
+        return None if item is None else item[1]
+
+    def drain_keyed(self) -> list[tuple[str, Header]]:
+        """Everything already received and valid, without waiting."""
+        self.poll()
+        out = list(self._ready)
+        self._ready.clear()
+        while True:
+            try:
+                sample = self._raw.get_nowait()
+            except queue.Empty:
+                return out
+            item = self._take(sample)
+            if item is not None:
+                out.append(item)
+
+    def drain(self) -> list[Header]:
+        return [m for _, m in self.drain_keyed()]
+
+    @property
+    def rejected(self) -> int:
+        return self.counter.total
+
+    # ---------------------------------------------------------------- liveliness
+    def watcher(self) -> MembershipWatcher:
+        """This bus's membership watcher (created on first use, closed with the bus)."""
+        if self._watcher is None:
+            self._watcher = MembershipWatcher(self.session, self.run)
+        return self._watcher
