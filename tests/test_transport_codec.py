@@ -1,0 +1,528 @@
+"""Codec, keys, gate and fault parsing: no network."""
+
+from __future__ import annotations
+
+import logging
+import math
+import queue
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from transport import codec, keys
+from transport.codec import Decoder, Inbox, Limits, Rejected, decode, encode
+from transport.config import SessionSettings, load_settings, loopback_settings, mesh_settings
+from transport.gate import DROP, HOLD, IN, OUT, PASS, LinkGate, parse_duration, parse_fault
+from transport.messages import (
+    MESSAGE_TYPES,
+    Control,
+    GroupEstimate,
+    Health,
+    Measurement,
+    Plan,
+    Pose,
+    Rejoin,
+    RobotStatus,
+    TargetTruth,
+    Tick,
+    ZoneInfo,
+)
+
+RUN = "codec-test"
+
+# ---------------------------------------------------------------- strategies
+
+coord = st.floats(-1e4, 1e4, allow_nan=False, allow_infinity=False)
+speed = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
+vec2 = st.lists(coord, min_size=2, max_size=2)
+robot_id = st.integers(0, 255)
+step = st.integers(0, 2**40)
+seq = st.integers(0, 2**62)
+time_s = st.floats(0, 1e9, allow_nan=False, allow_infinity=False)
+mode = st.sampled_from(["nominal", "sensing_attacked", "jammed", "escaping", "local"])
+ids = st.lists(robot_id, max_size=8, unique=True)
+
+
+@st.composite
+def cov3(draw):
+    a = draw(st.floats(1e-3, 1e3))
+    c = draw(st.floats(1e-3, 1e3))
+    r = draw(st.floats(-0.99, 0.99))
+    return [a, r * math.sqrt(a * c), c]
+
+
+zone = st.builds(
+    ZoneInfo,
+    kind=st.sampled_from(["sensing", "comm"]),
+    index=st.integers(0, 255),
+    mean=vec2,
+    cov=st.lists(st.floats(1e-4, 1e3), min_size=2, max_size=2),
+    param=st.floats(0, 1e3),
+)
+zones = st.lists(zone, max_size=3)
+
+
+@st.composite
+def estimate_arrays(draw):
+    n = draw(st.integers(0, 6))
+    return draw(st.lists(vec2, min_size=n, max_size=n)), draw(st.lists(cov3(), min_size=n, max_size=n))
+
+
+def header(src: str):
+    return {"src": st.just(src), "seq": seq, "t": time_s}
+
+
+@st.composite
+def any_message(draw):
+    kind = draw(st.sampled_from(sorted(MESSAGE_TYPES)))
+    r = draw(robot_id)
+    h = {k: draw(v) for k, v in header("world" if kind in ("tick", "truth", "status", "control") else f"robot/{r}").items()}
+    if kind == "tick":
+        return keys.world_tick(RUN), Tick(draw(step), **h)
+    if kind == "truth":
+        return keys.world_truth(RUN), TargetTruth(draw(step), draw(st.lists(vec2, max_size=8)), **h)
+    if kind == "status":
+        msg = RobotStatus(r, draw(step), draw(st.booleans()), draw(st.booleans()), draw(st.booleans()),
+                          draw(zones), **h)
+        return keys.world_status(RUN, r), msg
+    if kind == "control":
+        return keys.world_control(RUN), Control("stop", draw(st.text(max_size=20)), **h)
+    if kind == "pose":
+        msg = Pose(r, draw(step), draw(vec2), draw(st.lists(speed, min_size=2, max_size=2)), draw(mode), **h)
+        return keys.robot_pose(RUN, r), msg
+    if kind == "meas":
+        ok = draw(st.booleans())
+        reading = st.tuples(st.integers(0, 1023), st.floats(0, 4e4), st.floats(-math.pi, math.pi))
+        readings = draw(st.lists(reading, max_size=6)) if ok else []
+        return keys.robot_meas(RUN, r), Measurement(r, draw(step), draw(vec2), ok, readings, **h)
+    if kind == "health":
+        msg = Health(r, draw(step), draw(mode), draw(st.integers(0, 10**6)), draw(ids), draw(step), **h)
+        return keys.robot_health(RUN, r), msg
+    if kind == "rejoin":
+        means, covs = draw(estimate_arrays())
+        return keys.robot_rejoin(RUN, r), Rejoin(r, draw(step), means, covs, draw(zones), draw(step), **h)
+    if kind == "plan":
+        members = draw(ids)
+        commands = {m: draw(st.lists(speed, min_size=2, max_size=2)) for m in members if draw(st.booleans())}
+        msg = Plan(draw(step), draw(step), members, commands, draw(st.floats(0, 1e6)), draw(st.booleans()), **h)
+        return keys.group_plan(RUN, r), msg
+    means, covs = draw(estimate_arrays())
+    msg = GroupEstimate(draw(step), draw(step), draw(ids), means, covs, draw(zones), **h)
+    return keys.group_estimate(RUN, r), msg
+
+
+def normalise(msg):
+    d = codec.to_dict(msg)
+    if "readings" in d:
+        d["readings"] = [list(x) for x in d["readings"]]
+    return d
+
+
+@settings(max_examples=300, deadline=None)
+@given(any_message())
+def test_round_trip_every_message(item):
+    key, msg = item
+    got = decode(key, encode(msg))
+    assert type(got) is type(msg)
+    assert normalise(got) == normalise(msg)
+
+
+def test_every_kind_is_covered_by_the_strategy():
+    # The round trip above draws from all kinds; make sure the schema table has no orphan.
+    assert set(MESSAGE_TYPES) == set(keys.ALL_KINDS)
+
+
+def test_numpy_fields_encode_as_lists():
+    means = np.array([[1.0, 2.0], [3.0, 4.0]])
+    covs = np.array([[0.2, 0.0, 0.2], [0.3, 0.1, 0.3]])
+    msg = GroupEstimate(np.int64(2), 7, [0, 1], means, covs, [], src="robot/0", seq=1, t=0.7)
+    got = decode(keys.group_estimate(RUN, 0), encode(msg))
+    assert got.means == means.tolist() and got.covs == covs.tolist() and got.term == 2
+
+
+def test_zoneinfo_round_trips_tracking_zones():
+    from tracking.zones import CommZone, SensingZone
+
+    for z in (SensingZone((0.1, 0.0), (0.3, 0.3), 0.2), CommZone((1.0, 0.2), (0.2, 0.2), 0.5)):
+        assert ZoneInfo.from_zone(z, 0).to_zone() == z
+
+
+# ---------------------------------------------------------------- rejections
+
+def pose(robot=0, **kw):
+    base = dict(src=f"robot/{robot}", seq=1, t=0.1)
+    base.update(kw)
+    return Pose(robot, 1, [0.0, 0.0], [0.0, 0.0], "nominal", **base)
+
+
+def raw(msg, **changes):
+    d = codec.to_dict(msg)
+    d.update(changes)
+    return msgpack.packb(d)
+
+
+POSE_KEY = keys.robot_pose(RUN, 0)
+PLAN_KEY = keys.group_plan(RUN, 0)
+EST_KEY = keys.group_estimate(RUN, 0)
+
+
+def plan(**kw):
+    return Plan(1, 1, [0, 1], {0: [0.1, 0.1]}, 1.0, True, src="robot/0", seq=1, **kw)
+
+
+def estimate(means, covs):
+    return GroupEstimate(1, 1, [0], means, covs, [], src="robot/0", seq=1)
+
+
+CASES = [
+    ("undecodable", POSE_KEY, b"\xc1\x00garbage", codec.UNDECODABLE),
+    ("empty", POSE_KEY, b"", codec.UNDECODABLE),
+    ("not a map", POSE_KEY, msgpack.packb([1, 2, 3]), codec.UNDECODABLE),
+    ("truncated", POSE_KEY, encode(pose())[:-3], codec.UNDECODABLE),
+    ("foreign key", "rtt/other-run/robot/0/pose", encode(pose()), codec.BAD_KEY),
+    ("not our key", "elsewhere/robot/0/pose", encode(pose()), codec.BAD_KEY),
+    ("wrong kind", keys.robot_meas(RUN, 0), encode(pose()), codec.KIND_MISMATCH),
+    ("version 2", POSE_KEY, raw(pose(), v=2), codec.VERSION),
+    ("version missing", POSE_KEY, msgpack.packb({k: v for k, v in codec.to_dict(pose()).items() if k != "v"}),
+     codec.MISSING_FIELD),
+    ("missing field", POSE_KEY, msgpack.packb({k: v for k, v in codec.to_dict(pose()).items() if k != "mode"}),
+     codec.MISSING_FIELD),
+    ("unknown field", POSE_KEY, raw(pose(), extra=1), codec.UNKNOWN_FIELD),
+    ("wrong type", POSE_KEY, raw(pose(), step="one"), codec.BAD_TYPE),
+    ("bool as int", POSE_KEY, raw(pose(), step=True), codec.BAD_TYPE),
+    ("NaN", POSE_KEY, raw(pose(), position=[float("nan"), 0.0]), codec.NON_FINITE),
+    ("inf", POSE_KEY, raw(pose(), command=[0.0, float("inf")]), codec.NON_FINITE),
+    ("NaN time", POSE_KEY, raw(pose(), t=float("nan")), codec.NON_FINITE),
+    ("far away", POSE_KEY, raw(pose(), position=[2e4, 0.0]), codec.OUT_OF_RANGE),
+    ("bad mode", POSE_KEY, raw(pose(), mode="flying"), codec.OUT_OF_RANGE),
+    ("negative step", POSE_KEY, raw(pose(), step=-1), codec.OUT_OF_RANGE),
+    ("robot id too big", keys.robot_pose(RUN, 300), encode(pose(300)), codec.OUT_OF_RANGE),
+    ("negative range", keys.robot_meas(RUN, 0),
+     encode(Measurement(0, 1, [0.0, 0.0], True, [(0, -1.0, 0.0)], src="robot/0", seq=1)), codec.OUT_OF_RANGE),
+    ("bearing beyond pi", keys.robot_meas(RUN, 0),
+     encode(Measurement(0, 1, [0.0, 0.0], True, [(0, 1.0, 3.2)], src="robot/0", seq=1)), codec.OUT_OF_RANGE),
+    ("readings while attacked", keys.robot_meas(RUN, 0),
+     encode(Measurement(0, 1, [0.0, 0.0], False, [(0, 1.0, 0.0)], src="robot/0", seq=1)), codec.OUT_OF_RANGE),
+    ("command for non-member", PLAN_KEY, encode(Plan(1, 1, [0], {5: [0.0, 0.0]}, 1.0, True, src="robot/0", seq=1)),
+     codec.OUT_OF_RANGE),
+    ("duplicate members", PLAN_KEY, encode(Plan(1, 1, [0, 0], {}, 1.0, True, src="robot/0", seq=1)),
+     codec.OUT_OF_RANGE),
+    ("cov not PD", EST_KEY, encode(estimate([[0.0, 0.0]], [[1.0, 2.0, 1.0]])), codec.BAD_COVARIANCE),
+    ("cov negative", EST_KEY, encode(estimate([[0.0, 0.0]], [[-1.0, 0.0, 1.0]])), codec.BAD_COVARIANCE),
+    ("cov wrong shape", EST_KEY, encode(estimate([[0.0, 0.0]], [[1.0, 1.0]])), codec.BAD_TYPE),
+    ("means/covs mismatch", EST_KEY, encode(estimate([[0.0, 0.0]] * 2, [[1.0, 0.0, 1.0]])), codec.BAD_TYPE),
+    ("zone cov zero", keys.world_status(RUN, 0),
+     encode(RobotStatus(0, 1, True, False, True, [ZoneInfo("sensing", 0, [0.0, 0.0], [0.0, 0.3], 0.2)],
+                        src="world", seq=1)), codec.BAD_COVARIANCE),
+    ("too many targets", keys.world_truth(RUN),
+     encode(TargetTruth(1, [[0.0, 0.0]] * 1025, src="world", seq=1)), codec.OVERSIZE),
+    ("too many members", PLAN_KEY, encode(Plan(1, 1, list(range(257)), {}, 1.0, True, src="robot/0", seq=1)),
+     codec.OVERSIZE),
+    ("too many readings", keys.robot_meas(RUN, 0),
+     encode(Measurement(0, 1, [0.0, 0.0], True, [(0, 1.0, 0.0)] * 1025, src="robot/0", seq=1)), codec.OVERSIZE),
+    ("huge payload", POSE_KEY, b"\x00" * (2 << 20), codec.OVERSIZE),
+    ("long text", keys.world_control(RUN), encode(Control("stop", "x" * 300, src="world", seq=1)), codec.OVERSIZE),
+    ("spoofed src", POSE_KEY, encode(pose(src="robot/1")), codec.SPOOFED),
+    ("world impersonated", keys.world_tick(RUN), encode(Tick(1, src="robot/0", seq=1)), codec.SPOOFED),
+    ("robot field mismatch", keys.robot_pose(RUN, 1), encode(pose(0, src="robot/1")), codec.SPOOFED),
+    ("status for another robot", keys.world_status(RUN, 1),
+     encode(RobotStatus(0, 1, False, False, True, [], src="world", seq=1)), codec.SPOOFED),
+]
+
+
+@pytest.mark.parametrize("name,key,payload,reason", CASES, ids=[c[0] for c in CASES])
+def test_each_rejection_is_typed_and_counted(name, key, payload, reason):
+    dec = Decoder(run=RUN)
+    with pytest.raises(Rejected) as info:
+        dec.decode(key, payload)
+    assert info.value.reason == reason, info.value
+    assert dec.counter.counts == {reason: 1}
+
+
+def test_all_reasons_are_exercised():
+    assert {c[3] for c in CASES} | {codec.REPLAY} == set(codec.REASONS)
+
+
+def test_replayed_and_duplicate_seq_are_rejected_per_key():
+    dec = Decoder(run=RUN)
+    dec.decode(POSE_KEY, encode(pose(seq=5)))
+    for s in (5, 4):  # duplicate, then older
+        with pytest.raises(Rejected) as info:
+            dec.decode(POSE_KEY, encode(pose(seq=s)))
+        assert info.value.reason == codec.REPLAY
+    dec.decode(POSE_KEY, encode(pose(seq=6)))
+    # Another key of the same sender keeps its own sequence: interleaving is legal.
+    meas = Measurement(0, 1, [0.0, 0.0], True, [], src="robot/0", seq=3)
+    dec.decode(keys.robot_meas(RUN, 0), encode(meas))
+    assert dec.counter.counts == {codec.REPLAY: 2}
+
+
+def test_rejected_message_does_not_advance_seq():
+    dec = Decoder(run=RUN)
+    with pytest.raises(Rejected):
+        dec.decode(POSE_KEY, raw(pose(seq=100), position=[float("nan"), 0.0]))
+    assert dec.decode(POSE_KEY, encode(pose(seq=1))).seq == 1
+
+
+def test_limits_are_configurable():
+    small = Limits(position=10.0)
+    with pytest.raises(Rejected) as info:
+        decode(POSE_KEY, encode(Pose(0, 1, [11.0, 0.0], [0.0, 0.0], "nominal", src="robot/0")), small)
+    assert info.value.reason == codec.OUT_OF_RANGE
+    decode(POSE_KEY, encode(Pose(0, 1, [9.0, 0.0], [0.0, 0.0], "nominal", src="robot/0")), small)
+
+
+def test_validate_normalises_and_raises_on_sender_side():
+    assert codec.validate(pose()).position == [0.0, 0.0]
+    with pytest.raises(Rejected):
+        codec.validate(Pose(0, 1, [math.nan, 0.0], [0.0, 0.0], "nominal", src="robot/0"))
+
+
+def test_inbox_drains_valid_and_counts_rejects(caplog):
+    q: queue.Queue = queue.Queue()
+    q.put((POSE_KEY, encode(pose(seq=1))))
+    q.put((POSE_KEY, b"\xc1"))
+    q.put((POSE_KEY, encode(pose(seq=1))))  # duplicate
+    q.put((POSE_KEY, encode(pose(seq=2))))
+    inbox = Inbox(q, Decoder(run=RUN))
+    with caplog.at_level(logging.WARNING, logger="transport.codec"):
+        got = inbox.drain()
+    assert [m.seq for _, m in got] == [1, 2]
+    assert inbox.rejected == 2
+    assert inbox.decoder.counter.counts == {codec.UNDECODABLE: 1, codec.REPLAY: 1}
+    assert sum("rejected" in r.message for r in caplog.records) == 2
+
+
+def test_reject_log_is_rate_limited(caplog):
+    counter = codec.RejectCounter(log_interval=60.0)
+    with caplog.at_level(logging.WARNING, logger="transport.codec"):
+        for _ in range(50):
+            counter.add(Rejected(codec.UNDECODABLE, "x"))
+    assert counter.total == 50
+    assert len(caplog.records) == 1
+
+
+# ---------------------------------------------------------------- keys
+
+def test_keys_parse_back():
+    cases = {
+        keys.world_truth(RUN): ("truth", "world", None),
+        keys.world_status(RUN, 4): ("status", "world", 4),
+        keys.world_tick(RUN): ("tick", "world", None),
+        keys.world_control(RUN): ("control", "world", None),
+        keys.robot_meas(RUN, 3): ("meas", "robot/3", 3),
+        keys.robot_pose(RUN, 3): ("pose", "robot/3", 3),
+        keys.robot_health(RUN, 3): ("health", "robot/3", 3),
+        keys.robot_rejoin(RUN, 3): ("rejoin", "robot/3", 3),
+        keys.group_plan(RUN, 2): ("plan", "robot/2", 2),
+        keys.group_estimate(RUN, 2): ("estimate", "robot/2", 2),
+    }
+    for key, (kind, sender, subject) in cases.items():
+        info = keys.parse(key)
+        assert (info.run, info.kind, info.sender, info.subject) == (RUN, kind, sender, subject)
+        assert info.team == keys.is_team(key) == (sender != "world")
+    assert keys.parse_alive(keys.alive(RUN, "robot", 3)) == (RUN, "robot", "3")
+
+
+@pytest.mark.parametrize("bad", [
+    "rtt/r/robot/01/pose", "rtt/r/robot/x/pose", "rtt/r/robot/1/fly", "rtt/r/world/status",
+    "rtt/r/world/status/1/2", "rtt//robot/1/pose", "foo/r/robot/1/pose", "rtt/r/alive/robot/1",
+])
+def test_bad_keys_raise(bad):
+    with pytest.raises(ValueError):
+        keys.parse(bad)
+
+
+def test_run_ids_are_single_chunks():
+    for bad in ("a/b", "*", "a$b", "", "x" * 65):
+        with pytest.raises(ValueError):
+            keys.prefix(bad)
+
+
+# ---------------------------------------------------------------- gate
+
+class Clock:
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        return self.t
+
+
+TEAM = keys.robot_meas(RUN, 1)
+WORLD = keys.world_tick(RUN)
+
+
+def test_gate_cut_blocks_team_both_ways_but_not_world():
+    clk = Clock()
+    g = LinkGate(clk)
+    assert g.allow_out(TEAM) and g.allow_in(TEAM)
+    g.cut(until=2.0)
+    assert not g.allow_out(TEAM) and not g.allow_in(TEAM) and not g.link_up()
+    assert g.allow_out(WORLD) and g.allow_in(WORLD)
+    clk.t = 2.0
+    assert g.allow_out(TEAM) and g.link_up()
+    g.cut()
+    assert not g.allow_in(TEAM)
+    g.restore()
+    assert g.allow_in(TEAM)
+
+
+def test_gate_jamming_is_independent_of_restore():
+    g = LinkGate(Clock())
+    g.set_jammed(True)
+    g.restore()
+    assert not g.allow_out(TEAM)
+    g.set_jammed(False)
+    assert g.allow_out(TEAM)
+
+
+def test_gate_drop_fraction_is_seeded_and_near_expected():
+    def run(seed):
+        g = LinkGate(Clock(), seed=seed)
+        g.drop(0.3)
+        return [g.allow_out(TEAM) for _ in range(4000)]
+
+    a, b = run(7), run(7)
+    assert a == b
+    dropped = a.count(False)
+    # 0.3·4000 = 1200, σ = sqrt(4000·0.3·0.7) ≈ 29: a 5σ band.
+    assert abs(dropped - 1200) < 5 * 29
+    assert run(8) != a
+
+
+def test_gate_delay_holds_in_order_and_poll_releases():
+    clk = Clock()
+    g = LinkGate(clk)
+    g.delay(0.2, until=1.0)
+    assert g.admit(OUT, TEAM, b"a") == HOLD
+    clk.t = 0.1
+    assert g.admit(OUT, TEAM, b"b") == HOLD
+    assert g.admit(OUT, WORLD, b"w") == PASS
+    clk.t = 0.19
+    assert g.poll() == []
+    clk.t = 0.2
+    assert g.poll() == [(OUT, TEAM, b"a")]
+    clk.t = 0.31  # b was due at 0.1 + 0.2 (not exactly 0.3 in floats)
+    assert g.poll() == [(OUT, TEAM, b"b")]
+    clk.t = 1.0  # window over and nothing held: straight through
+    assert g.admit(OUT, TEAM, b"c") == PASS
+
+
+def test_gate_fifo_after_delay_ends():
+    clk = Clock()
+    g = LinkGate(clk)
+    g.delay(0.5, until=0.1)
+    assert g.admit(IN, TEAM, b"a") == HOLD  # due at 0.5
+    clk.t = 0.2  # delay over, "a" still held: "b" must not overtake it
+    assert g.admit(IN, TEAM, b"b") == HOLD
+    clk.t = 0.5
+    assert [p for _, _, p in g.poll()] == [b"a", b"b"]
+    assert g.admit(IN, TEAM, b"c") == PASS
+
+
+def test_gate_drops_held_messages_that_come_due_while_cut():
+    clk = Clock()
+    g = LinkGate(clk)
+    g.delay(0.2)
+    g.admit(OUT, TEAM, b"a")
+    g.cut(until=1.0)
+    clk.t = 0.3
+    assert g.poll() == [] and g.pending == 0
+
+
+def test_gate_schedule_from_fault_spec():
+    clk = Clock()
+    g = LinkGate(clk)
+    g.schedule(parse_fault("cut:robot1@1+2"))
+    assert g.allow_out(TEAM)
+    clk.t = 1.5
+    assert not g.allow_out(TEAM)
+    clk.t = 3.0
+    assert g.allow_out(TEAM)
+    g.schedule(parse_fault("drop:robot1=1@4"))
+    clk.t = 5.0
+    assert not g.allow_in(TEAM)
+    g.clear()
+    g.schedule(parse_fault("delay:robot1=200ms@6+1"))
+    clk.t = 6.5
+    assert g.admit(OUT, TEAM, b"x") == HOLD
+    with pytest.raises(ValueError):
+        g.schedule(parse_fault("kill:robot1@3"))
+
+
+# ---------------------------------------------------------------- fault specs
+
+def test_parse_fault_examples():
+    f = parse_fault("kill:leader@5")
+    assert (f.kind, f.target, f.robot, f.at, f.duration) == ("kill", "leader", None, 5.0, None)
+    f = parse_fault("kill:robot1@2.5s")
+    assert (f.kind, f.robot, f.at) == ("kill", 1, 2.5)
+    f = parse_fault("cut:robot1@3+4")
+    assert (f.kind, f.robot, f.at, f.duration, f.until) == ("cut", 1, 3.0, 4.0, 7.0)
+    f = parse_fault("drop:robot0=0.3@1+2")
+    assert (f.kind, f.robot, f.value, f.at, f.duration) == ("drop", 0, 0.3, 1.0, 2.0)
+    f = parse_fault("delay:robot2=200ms@1+500ms")
+    assert (f.kind, f.robot, f.at, f.duration) == ("delay", 2, 1.0, 0.5)
+    assert f.value == pytest.approx(0.2)
+    assert parse_fault("cut:robot3@10").duration is None
+    assert parse_duration("1.5s") == 1.5 and parse_duration("250us") == pytest.approx(2.5e-4)
+
+
+@pytest.mark.parametrize("spec,fragment", [
+    ("", "bad fault spec"),
+    ("boom:robot1@3", "unknown kind"),
+    ("cut:leader@3+1", "target"),
+    ("cut:robotX@3", "target"),
+    ("cut:robot01@3", "target"),
+    ("kill:robot1@3+2", "kill takes no"),
+    ("cut:robot1=0.5@3", "cut takes no value"),
+    ("drop:robot1@3", "needs =VALUE"),
+    ("drop:robot1=1.5@3", "[0, 1]"),
+    ("drop:robot1=abc@3", "not a number"),
+    ("delay:robot1=fast@3", "delay"),
+    ("cut:robot1@soon", "bad time"),
+    ("cut:robot1@3+0", "duration must be > 0"),
+    ("cut:robot1", "bad fault spec"),
+])
+def test_parse_fault_errors_are_clear(spec, fragment):
+    with pytest.raises(ValueError) as info:
+        parse_fault(spec)
+    assert fragment in str(info.value)
+
+
+# ---------------------------------------------------------------- settings (no session)
+
+def test_settings_to_json_sets_lease_and_scouting():
+    s = loopback_settings(7001, [7002, 7003], lease_ms=750)
+    j = s.to_json()
+    assert j["transport/link/tx/lease"] == 750
+    assert j["scouting/multicast/enabled"] is False and j["scouting/gossip/enabled"] is False
+    assert j["listen/endpoints"] == ["tcp/127.0.0.1:7001"]
+    assert j["connect/endpoints"] == ["tcp/127.0.0.1:7002", "tcp/127.0.0.1:7003"]
+    cfg = s.to_zenoh_config()
+    assert cfg.get_json("transport/link/tx/lease") == "750"
+    assert cfg.get_json("mode") == '"peer"'
+
+
+def test_mesh_connects_everyone_to_everyone_else():
+    mesh = mesh_settings([1, 2, 3])
+    assert [len(m.connect) for m in mesh] == [2, 2, 2]
+    assert "tcp/127.0.0.1:1" not in mesh[0].connect and "tcp/127.0.0.1:1" in mesh[2].connect
+
+
+def test_load_settings_forces_lease_only_when_absent(tmp_path):
+    f = tmp_path / "a.json5"
+    f.write_text('{ mode: "peer", // a comment\n connect: { endpoints: ["tcp/10.0.0.2:7447"] },\n'
+                 ' scouting: { multicast: { enabled: false } } }')
+    s = load_settings(f)
+    assert s.lease_ms == 500 and s.connect == ["tcp/10.0.0.2:7447"] and s.multicast_scouting is False
+    assert s.to_zenoh_config().get_json("transport/link/tx/lease") == "500"
+    g = tmp_path / "b.json5"
+    g.write_text('{ mode: "peer", transport: { link: { tx: { lease: 2000 } } } }')
+    assert load_settings(g).lease_ms == 2000
+    with pytest.raises(ValueError):
+        SessionSettings(lease_ms=0).to_json()
