@@ -1,0 +1,308 @@
+"""One-step look-ahead chance-constrained planner (group, jammed-single and escape plans).
+
+One CasADi NLP per `PlanShape`, built once and re-solved every step with new parameters,
+warm-started from the previous primal and dual solution. The solver is CasADi's SQP
+(`sqpmethod`) with the active-set QP `qrqp` and a structured, always-PSD Hessian
+(see `planner_model`): a warm-started step usually needs 1–3 SQP iterations, each a small
+dense QP, which beats an interior point method that must re-centre from a warm start.
+The problem's functions can be compiled to C once per shape and cached on disk.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+
+from tracking.planner_build import SolverBundle, build_solver
+from tracking.planner_model import PlanShape, info_trace
+from tracking.sensor import SensorModel
+from tracking.zones import CommZone, SensingZone, chance_residual, margin_coefficient
+
+__all__ = ["PlanShape", "Weights", "PlanInput", "PlanResult", "Planner", "planner_for"]
+
+log = logging.getLogger(__name__)
+
+# An unused zone slot is parked far away with unit spread so its (switched-off) residual
+# stays finite and smooth.
+_PARKED_ZONE = (1e3, 1e3, 1.0, 1.0, 0.0)
+_CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+
+
+@dataclass(frozen=True)
+class Weights:
+    control: float = 0.05
+    trace: float = 10.0
+    sensing_slack: float = 100.0
+    comm_slack: float = 100.0
+
+
+@dataclass
+class PlanInput:
+    positions: np.ndarray  # (M, 2)
+    u_max: np.ndarray  # (M,)
+    bounds: tuple[tuple[float, float], tuple[float, float]]  # ((xmin, xmax), (ymin, ymax))
+    active: np.ndarray  # (M,) bool
+    can_sense: np.ndarray  # (M,) bool
+    assignment: np.ndarray  # (M, N) 0/1
+    target_means: np.ndarray  # (N, 2)
+    target_prior_covs: np.ndarray  # (N, 2, 2), P⁻ = P + Q
+    sensing_zones: Sequence[SensingZone]
+    comm_zones: Sequence[CommZone]
+    eps_sensing: float
+    eps_comm: float
+    weights: Weights = field(default_factory=Weights)
+    use_c_star: bool = True  # False for the single-robot plan (c* = 0)
+
+
+@dataclass
+class PlanResult:
+    u: np.ndarray  # (M, 2), always within bounds
+    sensing_slack: np.ndarray  # (M, S)
+    comm_slack: np.ndarray  # (M, C)
+    ok: bool  # solver converged
+    fallback: bool  # u is the fallback command, not a solution
+    iterations: int
+    solve_ms: float
+    objective: float
+
+
+def control_bounds(positions: np.ndarray, u_max: np.ndarray, bounds, dt: float,
+                   active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-component u box: the speed limit intersected with staying inside the position box.
+
+    A robot already outside the box (by more than one step) gets a box that drives it back
+    at full speed instead of an empty one.
+    """
+    lo_box = np.array([bounds[0][0], bounds[1][0]])
+    hi_box = np.array([bounds[0][1], bounds[1][1]])
+    um = np.asarray(u_max, float)[:, None]
+    lo = np.maximum(-um, (lo_box - positions) / dt)
+    hi = np.minimum(um, (hi_box - positions) / dt)
+    lo = np.minimum(lo, um)
+    hi = np.maximum(hi, -um)
+    hi = np.maximum(hi, lo)
+    off = ~np.asarray(active, bool)
+    lo[off] = 0.0
+    hi[off] = 0.0
+    return lo, hi
+
+
+class Planner:
+    """Solves the plan of one shape, step after step, warm-started."""
+
+    def __init__(self, shape: PlanShape, dt: float, sensor: SensorModel, *,
+                 compiled: bool | None = None, cache_dir: str | None = None,
+                 max_iter: int = 50):
+        t0 = time.perf_counter()
+        self.shape = shape
+        self.dt = float(dt)
+        self.sensor = sensor
+        self._b: SolverBundle = build_solver(shape, self.dt, sensor, compiled=compiled,
+                                             cache_dir=cache_dir, max_iter=max_iter)
+        self.build_seconds = time.perf_counter() - t0
+        self.compiled = self._b.compiled
+        lay = self._b.layout
+        self._lay = lay
+        self._p = np.zeros(lay.n_p)
+        self._lbx = np.zeros(lay.n_x)
+        self._ubx = np.full(lay.n_x, np.inf)
+        self._lbg = np.zeros(lay.n_g)
+        self._ubg = np.full(lay.n_g, np.inf)
+        self._last_u = np.zeros((shape.robots, 2))
+        self.reset()
+
+    @property
+    def solver(self) -> ca.Function:
+        return self._b.solver
+
+    def reset(self) -> None:
+        self._x0 = np.zeros(self._lay.n_x)
+        self._lam_x0 = np.zeros(self._lay.n_x)
+        self._lam_g0 = np.zeros(self._lay.n_g)
+
+    # parameter packing --------------------------------------------------------------------
+    def _pack(self, inp: PlanInput) -> tuple[np.ndarray, np.ndarray]:
+        sh, lay, p = self.shape, self._lay, self._p
+        pos = np.asarray(inp.positions, float).reshape(sh.robots, 2)
+        active = np.asarray(inp.active, bool).reshape(sh.robots)
+        sense = np.asarray(inp.can_sense, bool).reshape(sh.robots)
+        p[lay.pos] = pos.ravel()
+        p[lay.active] = active
+        mask = np.asarray(inp.assignment, float).reshape(sh.robots, sh.targets)
+        mask = mask * (sense & active)[:, None]
+        p[lay.mask] = mask.ravel()
+        p[lay.means] = np.asarray(inp.target_means, float).reshape(-1)
+        p[lay.prior_info] = _prior_information(inp.target_prior_covs, sh.targets)
+        ns = _pack_zones(p[lay.sensing], inp.sensing_zones, sh.sensing_slots, "clearance")
+        nc = _pack_zones(p[lay.comm], inp.comm_zones, sh.comm_slots, "ratio")
+        w = inp.weights
+        p[lay.scalars] = (margin_coefficient(inp.eps_sensing), margin_coefficient(inp.eps_comm),
+                          w.trace, w.control, w.sensing_slack, w.comm_slack,
+                          1.0 if inp.use_c_star and sh.robots > 1 else 0.0)
+
+        lo, hi = control_bounds(pos, inp.u_max, inp.bounds, self.dt, active)
+        self._lbx[lay.u] = lo.ravel()
+        self._ubx[lay.u] = hi.ravel()
+        self._set_slots(lay.nu, 0, sh.sensing_slots, ns, active)
+        self._set_slots(lay.xi, sh.robots * sh.sensing_slots, sh.comm_slots, nc, active)
+        return lo, hi
+
+    def _set_slots(self, xs: slice, g0: int, slots: int, n_on: int, active: np.ndarray):
+        """A slot is live for an active robot and a known zone; otherwise its slack is fixed
+        at 0 and its constraint is dropped (lbg = −inf)."""
+        if slots == 0:
+            return
+        on = np.zeros((self.shape.robots, slots), bool)
+        on[:, :n_on] = active[:, None]
+        self._ubx[xs] = np.where(on.ravel(), np.inf, 0.0)
+        self._lbg[g0:g0 + on.size] = np.where(on.ravel(), 0.0, -np.inf)
+
+    # solve ------------------------------------------------------------------------------
+    def solve(self, inp: PlanInput) -> PlanResult:
+        t0 = time.perf_counter()
+        try:
+            lo, hi = self._pack(inp)
+        except (ValueError, TypeError) as exc:  # malformed input: nothing to solve
+            log.warning("planner input rejected: %s", exc)
+            return self._fallback(inp, None, None, t0, 0)
+        if not (np.all(np.isfinite(self._p)) and np.all(np.isfinite(lo))
+                and np.all(np.isfinite(hi))):
+            return self._fallback(inp, lo, hi, t0, 0)
+        x0 = self._x0
+        x0[self._lay.u] = np.clip(x0[self._lay.u], lo.ravel(), hi.ravel())
+        np.clip(x0, self._lbx, self._ubx, out=x0)
+        try:
+            out = self._b.solver(x0, self._p, self._lbx, self._ubx, self._lbg, self._ubg,
+                                 self._lam_x0, self._lam_g0)
+        except RuntimeError as exc:  # CasADi raises on evaluation errors
+            log.debug("planner solve raised: %s", exc)
+            return self._fallback(inp, lo, hi, t0, 0)
+        try:
+            stats = self._b.solver.stats()
+        except RuntimeError:  # sqpmethod leaves no status when it aborts internally
+            stats = {}
+        iters = int(stats.get("iter_count", 0))
+        x = np.asarray(out[0]).ravel()
+        # sqpmethod may report success=False beside "Solve_Succeeded" when it converges on
+        # the first iterate of a warm start; the status string is the reliable one.
+        ok = (bool(stats.get("success", False))
+              or stats.get("return_status") in _CONVERGED) and bool(np.all(np.isfinite(x)))
+        if not ok:
+            return self._fallback(inp, lo, hi, t0, iters)
+        self._x0 = x.copy()
+        self._lam_x0 = np.asarray(out[3]).ravel().copy()
+        self._lam_g0 = np.asarray(out[4]).ravel().copy()
+        lay, sh = self._lay, self.shape
+        u = np.clip(x[lay.u].reshape(sh.robots, 2), lo, hi)
+        self._last_u = u.copy()
+        return PlanResult(
+            u=u,
+            sensing_slack=x[lay.nu].reshape(sh.robots, sh.sensing_slots),
+            comm_slack=x[lay.xi].reshape(sh.robots, sh.comm_slots),
+            ok=True, fallback=False, iterations=iters,
+            solve_ms=1e3 * (time.perf_counter() - t0), objective=float(out[1]))
+
+    def _fallback(self, inp: PlanInput, lo, hi, t0: float, iters: int) -> PlanResult:
+        """Last command, clipped; a robot inside a known zone steps away from its centre."""
+        sh = self.shape
+        self.reset()  # a failed solve leaves no useful warm start
+        u = fallback_command(inp, self._last_u, lo, hi, self.dt)
+        self._last_u = u.copy()
+        return PlanResult(
+            u=u, sensing_slack=np.zeros((sh.robots, sh.sensing_slots)),
+            comm_slack=np.zeros((sh.robots, sh.comm_slots)), ok=False, fallback=True,
+            iterations=iters, solve_ms=1e3 * (time.perf_counter() - t0),
+            objective=math.nan)
+
+
+def fallback_command(inp: PlanInput, last_u: np.ndarray, lo, hi, dt: float) -> np.ndarray:
+    m = last_u.shape[0]
+    pos = np.nan_to_num(np.asarray(inp.positions, float).reshape(m, 2))
+    if lo is None or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        try:
+            lo, hi = control_bounds(pos, np.nan_to_num(np.asarray(inp.u_max, float)),
+                                    inp.bounds, dt, np.asarray(inp.active, bool))
+        except (ValueError, TypeError):
+            return np.zeros((m, 2))
+        lo, hi = np.nan_to_num(lo), np.nan_to_num(hi)
+        hi = np.maximum(hi, lo)
+    u = np.array(last_u, float)
+    for i in range(m):
+        away = _escape_direction(pos[i], inp)
+        if away is not None:
+            u[i] = away * float(np.nan_to_num(np.asarray(inp.u_max, float)[i]))
+    return np.clip(u, lo, hi)
+
+
+def _escape_direction(x: np.ndarray, inp: PlanInput) -> np.ndarray | None:
+    """Unit vector away from the centre of the known zone whose margin x violates most."""
+    worst, centre = 0.0, None
+    for zones, eps in ((inp.sensing_zones, inp.eps_sensing), (inp.comm_zones, inp.eps_comm)):
+        try:
+            kappa = margin_coefficient(eps)
+        except ValueError:
+            continue
+        for z in zones:
+            offset = z.clearance if isinstance(z, SensingZone) else 0.0
+            r = chance_residual(z.mean[0] - x[0], z.mean[1] - x[1], z.cov, offset, kappa)
+            if np.isfinite(r) and r < worst:
+                worst, centre = r, np.asarray(z.mean, float)
+    if centre is None:
+        return None
+    d = x - centre
+    n = float(np.hypot(d[0], d[1]))
+    return d / n if n > 1e-9 else np.array([1.0, 0.0])
+
+
+def _prior_information(covs, n: int) -> np.ndarray:
+    """Unique entries (y11, y12, y22) of inv(P⁻_j), closed form, flattened."""
+    c = np.asarray(covs, float).reshape(n, 2, 2)
+    a, b, d = c[:, 0, 0], 0.5 * (c[:, 0, 1] + c[:, 1, 0]), c[:, 1, 1]
+    det = a * d - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.stack([d / det, -b / det, a / det], axis=1)
+    return out.ravel()
+
+
+def _pack_zones(view: np.ndarray, zones, slots: int, offset_attr: str) -> int:
+    """Writes known zones into the slot block; returns how many slots are live."""
+    if len(zones) > slots:
+        raise ValueError(f"{len(zones)} zones for {slots} slots")
+    block = view.reshape(slots, 5) if slots else view
+    for k in range(slots):
+        if k < len(zones):
+            z = zones[k]
+            block[k] = (z.mean[0], z.mean[1], z.cov[0], z.cov[1], getattr(z, offset_attr))
+        else:
+            block[k] = _PARKED_ZONE
+    return len(zones)
+
+
+def posterior_traces(planner: Planner, inp: PlanInput, u: np.ndarray) -> np.ndarray:
+    """trace(P⁺_j) per target after applying u, from the planner's own CasADi function."""
+    planner._pack(inp)
+    x = np.zeros(planner._lay.n_x)
+    x[planner._lay.u] = np.asarray(u, float).ravel()
+    return np.asarray(planner._b.traces(x, planner._p)).ravel()
+
+
+_MEMO: dict[tuple, Planner] = {}
+
+
+def planner_for(shape: PlanShape, dt: float, sensor: SensorModel) -> Planner:
+    """The process-wide planner of (shape, dt, sensor); built on first use."""
+    key = (shape, float(dt), sensor)
+    planner = _MEMO.get(key)
+    if planner is None:
+        planner = _MEMO[key] = Planner(shape, dt, sensor)
+    return planner
+
+
+# keep the closed form importable from here for callers that score plans
+trace_from_information = info_trace

@@ -1,0 +1,186 @@
+"""Builds the planner's NLP solver once per shape, optionally from C compiled and cached on disk.
+
+Compiling is optional: with no C compiler, or when compiling fails, the solver runs the
+same functions in CasADi's virtual machine (logged once). JIT is not used because it
+recompiles in every process; the cache key covers everything the generated code depends on.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+
+from tracking.planner_model import CSTAR_P, Layout, PlanShape, build_problem
+from tracking.sensor import SensorModel
+
+log = logging.getLogger(__name__)
+
+# Bump when the generated problem changes in a way the key does not see.
+MODEL_VERSION = "1"
+_warned_no_compile = False
+
+
+@dataclass
+class SolverBundle:
+    solver: ca.Function
+    traces: ca.Function
+    layout: Layout
+    compiled: bool
+
+
+def solver_kind() -> str:
+    return os.environ.get("RTT_PLANNER_SOLVER", "sqp-qrqp")
+
+
+def _options(kind: str, max_iter: int) -> tuple[str, dict]:
+    parts = kind.split("-")
+    if parts[0] == "sqp":
+        qp = parts[1] if len(parts) > 1 else "qrqp"
+        convex = parts[2] if len(parts) > 2 else "eigen"
+        qp_opts = {"qrqp": {"print_iter": False, "print_header": False, "print_info": False,
+                            "error_on_fail": False},
+                   "qpoases": {"printLevel": "none", "sparse": False, "error_on_fail": False},
+                   "daqp": {"error_on_fail": False}}.get(qp, {})
+        opts = {
+            "qpsol": qp, "qpsol_options": qp_opts, "max_iter": max_iter,
+            "print_header": False, "print_iteration": False, "print_status": False,
+            "print_time": False, "error_on_fail": False,
+            "tol_pr": float(os.environ.get("RTT_TOL_PR", 1e-8)),
+            "tol_du": float(os.environ.get("RTT_TOL_DU", 1e-6)),
+            "min_step_size": 1e-12,
+        }
+        if convex == "eigen":
+            opts.update(convexify_strategy="eigen-clip", max_iter_eig=1000,
+                        convexify_margin=float(os.environ.get("RTT_CMARGIN", 1e-3)))
+        return "sqpmethod", opts
+    return "ipopt", {
+        "print_time": False, "error_on_fail": False,
+        "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": 1e-8,
+                  "warm_start_init_point": "yes", "mu_init": 1e-4,
+                  "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
+                  "mu_strategy": "monotone"},
+    }
+
+
+def _hessian_for(kind: str, prob) -> ca.Function:
+    if kind.startswith("sqp"):
+        return prob.hess_lag
+    # IPOPT takes the upper triangle only
+    x, p = prob.x, prob.p
+    lf = ca.SX.sym("lf")
+    lg = ca.SX.sym("lg", prob.layout.n_g)
+    return ca.Function("nlp_hess_l", [x, p, lf, lg], [ca.triu(prob.hess_lag(x, p, lf, lg))],
+                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+
+
+def cache_root(cache_dir: str | None) -> Path:
+    if cache_dir:
+        return Path(cache_dir)
+    env = os.environ.get("RTT_CACHE_DIR")
+    if env:
+        return Path(env) / "planner"
+    return Path.home() / ".cache" / "rtt" / "planner"
+
+
+def cache_key(shape: PlanShape, dt: float, sensor: SensorModel, kind: str) -> str:
+    text = repr((MODEL_VERSION, shape, float(dt), sensor, kind, CSTAR_P, ca.__version__))
+    return hashlib.sha256(text.encode()).hexdigest()[:20]
+
+
+def want_compiled(compiled: bool | None) -> bool:
+    if compiled is not None:
+        return compiled
+    env = os.environ.get("RTT_PLANNER_COMPILE")
+    if env is not None:
+        return env not in ("0", "no", "false", "")
+    return True
+
+
+def build_solver(shape: PlanShape, dt: float, sensor: SensorModel, *,
+                 compiled: bool | None = None, cache_dir: str | None = None,
+                 max_iter: int = 50) -> SolverBundle:
+    kind = solver_kind()
+    name, opts = _options(kind, max_iter)
+    prob = build_problem(shape, dt, sensor)
+    hess = _hessian_for(kind, prob)
+    nlp = {"x": prob.x, "p": prob.p, "f": prob.f, "g": prob.g}
+    if want_compiled(compiled):
+        libs = _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob,
+                              cache_dir)
+        if libs is not None:
+            nlp_so, hess_so = libs
+            try:
+                solver = ca.nlpsol("plan", name, str(nlp_so),
+                                   dict(opts, hess_lag=ca.external("nlp_hess_l", str(hess_so))))
+                traces = ca.external("traces", str(hess_so))
+                return SolverBundle(solver, traces, prob.layout, True)
+            except RuntimeError as exc:
+                _warn_once(f"loading compiled planner failed ({exc}); using the interpreter")
+    solver = ca.nlpsol("plan", name, nlp, dict(opts, hess_lag=hess))
+    return SolverBundle(solver, prob.traces, prob.layout, False)
+
+
+def _warn_once(msg: str) -> None:
+    global _warned_no_compile
+    if not _warned_no_compile:
+        log.warning(msg)
+        _warned_no_compile = True
+
+
+def _compiler() -> str | None:
+    return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc") or shutil.which(
+        "clang")
+
+
+def _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob, cache_dir):
+    """Paths of (nlp.so, hess.so) for this problem, compiling them on a cache miss."""
+    root = cache_root(cache_dir) / cache_key(shape, dt, sensor, kind)
+    nlp_so, hess_so = root / "nlp.so", root / "hess.so"
+    if nlp_so.exists() and hess_so.exists():
+        return nlp_so, hess_so
+    cc = _compiler()
+    if cc is None:
+        _warn_once("no C compiler found; the planner runs uncompiled")
+        return None
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=root) as tmp:
+            _generate(Path(tmp), name, opts, nlp, hess, prob)
+            for stem in ("nlp", "plan_hess"):
+                _compile(cc, Path(tmp) / f"{stem}.c", Path(tmp) / f"{stem}.so")
+            # rename is atomic: a concurrent process sees either nothing or a whole library
+            os.replace(Path(tmp) / "plan_hess.so", hess_so)
+            os.replace(Path(tmp) / "nlp.so", nlp_so)
+    except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
+        _warn_once(f"compiling the planner failed ({exc}); using the interpreter")
+        return None
+    return nlp_so, hess_so
+
+
+def _generate(tmp: Path, name: str, opts: dict, nlp, hess: ca.Function, prob) -> None:
+    cwd = os.getcwd()
+    os.chdir(tmp)  # generate_dependencies writes into the working directory
+    try:
+        # with hess_lag given, no exact Hessian is generated (it would dwarf everything else)
+        plain = ca.nlpsol("gen", name, nlp, dict(opts, hess_lag=hess))
+        plain.generate_dependencies("nlp.c")
+        cg = ca.CodeGenerator("plan_hess", {"with_header": False})
+        cg.add(hess)
+        cg.add(prob.traces)
+        cg.generate()
+    finally:
+        os.chdir(cwd)
+
+
+def _compile(cc: str, src: Path, out: Path) -> None:
+    flags = os.environ.get("RTT_PLANNER_CFLAGS", "-O1").split()
+    subprocess.run([cc, *flags, "-fPIC", "-shared", str(src), "-o", str(out)], check=True,
+                   capture_output=True, timeout=1800)

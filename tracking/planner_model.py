@@ -1,0 +1,301 @@
+"""Symbolic one-step look-ahead problem of the planner: layout, objective, constraints, Hessian.
+
+Everything that changes step to step is a parameter, so one built problem serves every step
+of one shape. The trace term uses the information form so its cost is O(robots × targets):
+Y_j = inv(P⁻_j) + Σ_i m_ij J_ij, trace(P⁺_j) = (Y11 + Y22) / det(Y_j).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from tracking.sensor import SensorModel, information_entries
+from tracking.zones import chance_residual
+
+# Smooth max over teammates' distances: c*_i = (Σ_m a_m (|x_i − x_m|² + eps)^(p/2))^(1/p).
+# A p-norm is ≥ the true max (by at most a factor n^(1/p)), so the comm margin errs on the
+# safe side; p = 8 keeps the curvature mild enough for the Newton steps.
+CSTAR_P = 8
+CSTAR_EPS2 = 1e-4
+# Keeps (0)^(1/p) differentiable when a robot is alone (the sum is then identically 0).
+CSTAR_FLOOR = 1e-30
+
+
+@dataclass(frozen=True)
+class PlanShape:
+    robots: int
+    targets: int
+    sensing_slots: int
+    comm_slots: int
+
+
+# Zone slot parameters: mean (2), cov diagonal (2), clearance r_l or ratio δ_k (1).
+ZONE_PARAMS = 5
+# Scalars: κ_s, κ_c, w_trace, w_control, w_sslack, w_cslack, use_c_star.
+N_SCALARS = 7
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Offsets of each block in the flat parameter vector and the decision vector."""
+
+    shape: PlanShape
+
+    # parameter vector ------------------------------------------------------------------
+    @property
+    def pos(self) -> slice:  # robot positions x_t, (M, 2) row-major
+        return slice(0, 2 * self.shape.robots)
+
+    @property
+    def active(self) -> slice:  # 1 for robots counted in c*
+        s = self.pos.stop
+        return slice(s, s + self.shape.robots)
+
+    @property
+    def mask(self) -> slice:  # m_ij, (M, N) row-major
+        s = self.active.stop
+        return slice(s, s + self.shape.robots * self.shape.targets)
+
+    @property
+    def means(self) -> slice:  # p̂_j, (N, 2)
+        s = self.mask.stop
+        return slice(s, s + 2 * self.shape.targets)
+
+    @property
+    def prior_info(self) -> slice:  # unique entries of inv(P⁻_j), (N, 3)
+        s = self.means.stop
+        return slice(s, s + 3 * self.shape.targets)
+
+    @property
+    def sensing(self) -> slice:  # (S, 5)
+        s = self.prior_info.stop
+        return slice(s, s + ZONE_PARAMS * self.shape.sensing_slots)
+
+    @property
+    def comm(self) -> slice:  # (C, 5)
+        s = self.sensing.stop
+        return slice(s, s + ZONE_PARAMS * self.shape.comm_slots)
+
+    @property
+    def scalars(self) -> slice:
+        s = self.comm.stop
+        return slice(s, s + N_SCALARS)
+
+    @property
+    def n_p(self) -> int:
+        return self.scalars.stop
+
+    # decision vector -------------------------------------------------------------------
+    @property
+    def u(self) -> slice:  # (M, 2)
+        return slice(0, 2 * self.shape.robots)
+
+    @property
+    def nu(self) -> slice:  # sensing slack, (M, S)
+        s = self.u.stop
+        return slice(s, s + self.shape.robots * self.shape.sensing_slots)
+
+    @property
+    def xi(self) -> slice:  # comm slack, (M, C)
+        s = self.nu.stop
+        return slice(s, s + self.shape.robots * self.shape.comm_slots)
+
+    @property
+    def n_x(self) -> int:
+        return self.xi.stop
+
+    # constraint vector: sensing (M, S) then comm (M, C), each residual + slack ≥ 0 --------
+    @property
+    def n_g(self) -> int:
+        return self.shape.robots * (self.shape.sensing_slots + self.shape.comm_slots)
+
+
+def info_trace(y11, y12, y22):
+    """trace(inv(Y)) of Y = [[y11, y12], [y12, y22]] without forming the inverse."""
+    return (y11 + y22) / (y11 * y22 - y12 * y12)
+
+
+@dataclass
+class Problem:
+    """The symbolic NLP plus the functions the planner and the tests evaluate."""
+
+    layout: Layout
+    x: ca.SX
+    p: ca.SX
+    f: ca.SX
+    g: ca.SX
+    hess_lag: ca.Function  # (x, p, lam_f, lam_g) → Lagrangian Hessian (full, symmetric)
+    traces: ca.Function  # (x, p) → trace(P⁺_j) per target at x_{t+1}
+
+
+def _unpack(layout: Layout, p: ca.SX, dt: float):
+    sh = layout.shape
+    return dict(
+        pos=ca.reshape(p[layout.pos], 2, sh.robots),  # columns are robots
+        active=p[layout.active],
+        mask=ca.reshape(p[layout.mask], sh.targets, sh.robots),  # [j, i]
+        means=ca.reshape(p[layout.means], 2, sh.targets),
+        prior=ca.reshape(p[layout.prior_info], 3, sh.targets),
+        sensing=ca.reshape(p[layout.sensing], ZONE_PARAMS, sh.sensing_slots),
+        comm=ca.reshape(p[layout.comm], ZONE_PARAMS, sh.comm_slots),
+        scalars=p[layout.scalars],
+    )
+
+
+def _next_positions(layout: Layout, x: ca.SX, pos: ca.SX, dt: float) -> ca.SX:
+    return pos + dt * ca.reshape(x[layout.u], 2, layout.shape.robots)
+
+
+def _information(xn, par, sensor: SensorModel):
+    """Per-target Y_j entries (3, N) at next positions xn (2, M)."""
+    sh_m, sh_n = xn.shape[1], par["means"].shape[1]
+    rows = []
+    for j in range(sh_n):
+        y = [par["prior"][0, j], par["prior"][1, j], par["prior"][2, j]]
+        for i in range(sh_m):
+            dx = xn[0, i] - par["means"][0, j]
+            dy = xn[1, i] - par["means"][1, j]
+            a, b, c = information_entries(dx, dy, sensor, xp=ca)
+            m = par["mask"][j, i]
+            y = [y[0] + m * a, y[1] + m * b, y[2] + m * c]
+        rows.append(ca.vertcat(*y))
+    return ca.horzcat(*rows)
+
+
+def _c_star(xn, active):
+    """Smooth farthest-teammate distance per robot (M,), counting only active teammates."""
+    m = xn.shape[1]
+    out = []
+    for i in range(m):
+        s = 0
+        for k in range(m):
+            if k == i:
+                continue
+            d2 = (xn[0, i] - xn[0, k]) ** 2 + (xn[1, i] - xn[1, k]) ** 2 + CSTAR_EPS2
+            d4 = d2 * d2
+            s = s + active[k] * d4 * d4
+        out.append((s + CSTAR_FLOOR) ** (1.0 / CSTAR_P) if m > 1 else ca.SX(0))
+    return out
+
+
+def _residuals(xn, par, c_star, offset_of_zone: str):
+    """Chance residuals (M, K) for the sensing ('clearance') or comm ('ratio') slots."""
+    zones = par["sensing"] if offset_of_zone == "clearance" else par["comm"]
+    kappa = par["scalars"][0] if offset_of_zone == "clearance" else par["scalars"][1]
+    use_c = par["scalars"][6]
+    res = []
+    for i in range(xn.shape[1]):
+        for k in range(zones.shape[1]):
+            z = zones[:, k]
+            ax = z[0] - xn[0, i]
+            ay = z[1] - xn[1, i]
+            if offset_of_zone == "clearance":
+                offset = z[4]
+            else:
+                offset = z[4] * c_star[i] * use_c
+            res.append(chance_residual(ax, ay, (z[2], z[3]), offset, kappa, xp=ca))
+    return res
+
+
+def build_problem(shape: PlanShape, dt: float, sensor: SensorModel) -> Problem:
+    layout = Layout(shape)
+    x = ca.SX.sym("x", layout.n_x)
+    p = ca.SX.sym("p", layout.n_p)
+    par = _unpack(layout, p, dt)
+    xn = _next_positions(layout, x, par["pos"], dt)
+    sc = par["scalars"]
+    w_trace, w_control, w_ss, w_cs = sc[2], sc[3], sc[4], sc[5]
+
+    info = _information(xn, par, sensor)
+    traces = ca.vertcat(*[info_trace(info[0, j], info[1, j], info[2, j])
+                          for j in range(shape.targets)]) if shape.targets else ca.SX(0, 1)
+    u = x[layout.u]
+    f = (w_trace * ca.sum1(traces) + w_control * ca.sumsqr(u)
+         + w_ss * ca.sum1(x[layout.nu]) + w_cs * ca.sum1(x[layout.xi]))
+
+    c_star = _c_star(xn, par["active"])
+    g_s = _residuals(xn, par, c_star, "clearance")
+    g_c = _residuals(xn, par, c_star, "ratio")
+    g = ca.vertcat(*g_s, *g_c) + ca.vertcat(x[layout.nu], x[layout.xi])
+
+    hess = _structured_hessian(layout, x, p, par, xn, info, sensor, dt)
+    return Problem(layout, x, p, f, g, hess, ca.Function("traces", [x, p], [traces]))
+
+
+def _structured_hessian(layout, x, p, par, xn, info, sensor, dt) -> ca.Function:
+    """Hessian of the Lagrangian assembled from the problem's structure.
+
+    With g_j = trace(inv(Y_j)) and Y_j linear in per-robot terms J_ij(x_i), the Hessian is
+    Σ_j A_jᵀ ∇²g_j A_j (A_j = ∂Y_j/∂u; ∇²g_j is PD, so this part is a Gram matrix BᵀB)
+    plus block-diagonal 2×2 curvature per robot (of each J_ij and each zone residual in its
+    own robot's position). Only the c* coupling between robots' comm margins is left out.
+    This is far cheaper than CasADi's AD Hessian of the expanded objective. It is not PSD
+    near a target (the bearing information is ~1/d²): the solver clips eigenvalues. An
+    earlier variant clipped each robot's block to PSD before adding BᵀB; that discards the
+    cancellation between the two parts (in 1-D near a target: 8/c − 6/c) and made SQP
+    crawl at a linear rate for tens of iterations.
+    """
+    sh = layout.shape
+    lam_f = ca.SX.sym("lam_f")
+    lam_g = ca.SX.sym("lam_g", layout.n_g)
+    sc = par["scalars"]
+    w_trace, w_control = sc[2], sc[3]
+    d = ca.SX.sym("d", 2)  # a robot's next position, local variable for small derivatives
+    nu_ = layout.shape.robots * layout.shape.sensing_slots
+
+    # per-target first and second derivatives of trace(inv(Y)) in (y11, y12, y22)
+    ysym = ca.SX.sym("y", 3)
+    gy = info_trace(ysym[0], ysym[1], ysym[2])
+    hy, gyv = ca.hessian(gy, ysym)
+    ty = ca.Function("ty", [ysym], [gyv, ca.chol(hy).T])  # L with ∇²g = L Lᵀ
+
+    # Jacobian and weighted curvature of the information entries of one robot–target pair
+    tgt = ca.SX.sym("tgt", 2)
+    wy = ca.SX.sym("wy", 3)
+    jab = ca.vertcat(*information_entries(d[0] - tgt[0], d[1] - tgt[1], sensor, xp=ca))
+    jpair = ca.Function("jpair", [d, tgt, wy],
+                        [ca.jacobian(jab, d), ca.hessian(ca.dot(wy, jab), d)[0]])
+
+    blocks = [[ca.SX.zeros(2, 2)] for _ in range(sh.robots)]
+    rows_b = []
+    for j in range(sh.targets):
+        gj, lj = ty(info[:, j])
+        bj = []
+        for i in range(sh.robots):
+            m = par["mask"][j, i]
+            jac, curv = jpair(xn[:, i], par["means"][:, j], w_trace * lam_f * m * gj)
+            bj.append(ca.mtimes(lj.T, m * jac))  # 3×2
+            blocks[i][0] = blocks[i][0] + curv
+        rows_b.append(ca.horzcat(*bj))
+    # zone residual curvature in own position (offset held constant: c* coupling dropped)
+    for kind, zones, kappa, base, nslots in (
+            ("s", par["sensing"], sc[0], 0, sh.sensing_slots),
+            ("c", par["comm"], sc[1], nu_, sh.comm_slots)):
+        zs = ca.SX.sym("z", ZONE_PARAMS)
+        ks = ca.SX.sym("k")
+        r = chance_residual(zs[0] - d[0], zs[1] - d[1], (zs[2], zs[3]), 0, ks, xp=ca)
+        hr = ca.Function("hr", [d, zs, ks], [ca.hessian(r, d)[0]])
+        for k in range(nslots):
+            z = zones[:, k]
+            for i in range(sh.robots):
+                lg = lam_g[base + i * nslots + k]
+                blocks[i][0] = blocks[i][0] + lg * hr(xn[:, i], z, kappa)
+
+    hu = ca.SX.zeros(2 * sh.robots, 2 * sh.robots)
+    if sh.targets:
+        bmat = ca.vertcat(*rows_b)  # (3N, 2M), scaled by L_jᵀ
+        hu = hu + w_trace * lam_f * ca.mtimes(bmat.T, bmat)
+    ctrl = 2 * w_control * lam_f / (dt * dt)
+    for i in range(sh.robots):
+        blk = blocks[i][0]
+        a, b, c = blk[0, 0] + ctrl, blk[0, 1], blk[1, 1] + ctrl
+        sl = slice(2 * i, 2 * i + 2)
+        hu[sl, sl] = hu[sl, sl] + ca.vertcat(ca.horzcat(a, b), ca.horzcat(b, c))
+    hu = dt * dt * hu
+    h = ca.SX(layout.n_x, layout.n_x)
+    h[layout.u, layout.u] = hu
+    return ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [h],
+                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
