@@ -26,6 +26,8 @@ log = logging.getLogger(__name__)
 # Bump when the generated problem changes in a way the key does not see.
 MODEL_VERSION = "1"
 _warned_no_compile = False
+# Solvers built in this process (tests check that a planner never rebuilds).
+BUILD_COUNT = 0
 
 
 @dataclass
@@ -74,9 +76,9 @@ def _hessian_for(kind: str, prob) -> ca.Function:
     if kind.startswith("sqp"):
         return prob.hess_lag
     # IPOPT takes the upper triangle only
-    x, p = prob.x, prob.p
-    lf = ca.SX.sym("lf")
-    lg = ca.SX.sym("lg", prob.layout.n_g)
+    lay = prob.layout
+    x, p = ca.MX.sym("x", lay.n_x), ca.MX.sym("p", lay.n_p)
+    lf, lg = ca.MX.sym("lf"), ca.MX.sym("lg", lay.n_g)
     return ca.Function("nlp_hess_l", [x, p, lf, lg], [ca.triu(prob.hess_lag(x, p, lf, lg))],
                        ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
 
@@ -90,8 +92,22 @@ def cache_root(cache_dir: str | None) -> Path:
     return Path.home() / ".cache" / "rtt" / "planner"
 
 
+def _source_digest() -> str:
+    """The generated code follows from these sources: any edit invalidates the cache."""
+    import tracking.planner_model as model
+    import tracking.sensor as sensor_mod
+    import tracking.zones as zones_mod
+
+    h = hashlib.sha256()
+    for mod in (model, sensor_mod, zones_mod):
+        h.update(Path(mod.__file__).read_bytes())
+    h.update(Path(__file__).read_bytes())
+    return h.hexdigest()
+
+
 def cache_key(shape: PlanShape, dt: float, sensor: SensorModel, kind: str) -> str:
-    text = repr((MODEL_VERSION, shape, float(dt), sensor, kind, CSTAR_P, ca.__version__))
+    text = repr((MODEL_VERSION, shape, float(dt), sensor, kind, CSTAR_P, ca.__version__,
+                 _source_digest()))
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
@@ -107,6 +123,8 @@ def want_compiled(compiled: bool | None) -> bool:
 def build_solver(shape: PlanShape, dt: float, sensor: SensorModel, *,
                  compiled: bool | None = None, cache_dir: str | None = None,
                  max_iter: int = 50) -> SolverBundle:
+    global BUILD_COUNT
+    BUILD_COUNT += 1
     kind = solver_kind()
     name, opts = _options(kind, max_iter)
     prob = build_problem(shape, dt, sensor)

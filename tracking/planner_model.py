@@ -284,18 +284,24 @@ def _structured_hessian(layout, x, p, par, xn, info, sensor, dt) -> ca.Function:
                 lg = lam_g[base + i * nslots + k]
                 blocks[i][0] = blocks[i][0] + lg * hr(xn[:, i], z, kappa)
 
-    hu = ca.SX.zeros(2 * sh.robots, 2 * sh.robots)
-    if sh.targets:
-        bmat = ca.vertcat(*rows_b)  # (3N, 2M), scaled by L_jᵀ
-        hu = hu + w_trace * lam_f * ca.mtimes(bmat.T, bmat)
     ctrl = 2 * w_control * lam_f / (dt * dt)
+    diag = []
     for i in range(sh.robots):
         blk = blocks[i][0]
-        a, b, c = blk[0, 0] + ctrl, blk[0, 1], blk[1, 1] + ctrl
-        sl = slice(2 * i, 2 * i + 2)
-        hu[sl, sl] = hu[sl, sl] + ca.vertcat(ca.horzcat(a, b), ca.horzcat(b, c))
-    hu = dt * dt * hu
-    h = ca.SX(layout.n_x, layout.n_x)
-    h[layout.u, layout.u] = hu
-    return ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [h],
+        diag.append(dt * dt * (blk + ctrl * ca.SX.eye(2)))
+    scale = dt * ca.sqrt(ca.fmax(w_trace * lam_f, 0))
+    bmat = scale * ca.vertcat(*rows_b) if sh.targets else ca.SX(0, 2 * sh.robots)
+    parts = ca.Function("hess_parts", [x, p, lam_f, lam_g], [bmat, ca.diagcat(*diag)])
+    # The Gram product BᵀB is O(M²N): as an MX matrix product it runs as one dense loop in
+    # the VM and in generated C, where unrolled SX would be ~25 M²N scalar instructions
+    # (minutes of gcc at 32 robots).
+    xm = ca.MX.sym("x", layout.n_x)
+    pm = ca.MX.sym("p", layout.n_p)
+    lfm = ca.MX.sym("lam_f")
+    lgm = ca.MX.sym("lam_g", layout.n_g)
+    bm, dm = parts(xm, pm, lfm, lgm)
+    hu = ca.mtimes(bm.T, bm) + dm
+    n_slack = layout.n_x - 2 * sh.robots
+    h = ca.diagcat(hu, ca.MX(n_slack, n_slack))
+    return ca.Function("nlp_hess_l", [xm, pm, lfm, lgm], [h],
                        ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
