@@ -117,17 +117,22 @@ def test_three_peer_full_mesh_without_scouting():
         buses = [stack.enter_context(Bus(s, run, f"robot/{i}")) for i, s in enumerate(mesh)]
         for bus in buses:
             bus.subscribe(keys.team_exprs(run))
-        for i, bus in enumerate(buses):
-            assert bus.wait_matching(keys.robot_health(run, i), WAIT)
-            bus.publish(keys.robot_pose(run, i), pose(i, 1))
-        for i, bus in enumerate(buses):
-            heard = set()
-            deadline = time.monotonic() + WAIT
-            while len(heard) < 2 and time.monotonic() < deadline:
-                msg = bus.recv(timeout=deadline - time.monotonic())
-                if msg is not None:
-                    heard.add(msg.robot)
-            assert heard == {0, 1, 2} - {i}
+        # Links come up pairwise and at different times, so a one-shot publish could miss a
+        # peer whose subscription has not arrived yet: re-send until everyone heard everyone.
+        heard = [set() for _ in buses]
+        step = 0
+        deadline = time.monotonic() + WAIT
+        while any(len(h) < 2 for h in heard) and time.monotonic() < deadline:
+            step += 1
+            for i, bus in enumerate(buses):
+                bus.publish(keys.robot_pose(run, i), pose(i, step))
+            for i, bus in enumerate(buses):
+                msg = bus.recv(timeout=0.02)
+                while msg is not None:
+                    heard[i].add(msg.robot)
+                    msg = bus.recv(timeout=0)
+        assert heard == [{1, 2}, {0, 2}, {0, 1}]
+        assert all(bus.rejected == 0 for bus in buses)
 
 
 def test_second_process_publishes_and_we_receive():

@@ -168,15 +168,18 @@ class Bus:
         return verdict
 
     def wait_matching(self, key: str, timeout: float) -> bool:
-        """Wait until some subscriber anywhere matches `key`: a start-up barrier so the first
-        message is not published into the void."""
-        pub = self._publisher(str(key))
+        """Wait until a subscriber in another session matches `key`: a start-up barrier so
+        the first message is not published into the void."""
+        # A probe restricted to remote destinations: this session's own subscriptions (say
+        # on robot/**) would otherwise make any publisher "matching" before any link is up.
+        probe = self.session.declare_publisher(str(key), allowed_destination=zenoh.Locality.REMOTE)
         seen = threading.Event()
-        listener = pub.declare_matching_listener(lambda status: seen.set() if status.matching else None)
+        listener = probe.declare_matching_listener(lambda status: seen.set() if status.matching else None)
         try:
-            return pub.matching_status.matching or seen.wait(timeout)
+            return probe.matching_status.matching or seen.wait(timeout)
         finally:
             listener.undeclare()
+            probe.undeclare()
 
     # ---------------------------------------------------------------- receiving
     def _on_sample(self, sample: zenoh.Sample) -> None:
