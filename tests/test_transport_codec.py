@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from transport import codec, keys
 from transport.codec import Decoder, Inbox, Limits, Rejected, decode, encode
 from transport.config import SessionSettings, load_settings, loopback_settings, mesh_settings
-from transport.gate import DROP, HOLD, IN, OUT, PASS, LinkGate, parse_duration, parse_fault
+from transport.gate import HOLD, IN, OUT, PASS, LinkGate, parse_duration, parse_fault
 from transport.messages import (
     MESSAGE_TYPES,
     Control,

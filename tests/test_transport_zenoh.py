@@ -15,9 +15,9 @@ import time
 import uuid
 from pathlib import Path
 
-import pytest
+import msgpack
 
-from transport import Bus, LinkGate, Measurement, Pose, codec, keys
+from transport import Bus, LinkGate, Pose, Tick, codec, keys
 from transport.config import free_tcp_ports, loopback_settings, mesh_settings, settings_as_dict
 
 PEER = Path(__file__).parent / "transport_peers" / "peer.py"
@@ -180,7 +180,6 @@ def test_gate_jamming_passes_world_keys():
             Bus(loopback_settings(pb, [pa], LEASE_MS), run, "world") as world:
         robot.subscribe([keys.world_expr(run), *keys.team_exprs(run)])
         assert world.wait_matching(keys.world_tick(run), WAIT)
-        from transport import Tick
 
         world.publish(keys.world_tick(run), Tick(3, t=0.3))
         msg = robot.recv(timeout=WAIT)
@@ -224,7 +223,7 @@ def test_bad_bytes_are_counted_and_receiver_keeps_working():
     run = new_run()
     with pair(run) as (a, b):
         key = keys.robot_pose(run, 0)
-        bad = [b"", b"\xc1", b"not msgpack at all", codec.msgpack.packb({"type": "pose", "v": 9}),
+        bad = [b"", b"\xc1", b"not msgpack at all", msgpack.packb({"type": "pose", "v": 9}),
                codec.encode(Pose(0, 1, [math.nan, 0.0], [0.0, 0.0], "nominal", src="robot/0", seq=1)),
                codec.encode(Pose(0, 1, [0.0, 0.0], [0.0, 0.0], "nominal", src="robot/2", seq=2))]
         for payload in bad:

@@ -1,8 +1,8 @@
 """Zenoh session settings.
 
 Local runs are a full mesh of peers on loopback: each process listens on one port and
-connects to every other process's port. Peers in peer mode do not forward for each other
-(`routing/peer/mode` defaults to peer_to_peer), so every pair needs a direct link; with the
+connects to every other process's port. Peers do not forward for each other (zenoh 1.10: in
+a chain A-B-C nothing A publishes reaches C), so every pair needs a direct link; with the
 links given explicitly, neither multicast scouting (finding peers by UDP multicast) nor
 gossip scouting (learning peers' locators from connected peers) adds anything, and both are
 off. Gossip can be turned back on for meshes where not every endpoint is listed.
