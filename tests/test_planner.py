@@ -223,13 +223,17 @@ def test_fallback_on_nan_keeps_last_command_and_escapes_zones(pair):
     assert res.u[1, 1] < -0.5, "robot 1, inside the zone, steps away from its centre"
 
 
-def test_fallback_when_solver_stops_early():
+def test_solver_stopped_early_is_not_ok_and_stays_in_bounds():
     tiny = Planner(PlanShape(2, 2, 1, 1), DT, SENSOR, compiled=False, max_iter=1)
     inp = make_input([[-2.0, 0.6], [-2.0, -0.6]], [[1.0, 0.4], [1.0, -0.4]],
                      sensing=[SensingZone((-1.95, 0.5), (0.05, 0.05), 0.3)])
     res = tiny.solve(inp)
-    assert res.fallback and not res.ok
+    assert not res.ok and res.iterations == 1
     assert within(res.u, inp)
+    if not res.fallback:  # the cut-off iterate is kept only if it honours every margin
+        zone = inp.sensing_zones[0]
+        x1 = inp.positions[0] + DT * res.u[0]
+        assert residual_at(x1, zone, EPS_S) + res.sensing_slack[0, 0] >= -1e-6
 
 
 def test_warm_start_needs_no_more_iterations_than_cold(pair):

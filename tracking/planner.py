@@ -10,6 +10,7 @@ The problem's functions can be compiled to C once per shape and cached on disk.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import time
@@ -32,6 +33,9 @@ log = logging.getLogger(__name__)
 # stays finite and smooth.
 _PARKED_ZONE = (1e3, 1e3, 1.0, 1.0, 0.0)
 _CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+_ITER_LIMIT = "Maximum_Iterations_Exceeded"
+# Constraint violation tolerated in an iterate returned at the iteration limit.
+FEAS_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -98,7 +102,7 @@ class Planner:
 
     def __init__(self, shape: PlanShape, dt: float, sensor: SensorModel, *,
                  compiled: bool | None = None, cache_dir: str | None = None,
-                 max_iter: int = 50):
+                 max_iter: int = 25):
         t0 = time.perf_counter()
         self.shape = shape
         self.dt = float(dt)
@@ -109,11 +113,22 @@ class Planner:
         self.compiled = self._b.compiled
         lay = self._b.layout
         self._lay = lay
-        self._p = np.zeros(lay.n_p)
-        self._lbx = np.zeros(lay.n_x)
-        self._ubx = np.full(lay.n_x, np.inf)
-        self._lbg = np.zeros(lay.n_g)
-        self._ubg = np.full(lay.n_g, np.inf)
+        # The solver reads its inputs from, and writes its outputs to, these arrays in place
+        # (CasADi's zero-copy buffer): no DM conversion and no dict per call.
+        self._x0, self._p = np.zeros(lay.n_x), np.zeros(lay.n_p)
+        self._lbx, self._ubx = np.zeros(lay.n_x), np.full(lay.n_x, np.inf)
+        self._lbg, self._ubg = np.zeros(lay.n_g), np.full(lay.n_g, np.inf)
+        self._lam_x0, self._lam_g0 = np.zeros(lay.n_x), np.zeros(lay.n_g)
+        self._x, self._f, self._g = np.zeros(lay.n_x), np.zeros(1), np.zeros(lay.n_g)
+        self._lam_x, self._lam_g = np.zeros(lay.n_x), np.zeros(lay.n_g)
+        self._lam_p = np.zeros(lay.n_p)
+        self._buf, self._run = self._b.solver.buffer()
+        for k, arr in enumerate((self._x0, self._p, self._lbx, self._ubx, self._lbg,
+                                 self._ubg, self._lam_x0, self._lam_g0)):
+            self._buf.set_arg(k, memoryview(arr))
+        for k, arr in enumerate((self._x, self._f, self._g, self._lam_x, self._lam_g,
+                                 self._lam_p)):
+            self._buf.set_res(k, memoryview(arr))
         self._last_u = np.zeros((shape.robots, 2))
         self.reset()
 
@@ -122,9 +137,9 @@ class Planner:
         return self._b.solver
 
     def reset(self) -> None:
-        self._x0 = np.zeros(self._lay.n_x)
-        self._lam_x0 = np.zeros(self._lay.n_x)
-        self._lam_g0 = np.zeros(self._lay.n_g)
+        self._x0.fill(0.0)
+        self._lam_x0.fill(0.0)
+        self._lam_g0.fill(0.0)
 
     # parameter packing --------------------------------------------------------------------
     def _pack(self, inp: PlanInput) -> tuple[np.ndarray, np.ndarray]:
@@ -142,7 +157,7 @@ class Planner:
         ns = _pack_zones(p[lay.sensing], inp.sensing_zones, sh.sensing_slots, "clearance")
         nc = _pack_zones(p[lay.comm], inp.comm_zones, sh.comm_slots, "ratio")
         w = inp.weights
-        p[lay.scalars] = (margin_coefficient(inp.eps_sensing), margin_coefficient(inp.eps_comm),
+        p[lay.scalars] = (_kappa(inp.eps_sensing), _kappa(inp.eps_comm),
                           w.trace, w.control, w.sensing_slack, w.comm_slack,
                           1.0 if inp.use_c_star and sh.robots > 1 else 0.0)
 
@@ -178,35 +193,44 @@ class Planner:
         x0[self._lay.u] = np.clip(x0[self._lay.u], lo.ravel(), hi.ravel())
         np.clip(x0, self._lbx, self._ubx, out=x0)
         try:
-            out = self._b.solver(x0, self._p, self._lbx, self._ubx, self._lbg, self._ubg,
-                                 self._lam_x0, self._lam_g0)
+            self._run()
         except RuntimeError as exc:  # CasADi raises on evaluation errors
             log.debug("planner solve raised: %s", exc)
             return self._fallback(inp, lo, hi, t0, 0)
         try:
-            stats = self._b.solver.stats()
+            stats = self._buf.stats()
         except RuntimeError:  # sqpmethod leaves no status when it aborts internally
             stats = {}
         iters = int(stats.get("iter_count", 0))
-        x = np.asarray(out[0]).ravel()
+        x = self._x
         # sqpmethod may report success=False beside "Solve_Succeeded" when it converges on
         # the first iterate of a warm start; the status string is the reliable one.
-        ok = (bool(stats.get("success", False))
-              or stats.get("return_status") in _CONVERGED) and bool(np.all(np.isfinite(x)))
-        if not ok:
+        finite = bool(np.all(np.isfinite(x)) and np.isfinite(self._f[0]))
+        ok = finite and (bool(stats.get("success", False))
+                         or stats.get("return_status") in _CONVERGED)
+        # An SQP iterate cut off by the iteration limit has still descended from the warm
+        # start; if it keeps every (slackened) margin it is a better command than the
+        # fallback. It is reported as not ok, but not as a fallback.
+        if not ok and not (finite and stats.get("return_status") == _ITER_LIMIT
+                           and self._feasible()):
             return self._fallback(inp, lo, hi, t0, iters)
-        self._x0 = x.copy()
-        self._lam_x0 = np.asarray(out[3]).ravel().copy()
-        self._lam_g0 = np.asarray(out[4]).ravel().copy()
+        self._x0[:] = x
+        self._lam_x0[:] = self._lam_x
+        self._lam_g0[:] = self._lam_g
         lay, sh = self._lay, self.shape
         u = np.clip(x[lay.u].reshape(sh.robots, 2), lo, hi)
         self._last_u = u.copy()
         return PlanResult(
             u=u,
-            sensing_slack=x[lay.nu].reshape(sh.robots, sh.sensing_slots),
-            comm_slack=x[lay.xi].reshape(sh.robots, sh.comm_slots),
-            ok=True, fallback=False, iterations=iters,
-            solve_ms=1e3 * (time.perf_counter() - t0), objective=float(out[1]))
+            sensing_slack=x[lay.nu].reshape(sh.robots, sh.sensing_slots).copy(),
+            comm_slack=x[lay.xi].reshape(sh.robots, sh.comm_slots).copy(),
+            ok=ok, fallback=False, iterations=iters,
+            solve_ms=1e3 * (time.perf_counter() - t0), objective=float(self._f[0]))
+
+    def _feasible(self) -> bool:
+        return bool(np.all(self._g >= self._lbg - FEAS_TOL)
+                    and np.all(self._x >= self._lbx - FEAS_TOL)
+                    and np.all(self._x <= self._ubx + FEAS_TOL))
 
     def _fallback(self, inp: PlanInput, lo, hi, t0: float, iters: int) -> PlanResult:
         """Last command, clipped; a robot inside a known zone steps away from its centre."""
@@ -258,6 +282,11 @@ def _escape_direction(x: np.ndarray, inp: PlanInput) -> np.ndarray | None:
     d = x - centre
     n = float(np.hypot(d[0], d[1]))
     return d / n if n > 1e-9 else np.array([1.0, 0.0])
+
+
+@functools.lru_cache(maxsize=64)
+def _kappa(eps: float) -> float:
+    return margin_coefficient(float(eps))
 
 
 def _prior_information(covs, n: int) -> np.ndarray:
