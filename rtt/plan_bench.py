@@ -122,7 +122,7 @@ _HEADER = ("shape    zones   build_s    med_ms    p95_ms    max_ms  med_it max_i
 
 def handler(args: argparse.Namespace) -> int:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    compiled = False if args.no_compile else None
+    compiled = False if args.no_compile else True
     if args.all:
         shapes = [(m, n, 3, 2) for m, n in SHAPES_ALL]
     else:

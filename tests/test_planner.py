@@ -186,7 +186,8 @@ def test_inactive_robot_stays_put_and_escape_plan_leaves_zone(pair, single):
     assert res.ok and res.u[0] @ np.array([1.0, 1.0]) > 0.5
 
 
-def test_built_once_and_memoised():
+def test_built_once_and_memoised(monkeypatch):
+    monkeypatch.setenv("RTT_PLANNER_COMPILE", "0")
     shape = PlanShape(2, 2, 1, 1)
     planner = planner_for(shape, DT, SENSOR)
     assert planner_for(shape, DT, SENSOR) is planner
@@ -276,3 +277,11 @@ def test_broken_compiler_falls_back_to_interpreter(tmp_path, monkeypatch):
                       cache_dir=str(tmp_path))
     assert not planner.compiled
     assert planner.solve(make_input([[0.0, 0.0]], [[1.0, 0.0]])).ok
+
+
+def test_large_shapes_compile_in_the_background_by_default(monkeypatch):
+    monkeypatch.delenv("RTT_PLANNER_COMPILE", raising=False)
+    assert build.compile_mode(None, PlanShape(32, 32, 3, 2)) == "background"
+    assert build.compile_mode(None, PlanShape(4, 4, 3, 2)) == "inline"
+    assert build.compile_mode(True, PlanShape(32, 32, 3, 2)) == "inline"
+    assert build.compile_mode(False, PlanShape(1, 1, 0, 0)) == "off"

@@ -2,10 +2,11 @@
 
 One CasADi NLP per `PlanShape`, built once and re-solved every step with new parameters,
 warm-started from the previous primal and dual solution. The solver is CasADi's SQP
-(`sqpmethod`) with the active-set QP `qrqp` and a structured, always-PSD Hessian
-(see `planner_model`): a warm-started step usually needs 1–3 SQP iterations, each a small
-dense QP, which beats an interior point method that must re-centre from a warm start.
-The problem's functions can be compiled to C once per shape and cached on disk.
+(`sqpmethod`) with the active-set QP `qrqp`, a Hessian assembled from the problem's
+structure (see `planner_model`) and eigenvalue clipping: a warm-started step usually needs
+1–2 SQP iterations, where IPOPT, which must re-centre from a warm start, needs ~5 and is
+3× slower here. The problem's functions are compiled to C once per shape and cached on
+disk (see `planner_build`).
 """
 
 from __future__ import annotations

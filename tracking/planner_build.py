@@ -7,11 +7,14 @@ recompiles in every process; the cache key covers everything the generated code 
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import json
 import logging
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,7 +22,7 @@ from pathlib import Path
 import casadi as ca
 
 from tracking.planner_model import CSTAR_P, Layout, PlanShape, build_problem
-from tracking.sensor import SensorModel
+from tracking.sensor import Channel, SensorModel
 
 log = logging.getLogger(__name__)
 
@@ -93,7 +96,11 @@ def cache_root(cache_dir: str | None) -> Path:
 
 
 def _source_digest() -> str:
-    """The generated code follows from these sources: any edit invalidates the cache."""
+    """The generated code follows from these sources: any edit invalidates the cache.
+
+    (This file's own option and policy code does not reach the generated C; bump
+    MODEL_VERSION if `_hessian_for` changes.)
+    """
     import tracking.planner_model as model
     import tracking.sensor as sensor_mod
     import tracking.zones as zones_mod
@@ -101,7 +108,6 @@ def _source_digest() -> str:
     h = hashlib.sha256()
     for mod in (model, sensor_mod, zones_mod):
         h.update(Path(mod.__file__).read_bytes())
-    h.update(Path(__file__).read_bytes())
     return h.hexdigest()
 
 
@@ -111,13 +117,23 @@ def cache_key(shape: PlanShape, dt: float, sensor: SensorModel, kind: str) -> st
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
-def want_compiled(compiled: bool | None) -> bool:
-    if compiled is not None:
-        return compiled
-    env = os.environ.get("RTT_PLANNER_COMPILE")
-    if env is not None:
-        return env not in ("0", "no", "false", "")
-    return True
+# Above this many robot–target pairs gcc takes minutes (~6 min at 32×32), so by default a
+# missing library is compiled in a detached background process for later planners, and
+# this one runs in the interpreter; below it, compiling inline takes seconds.
+INLINE_COMPILE_MAX_PAIRS = 64
+
+
+def compile_mode(compiled: bool | None, shape: PlanShape) -> str:
+    """'inline', 'background' (use cache if present, else compile for next time) or 'off'."""
+    if compiled is None:
+        env = os.environ.get("RTT_PLANNER_COMPILE")
+        if env is not None:
+            compiled = env not in ("0", "no", "false", "")
+    if compiled is False:
+        return "off"
+    if compiled is True or shape.robots * shape.targets <= INLINE_COMPILE_MAX_PAIRS:
+        return "inline"
+    return "background"
 
 
 def build_solver(shape: PlanShape, dt: float, sensor: SensorModel, *,
@@ -130,18 +146,24 @@ def build_solver(shape: PlanShape, dt: float, sensor: SensorModel, *,
     prob = build_problem(shape, dt, sensor)
     hess = _hessian_for(kind, prob)
     nlp = {"x": prob.x, "p": prob.p, "f": prob.f, "g": prob.g}
-    if want_compiled(compiled):
+    mode = compile_mode(compiled, shape)
+    libs = None
+    if mode == "inline":
         libs = _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob,
                               cache_dir)
-        if libs is not None:
-            nlp_so, hess_so = libs
-            try:
-                solver = ca.nlpsol("plan", name, str(nlp_so),
-                                   dict(opts, hess_lag=ca.external("nlp_hess_l", str(hess_so))))
-                traces = ca.external("traces", str(hess_so))
-                return SolverBundle(solver, traces, prob.layout, True)
-            except RuntimeError as exc:
-                _warn_once(f"loading compiled planner failed ({exc}); using the interpreter")
+    elif mode == "background":
+        libs = _cached_libs(shape, dt, sensor, kind, cache_dir)
+        if libs is None:
+            _spawn_background_compile(shape, dt, sensor, cache_dir)
+    if libs is not None:
+        nlp_so, hess_so = libs
+        try:
+            solver = ca.nlpsol("plan", name, str(nlp_so),
+                               dict(opts, hess_lag=ca.external("nlp_hess_l", str(hess_so))))
+            traces = ca.external("traces", str(hess_so))
+            return SolverBundle(solver, traces, prob.layout, True)
+        except RuntimeError as exc:
+            _warn_once(f"loading compiled planner failed ({exc}); using the interpreter")
     solver = ca.nlpsol("plan", name, nlp, dict(opts, hess_lag=hess))
     return SolverBundle(solver, prob.traces, prob.layout, False)
 
@@ -156,6 +178,35 @@ def _warn_once(msg: str) -> None:
 def _compiler() -> str | None:
     return os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc") or shutil.which(
         "clang")
+
+
+def _cached_libs(shape, dt, sensor, kind, cache_dir) -> tuple[Path, Path] | None:
+    root = cache_root(cache_dir) / cache_key(shape, dt, sensor, kind)
+    nlp_so, hess_so = root / "nlp.so", root / "hess.so"
+    return (nlp_so, hess_so) if nlp_so.exists() and hess_so.exists() else None
+
+
+def _spawn_background_compile(shape, dt, sensor, cache_dir) -> None:
+    """Fills the cache from a detached process; a lock file keeps it to one per key."""
+    kind = solver_kind()
+    root = cache_root(cache_dir) / cache_key(shape, dt, sensor, kind)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        fd = os.open(root / "compiling.lock", os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        os.close(fd)
+    except FileExistsError:
+        return  # another process is on it (a stale lock after a crash: delete the dir)
+    except OSError as exc:
+        _warn_once(f"cannot use the planner cache ({exc}); the planner runs uncompiled")
+        return
+    spec = json.dumps({"shape": list(dataclasses.astuple(shape)), "dt": dt,
+                       "sensor": dataclasses.asdict(sensor), "cache_dir": cache_dir,
+                       "kind": kind})
+    env = dict(os.environ, RTT_PLANNER_SOLVER=kind)
+    subprocess.Popen([sys.executable, "-m", "tracking.planner_build", spec], env=env,
+                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                     stderr=subprocess.DEVNULL, start_new_session=True)
+    log.info("planner %s runs uncompiled; compiling it in the background", shape)
 
 
 def _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob, cache_dir):
@@ -202,3 +253,25 @@ def _compile(cc: str, src: Path, out: Path) -> None:
     flags = os.environ.get("RTT_PLANNER_CFLAGS", "-O1").split()
     subprocess.run([cc, *flags, "-fPIC", "-shared", str(src), "-o", str(out)], check=True,
                    capture_output=True, timeout=1800)
+
+
+def _main(spec_json: str) -> int:
+    """Background compile: `python -m tracking.planner_build SPEC` fills the cache."""
+    spec = json.loads(spec_json)
+    shape = PlanShape(*spec["shape"])
+    sensor = SensorModel(Channel(**spec["sensor"]["range"]), Channel(**spec["sensor"]["bearing"]))
+    root = cache_root(spec["cache_dir"]) / cache_key(shape, spec["dt"], sensor, spec["kind"])
+    try:
+        name, opts = _options(spec["kind"], 1)
+        prob = build_problem(shape, spec["dt"], sensor)
+        hess = _hessian_for(spec["kind"], prob)
+        nlp = {"x": prob.x, "p": prob.p, "f": prob.f, "g": prob.g}
+        ok = _compiled_libs(shape, spec["dt"], sensor, spec["kind"], name, opts, nlp, hess,
+                            prob, spec["cache_dir"]) is not None
+    finally:
+        (root / "compiling.lock").unlink(missing_ok=True)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(_main(sys.argv[1]))
