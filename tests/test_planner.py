@@ -222,6 +222,9 @@ def test_fallback_on_nan_keeps_last_command_and_escapes_zones(pair):
     res = pair.solve(bad)
     assert res.fallback and within(res.u, bad)
     assert res.u[1, 1] < -0.5, "robot 1, inside the zone, steps away from its centre"
+    wrong = make_input([[0.0, 0.0]], [[1.0, 0.0]])  # one robot for a two-robot planner
+    res = pair.solve(wrong)
+    assert res.fallback and res.u.shape == (2, 2) and np.all(np.isfinite(res.u))
 
 
 def test_solver_stopped_early_is_not_ok_and_stays_in_bounds():

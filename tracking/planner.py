@@ -247,21 +247,24 @@ class Planner:
 
 
 def fallback_command(inp: PlanInput, last_u: np.ndarray, lo, hi, dt: float) -> np.ndarray:
+    """Per robot: the last command, or full speed away from the centre of a known zone it
+    is inside; clipped to the current box. Input too broken to read gives zero."""
     m = last_u.shape[0]
-    pos = np.nan_to_num(np.asarray(inp.positions, float).reshape(m, 2))
-    if lo is None or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-        try:
-            lo, hi = control_bounds(pos, np.nan_to_num(np.asarray(inp.u_max, float)),
-                                    inp.bounds, dt, np.asarray(inp.active, bool))
-        except (ValueError, TypeError):
-            return np.zeros((m, 2))
-        lo, hi = np.nan_to_num(lo), np.nan_to_num(hi)
-        hi = np.maximum(hi, lo)
+    try:
+        pos = np.nan_to_num(np.asarray(inp.positions, float).reshape(m, 2))
+        u_max = np.nan_to_num(np.asarray(inp.u_max, float).reshape(m))
+        if lo is None or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            lo, hi = control_bounds(pos, u_max, inp.bounds, dt,
+                                    np.asarray(inp.active, bool).reshape(m))
+            lo, hi = np.nan_to_num(lo), np.nan_to_num(hi)
+            hi = np.maximum(hi, lo)
+    except (ValueError, TypeError, IndexError):
+        return np.zeros((m, 2))
     u = np.array(last_u, float)
     for i in range(m):
         away = _escape_direction(pos[i], inp)
         if away is not None:
-            u[i] = away * float(np.nan_to_num(np.asarray(inp.u_max, float)[i]))
+            u[i] = away * u_max[i]
     return np.clip(u, lo, hi)
 
 
