@@ -35,8 +35,8 @@ log = logging.getLogger(__name__)
 _PARKED_ZONE = (1e3, 1e3, 1.0, 1.0, 0.0)
 _CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 _ITER_LIMIT = "Maximum_Iterations_Exceeded"
-# Constraint violation tolerated in an iterate returned at the iteration limit.
-FEAS_TOL = 1e-6
+# Margin violation (m) tolerated in an iterate returned at the iteration limit.
+FEAS_TOL = 1e-4
 
 
 @dataclass(frozen=True)
@@ -236,7 +236,9 @@ class Planner:
     def _fallback(self, inp: PlanInput, lo, hi, t0: float, iters: int) -> PlanResult:
         """Last command, clipped; a robot inside a known zone steps away from its centre."""
         sh = self.shape
-        self.reset()  # a failed solve leaves no useful warm start
+        # The warm start holds the last converged solution only, so it is kept: dropping
+        # it made one hard step (a robot in the ~1 cm bearing well at a target) cascade
+        # into cold starts that failed again.
         u = fallback_command(inp, self._last_u, lo, hi, self.dt)
         self._last_u = u.copy()
         return PlanResult(

@@ -61,6 +61,7 @@ def _options(kind: str, max_iter: int) -> tuple[str, dict]:
             "tol_pr": float(os.environ.get("RTT_TOL_PR", 1e-8)),
             "tol_du": float(os.environ.get("RTT_TOL_DU", 1e-6)),
             "min_step_size": 1e-12,
+            "max_iter_ls": 3,
         }
         if convex == "eigen":
             opts.update(convexify_strategy="eigen-clip", max_iter_eig=1000,
