@@ -37,11 +37,7 @@ class SoloStep:
              readings: list[Reading], knowledge: ZoneKnowledge) -> SoloOutput:
         sc, pol = self.sc, self.policy
         est = update(predict(estimate, sc.estimator.Q), readings if sensing_ok else [], sc.sensor)
-        if not pol.uses_zones:
-            knowledge = ZoneKnowledge()
-        elif pol.all_known:
-            knowledge = ZoneKnowledge(frozenset(range(len(sc.sensing_zones))),
-                                      frozenset(range(len(sc.comm_zones))))
+        knowledge = pol.plans_with(knowledge, len(sc.sensing_zones), len(sc.comm_zones))
         escaping = not sensing_ok
         inp = plan_input(sc, [self.robot], {self.robot: position}, [self.robot],
                          {self.robot: sensing_ok}, predict(est, sc.estimator.Q),

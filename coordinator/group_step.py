@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tracking.ekf import Estimate, Reading, predict, update
-from tracking.events import Event
+from tracking.events import Event, comm_zone, sensing_zone
 from tracking.fusion import merge_estimates
 from tracking.methods import KnowledgePolicy, Method, ZoneKnowledge
 from tracking.plan_inputs import plan_input, shape_for
@@ -21,13 +21,26 @@ from tracking.planner import PlanResult, planner_for
 from tracking.scenario import Scenario
 
 
+Tag = tuple[int, int]
+# Every robot starts from the same prior; its tag names that common origin.
+INITIAL_TAG: Tag = (-1, 0)
+
+
 @dataclass
 class GroupState:
-    """The group's shared state after a step: what a new coordinator needs to go on."""
+    """The group's shared state after a step: what a new coordinator needs to go on.
+
+    `tag` names the estimate (the coordinator and term that produced it, or a lone robot's
+    id and term); `includes` the tags of every estimate folded into it this step. A member
+    whose held tag is not among them holds information the group lacks (the other side of
+    a healed partition) and sends it back for a merge.
+    """
 
     estimate: Estimate
     knowledge: ZoneKnowledge = ZoneKnowledge()
     step: int = -1
+    tag: Tag = INITIAL_TAG
+    includes: frozenset[Tag] = frozenset({INITIAL_TAG})
 
 
 @dataclass
@@ -37,14 +50,17 @@ class MemberInput:
     sensing_ok: bool
     readings: list[Reading] = field(default_factory=list)
     knowledge: ZoneKnowledge = ZoneKnowledge()  # what the robot itself has learned
-    rejoin: Estimate | None = None  # its local estimate, on the step it comes back
+    rejoin: Estimate | None = None  # an estimate the group lacks (local, or another group's)
+    rejoin_tag: Tag | None = None
+    term: int = 0  # the highest term it has seen
+    state_step: int = -1  # step of the group state it holds (for the election)
 
 
 @dataclass
 class GroupOutput:
     commands: dict[int, np.ndarray]
     state: GroupState
-    knowledge: dict[int, ZoneKnowledge]  # what each member plans with (and now knows)
+    knowledge: dict[int, ZoneKnowledge]  # what each member knows after the step
     plan: PlanResult
     events: list[Event]
 
@@ -60,43 +76,37 @@ class GroupStep:
                                    scenario.sensor)
 
     def step(self, state: GroupState, step: int, members: list[MemberInput],
-             leader: int) -> GroupOutput:
+             leader: int, term: int) -> GroupOutput:
         sc, pol = self.sc, self.policy
         events: list[Event] = []
         est = predict(state.estimate, sc.estimator.Q)
+        includes = {state.tag}
         for m in members:
-            if m.rejoin is not None:
+            # Several members of a healed partition bring the same estimate: merge it once.
+            if m.rejoin is not None and m.rejoin_tag not in includes:
                 est = merge_estimates(est, predict(m.rejoin, sc.estimator.Q))
-                events.append(Event(step, m.robot, "merge", {"leader": leader}))
+                includes.add(m.rejoin_tag)
+                events.append(Event(step, m.robot, "merge", value=leader))
         group_k = state.knowledge
         if pol.shares:
             for m in members:
-                for l in m.knowledge.sensing - group_k.sensing:
-                    events.append(Event(step, m.robot, "zone_known",
-                                        {"zone": f"sensing{l}", "shared": True}))
-                for k in m.knowledge.comm - group_k.comm:
-                    events.append(Event(step, m.robot, "zone_known",
-                                        {"zone": f"comm{k}", "shared": True}))
+                # A zone new to the group is an event of the robot that brought it.
+                events += [Event(step, m.robot, "zone_known", sensing_zone(l))
+                           for l in sorted(m.knowledge.sensing - group_k.sensing)]
+                events += [Event(step, m.robot, "zone_known", comm_zone(k))
+                           for k in sorted(m.knowledge.comm - group_k.comm)]
                 group_k = group_k | m.knowledge
         est = update(est, [r for m in members if m.sensing_ok for r in m.readings], sc.sensor)
-        knowledge = {m.robot: self._plans_with(group_k, m.knowledge) for m in members}
+        knowledge = {m.robot: pol.knows(group_k, m.knowledge) for m in members}
         prior = predict(est, sc.estimator.Q)
         member_ids = [m.robot for m in members]
         positions = {i: np.array(sc.robots[i].start, float) for i in self.ids}
         positions.update({m.robot: m.position for m in members})
         can_sense = {m.robot: m.sensing_ok for m in members}
-        plan_k = {i: knowledge.get(i, ZoneKnowledge()) for i in self.ids}
+        nz = (len(sc.sensing_zones), len(sc.comm_zones))
+        plan_k = {i: pol.plans_with(knowledge.get(i, ZoneKnowledge()), *nz) for i in self.ids}
         result = self.planner.solve(plan_input(sc, self.ids, positions, member_ids, can_sense,
                                                prior, plan_k))
         commands = {i: result.u[self.ids.index(i)].copy() for i in member_ids}
-        new_state = GroupState(est, group_k, step)
+        new_state = GroupState(est, group_k, step, (leader, term), frozenset(includes))
         return GroupOutput(commands, new_state, knowledge, result, events)
-
-    def _plans_with(self, group_k: ZoneKnowledge, own: ZoneKnowledge) -> ZoneKnowledge:
-        pol = self.policy
-        if not pol.uses_zones:
-            return ZoneKnowledge()
-        if pol.all_known:
-            return ZoneKnowledge(frozenset(range(len(self.sc.sensing_zones))),
-                                 frozenset(range(len(self.sc.comm_zones))))
-        return group_k | own if pol.shares else own

@@ -11,6 +11,7 @@ _COMMANDS = [
     "rtt.run_cmd",
     "rtt.scenarios_cmd",
     "rtt.plan_bench",
+    "rtt.process_cmds",
 ]
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -19,35 +20,66 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
     p.add_argument("--steps", type=int, default=None, help="default: the scenario's steps")
     p.add_argument("--out", default=None, help="output directory (default runs/NAME-METHOD-sSEED)")
-    p.add_argument("--transport", choices=["memory"], default="memory",
-                   help="memory: world and every robot in this one process")
+    p.add_argument("--transport", choices=["zenoh", "memory"], default="zenoh",
+                   help="zenoh: the world and one OS process per robot on loopback Zenoh; "
+                   "memory: the reference run, everything in this one process")
+    p.add_argument("--clock", choices=["sim", "wall"], default="sim",
+                   help="sim: lockstep, as fast as the processes allow; wall: real time at dt")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="kill:leader@T, kill:robotN@T, cut:robotN@T+D, drop:robotN=F@T+D, "
+                   "delay:robotN=200ms@T+D (T, D in seconds of run time); repeatable")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from rtt.memory_run import run_memory
     from rtt.scenarios_cmd import load_or_exit
+    from transport.gate import parse_fault
 
     scenario = load_or_exit(args.scenario)
     seed = scenario.seed if args.seed is None else args.seed
     if args.steps is not None and args.steps <= 0:
         print(f"rtt run: --steps: must be positive, got {args.steps}", file=sys.stderr)
         return 2
+    try:
+        faults = [parse_fault(f) for f in [*scenario.faults, *args.fault]]
+    except ValueError as exc:
+        print(f"rtt run: --fault: {exc}", file=sys.stderr)
+        return 2
     out = Path(args.out or f"runs/{scenario.name}-{args.method}-s{seed}")
     progress = None if args.quiet else _progress_line
     t0 = time.perf_counter()
-    rec = run_memory(scenario, args.method, seed, args.steps, progress)
+    if args.transport == "memory":
+        if faults:
+            print("rtt run: --fault needs --transport zenoh (faults act on processes and "
+                  "links)", file=sys.stderr)
+            return 2
+        from rtt.memory_run import run_memory
+
+        run_memory(scenario, args.method, seed, args.steps, progress).write(out)
+    else:
+        from rtt.launcher import LaunchSpec, launch
+
+        spec = LaunchSpec(args.scenario, len(scenario.robots), args.method, seed, out,
+                          args.clock, args.steps or scenario.steps, faults, list(args.fault))
+        code = launch(spec, progress)
+        if code != 0:
+            return code
     wall = time.perf_counter() - t0
-    path = rec.write(out)
     if not args.quiet:
         sys.stderr.write("\n")
-    m = rec.to_dict()
-    print(f"{scenario.name} {args.method} seed {seed}: {rec.steps_completed}/{rec.steps} steps "
-          f"in {wall:.1f} s, mean trace {sum(rec.trace) / len(rec.trace):.3f}, "
-          f"mean mse {sum(rec.mse) / len(rec.mse):.4f}, "
-          f"solve median {m['solve_ms']['median']:.2f} ms -> {path}")
+    print(summary_line(json.loads((out / "metrics.json").read_text()), wall, out))
     return 0
+
+
+def summary_line(m: dict, wall: float, out: Path) -> str:
+    trace, mse = m["trace"], m["mse"]
+    solve = m["solve_ms"]["median"]
+    return (f"{m['scenario']} {m['method']} seed {m['seed']}: {m['steps_completed']}/"
+            f"{m['steps']} steps in {wall:.1f} s, mean trace {sum(trace) / max(1, len(trace)):.3f}, "
+            f"mean mse {sum(mse) / max(1, len(mse)):.4f}, solve median "
+            f"{solve if solve is None else round(solve, 2)} ms, leader changes "
+            f"{m['leader_changes']} -> {out / 'metrics.json'}")
 
 
 def _progress_line(done: int, total: int) -> None:

@@ -1,15 +1,36 @@
-"""Ground-truth metrics of a run, in the shape of DESIGN.md's metrics.json."""
+"""Ground-truth metrics of a run, in the shape of DESIGN.md's metrics.json.
+
+The referee sees the truth (from the world) and each robot's per-step report; it computes
+everything else. Both transports feed it the same reports, so their metrics agree.
+"""
 
 from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tracking.ekf import Estimate
-from tracking.events import Event
+from tracking.events import Event, canonical
+
+if TYPE_CHECKING:
+    from agents.robot_core import StepReport
+
+
+def team_report(reports: dict[int, "StepReport"]) -> "StepReport":
+    """The report holding the estimate of the largest group: its coordinator's. Ties go
+    to the lowest coordinator id; with no group at all, the lowest robot id."""
+    sizes: dict[int, int] = {}
+    for r in reports.values():
+        if r.leader >= 0:
+            sizes[r.leader] = sizes.get(r.leader, 0) + 1
+    led = [l for l in sizes if l in reports and reports[l].leader == l]
+    if led:
+        best = max(led, key=lambda l: (sizes[l], -l))
+        return reports[best]
+    return reports[min(reports)]
 
 
 @dataclass
@@ -23,35 +44,53 @@ class MetricsRecorder:
     trace: list[float] = field(default_factory=list)
     mse: list[float] = field(default_factory=list)
     nees: list[float] = field(default_factory=list)
+    team_leader: list[int] = field(default_factory=list)
     per_robot_trace: dict[int, list[float]] = field(default_factory=dict)
     per_robot_mode: dict[int, list[str]] = field(default_factory=dict)
-    events: list[Event] = field(default_factory=list)
-    solve_ms: list[float] = field(default_factory=list)
-    plan_age_max_steps: int = 0
-    leader_changes: int = 0
-    time_in_zones_steps: int = 0
-    messages_rejected: int = 0
     positions: dict[int, list[list[float]]] = field(default_factory=dict)
     targets: list[list[list[float]]] = field(default_factory=list)
     estimates: list[list[list[float]]] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
+    solve_ms: list[float] = field(default_factory=list)
+    plan_age_max_steps: int = 0
+    time_in_zones_steps: int = 0
+    messages_rejected: int = 0
 
-    def record_step(self, team: Estimate, truth: np.ndarray, robot_traces: dict[int, float],
-                    modes: dict[int, str], positions: dict[int, np.ndarray]) -> None:
-        """One step: `team` is the estimate of the largest group."""
-        self.trace.append(team.total_trace())
-        self.mse.append(team.mse(truth))
-        self.nees.append(team.nees(truth))
+    def record_step(self, truth: np.ndarray, reports: dict[int, "StepReport"],
+                    positions: dict[int, np.ndarray], inside_zones: int,
+                    world_events: list[Event] = ()) -> None:
+        team = team_report(reports)
+        est = team.estimate
+        self.trace.append(est.total_trace())
+        self.mse.append(est.mse(truth))
+        self.nees.append(est.nees(truth))
+        self.team_leader.append(team.leader)
         self.targets.append(np.asarray(truth, float).tolist())
-        self.estimates.append(team.means.tolist())
+        self.estimates.append(est.means.tolist())
+        self.time_in_zones_steps += inside_zones
+        self.events.extend(world_events)
         for i in self.robots:
-            self.per_robot_trace.setdefault(i, []).append(robot_traces.get(i, float("nan")))
-            self.per_robot_mode.setdefault(i, []).append(modes.get(i, "dead"))
+            r = reports.get(i)
+            self.per_robot_trace.setdefault(i, []).append(
+                r.estimate.total_trace() if r else None)
+            self.per_robot_mode.setdefault(i, []).append(r.mode if r else "dead")
             if i in positions:
                 self.positions.setdefault(i, []).append(np.asarray(positions[i]).tolist())
+            if r:
+                self.events.extend(r.events)
+                self.plan_age_max_steps = max(self.plan_age_max_steps, r.plan_age_steps)
+                if r.solve_ms > 0:
+                    self.solve_ms.append(r.solve_ms)
 
     @property
     def steps_completed(self) -> int:
         return len(self.trace)
+
+    @property
+    def leader_changes(self) -> int:
+        """Times the coordinator of the largest group changed hands."""
+        led = [l for l in self.team_leader if l >= 0]
+        return sum(a != b for a, b in zip(led, led[1:]))
 
     def to_dict(self) -> dict:
         solve = np.asarray(self.solve_ms, float)
@@ -72,9 +111,10 @@ class MetricsRecorder:
                                    "mode": self.per_robot_mode.get(i, []),
                                    "position": self.positions.get(i, [])}
                           for i in self.robots},
+            "team_leader": self.team_leader,
             "targets": self.targets,
             "estimates": self.estimates,
-            "events": [e.to_dict() for e in self.events],
+            "events": [e.to_dict() for e in canonical(self.events)],
             "solve_ms": stats,
             "plan_age_max_steps": self.plan_age_max_steps,
             "leader_changes": self.leader_changes,
@@ -86,5 +126,5 @@ class MetricsRecorder:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         path = out / "metrics.json"
-        path.write_text(json.dumps(self.to_dict(), allow_nan=True))
+        path.write_text(json.dumps(self.to_dict()))
         return path

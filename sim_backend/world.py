@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tracking.dynamics import step_target
+from tracking.events import Event
 from tracking.scenario import Scenario
 from tracking.zones import attack_field, attack_probability, jammed_by_ratio, recovered
 
@@ -107,3 +108,14 @@ class World:
         eps = self.scenario.attack.recover_eps
         zones = (*self.scenario.sensing_zones, *self.scenario.comm_zones)
         return any(attack_field(x, z.mean, z.cov) >= eps for z in zones)
+
+
+def recovery_events(step: int, statuses: list[RobotStatus]) -> list[Event]:
+    """The world's own events: recoveries (attacks are reported by the robots they hit)."""
+    out = []
+    for s in statuses:
+        if s.sensing_recovered:
+            out.append(Event(step, s.robot, "sensing_recover"))
+        if s.comm_recovered:
+            out.append(Event(step, s.robot, "comm_recover"))
+    return out

@@ -186,12 +186,16 @@ def test_inactive_robot_stays_put_and_escape_plan_leaves_zone(pair, single):
     assert res.ok and res.u[0] @ np.array([1.0, 1.0]) > 0.5
 
 
-def test_built_once_and_memoised(monkeypatch):
+def test_built_once_and_shared(monkeypatch):
     monkeypatch.setenv("RTT_PLANNER_COMPILE", "0")
     shape = PlanShape(2, 2, 1, 1)
     planner = planner_for(shape, DT, SENSOR)
-    assert planner_for(shape, DT, SENSOR) is planner
-    solver, builds = planner.solver, build.BUILD_COUNT
+    builds = build.BUILD_COUNT
+    # A second owner gets its own planner (its own warm start) on the same built solver.
+    other = planner_for(shape, DT, SENSOR)
+    assert other is not planner and other.solver is planner.solver
+    assert build.BUILD_COUNT == builds
+    solver = planner.solver
     pos = np.array([[-2.0, 0.6], [-2.0, -0.6]])
     for _ in range(20):
         res = planner.solve(make_input(pos, [[-1.0, 0.4], [-1.0, -0.4]]))
@@ -199,6 +203,29 @@ def test_built_once_and_memoised(monkeypatch):
     assert build.BUILD_COUNT == builds
     assert planner.solver is solver
 
+
+def test_per_robot_zone_mask_only_binds_the_robot_that_knows():
+    """`individual`: a zone known to robot 0 alone constrains robot 0, not robot 1."""
+    from tracking.zones import SensingZone, chance_residual, margin_coefficient
+    planner = planner_for(PlanShape(2, 2, 1, 0), DT, SENSOR)
+    zone = SensingZone((-1.6, 0.0), (0.05, 0.05), 0.3)
+    pos = np.array([[-1.6, 0.25], [-1.6, -0.25]])  # both deep inside the margin (≈ 0.59 m)
+    base = make_input(pos, [[-1.0, 0.4], [-1.0, -0.4]], sensing=[zone])
+
+    def solve(mask):
+        kw = {k: getattr(base, k) for k in base.__dataclass_fields__}
+        res = planner.solve(PlanInput(**dict(kw, sensing_mask=mask)))
+        nxt = pos + DT * res.u
+        r = [chance_residual(*(np.array(zone.mean) - x), zone.cov, zone.clearance,
+                             margin_coefficient(EPS_S)) for x in nxt]
+        return res, r
+
+    both, r_both = solve(None)
+    assert both.ok and both.sensing_slack[1, 0] > 1e-3  # robot 1 bound: it pays slack
+    only0, r_only = solve(np.array([[True], [False]]))
+    assert only0.ok
+    assert r_only[1] < 0 and only0.sensing_slack[1, 0] == 0.0  # inside, free: slot is off
+    assert r_only[0] + only0.sensing_slack[0, 0] >= -1e-6 and only0.sensing_slack[0, 0] > 1e-3
 
 def within(u, inp: PlanInput) -> bool:
     from tracking.planner import control_bounds

@@ -57,26 +57,37 @@ def predict(est: Estimate, q: float) -> Estimate:
     return Estimate(est.means.copy(), est.covs + q * np.eye(2))
 
 
-def update(est: Estimate, readings: list[Reading], model: SensorModel) -> Estimate:
-    """Stack every reading of a target into one update: S = H P Hᵀ + R, K = P Hᵀ S⁻¹."""
+# Gauss–Newton iterations of the update. At close range the bearing is far from linear
+# over the prior's spread (a robot 0.1 m from a target sees a 0.05 m error as ~30°), and a
+# single linearisation at the prior mean leaves the filter overconfident; re-linearising at
+# the updated mean (the iterated EKF) fixes most of it at a few 2×2 solves per target.
+ITERATIONS = 3
+
+
+def update(est: Estimate, readings: list[Reading], model: SensorModel,
+           iterations: int = ITERATIONS) -> Estimate:
+    """Stack every reading of a target into one update: S = H P Hᵀ + R, K = P Hᵀ S⁻¹,
+    re-linearised at the updated mean `iterations` times (1 = the plain EKF)."""
     out = est.copy()
     by_target: dict[int, list[Reading]] = {}
     for r in readings:
         by_target.setdefault(r.target, []).append(r)
     for j, rs in by_target.items():
-        p_prior = out.covs[j]
-        mean = out.means[j]
-        h_rows, innov, r_diag = [], [], []
-        for r in rs:
-            h_rows.append(jacobian(r.position, mean))
-            r_diag.append(np.diag(noise_cov(r.position, mean, model)))
-            nu = np.asarray(r.z, float) - predict_measurement(r.position, mean)
-            nu[1] = wrap_angle(nu[1])
-            innov.append(nu)
-        h = np.vstack(h_rows)
-        s = h @ p_prior @ h.T + np.diag(np.concatenate(r_diag))
-        k = np.linalg.solve(s, h @ p_prior).T
-        out.means[j] = mean + k @ np.concatenate(innov)
+        p_prior = est.covs[j]
+        prior_mean = est.means[j]
+        z = np.concatenate([np.asarray(r.z, float) for r in rs])
+        # R is taken at the prior mean: the noise model, not the linearisation point.
+        r_diag = np.concatenate([np.diag(noise_cov(r.position, prior_mean, model)) for r in rs])
+        mean = prior_mean
+        for _ in range(max(1, iterations)):
+            h = np.vstack([jacobian(r.position, mean) for r in rs])
+            pred = np.concatenate([predict_measurement(r.position, mean) for r in rs])
+            nu = z - pred
+            nu[1::2] = [wrap_angle(a) for a in nu[1::2]]
+            s = h @ p_prior @ h.T + np.diag(r_diag)
+            k = np.linalg.solve(s, h @ p_prior).T
+            mean = prior_mean + k @ (nu + h @ (mean - prior_mean))
+        out.means[j] = mean
         p_post = p_prior - k @ s @ k.T
         out.covs[j] = 0.5 * (p_post + p_post.T)
     return out

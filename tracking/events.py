@@ -2,18 +2,41 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 KINDS = ("sensing_attack", "comm_attack", "sensing_recover", "comm_recover", "zone_known",
          "leader", "merge", "fault")
 
+# What `value` means for the kinds that carry one.
+_VALUE_NAME = {"leader": "term", "merge": "leader"}
 
-@dataclass(frozen=True)
+
+@dataclass(frozen=True, order=True)
 class Event:
     step: int
     robot: int
     kind: str
-    detail: dict = field(default_factory=dict)
+    zone: str = ""  # "sensing0", "comm1", … for zone events; the fault's kind for faults
+    value: int = -1  # leader: the term; merge: the coordinator that merged; else −1
 
     def to_dict(self) -> dict:
-        return {"step": self.step, "robot": self.robot, "kind": self.kind, **self.detail}
+        d = {"step": self.step, "robot": self.robot, "kind": self.kind}
+        if self.zone:
+            d["fault" if self.kind == "fault" else "zone"] = self.zone
+        if self.value >= 0:
+            d[_VALUE_NAME.get(self.kind, "value")] = self.value
+        return d
+
+
+def canonical(events) -> list[Event]:
+    """One order for a run's events, whichever process or transport produced them."""
+    return sorted(set(events), key=lambda e: (e.step, e.robot, KINDS.index(e.kind), e.zone,
+                                              e.value))
+
+
+def sensing_zone(l: int) -> str:
+    return f"sensing{l}"
+
+
+def comm_zone(k: int) -> str:
+    return f"comm{k}"

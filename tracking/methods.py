@@ -23,6 +23,30 @@ class Method(str, Enum):
 
 
 @dataclass(frozen=True)
+class ZoneKnowledge:
+    """Indices of the scenario's zones one robot (or a group) knows."""
+
+    sensing: frozenset[int] = frozenset()
+    comm: frozenset[int] = frozenset()
+
+    @classmethod
+    def everything(cls, n_sensing: int, n_comm: int) -> "ZoneKnowledge":
+        return cls(frozenset(range(n_sensing)), frozenset(range(n_comm)))
+
+    def __or__(self, other: "ZoneKnowledge") -> "ZoneKnowledge":
+        return ZoneKnowledge(self.sensing | other.sensing, self.comm | other.comm)
+
+    def with_sensing(self, idx: int) -> "ZoneKnowledge":
+        return ZoneKnowledge(self.sensing | {idx}, self.comm)
+
+    def with_comm(self, idx: int) -> "ZoneKnowledge":
+        return ZoneKnowledge(self.sensing, self.comm | {idx})
+
+    def __len__(self) -> int:
+        return len(self.sensing) + len(self.comm)
+
+
+@dataclass(frozen=True)
 class KnowledgePolicy:
     uses_zones: bool  # plans carry zone constraints at all
     shares: bool  # reveals spread through the group (sensing at once, comm on rejoin)
@@ -38,22 +62,14 @@ class KnowledgePolicy:
             Method.ORACLE: cls(uses_zones=True, shares=True, all_known=True),
         }[m]
 
+    def knows(self, group: ZoneKnowledge, own: ZoneKnowledge) -> ZoneKnowledge:
+        """What a member knows after hearing its group's state."""
+        return group | own if self.shares else own
 
-@dataclass(frozen=True)
-class ZoneKnowledge:
-    """Indices of the scenario's zones one robot (or a group) knows."""
-
-    sensing: frozenset[int] = frozenset()
-    comm: frozenset[int] = frozenset()
-
-    def __or__(self, other: "ZoneKnowledge") -> "ZoneKnowledge":
-        return ZoneKnowledge(self.sensing | other.sensing, self.comm | other.comm)
-
-    def with_sensing(self, idx: int) -> "ZoneKnowledge":
-        return ZoneKnowledge(self.sensing | {idx}, self.comm)
-
-    def with_comm(self, idx: int) -> "ZoneKnowledge":
-        return ZoneKnowledge(self.sensing, self.comm | {idx})
-
-    def __len__(self) -> int:
-        return len(self.sensing) + len(self.comm)
+    def plans_with(self, known: ZoneKnowledge, n_sensing: int, n_comm: int) -> ZoneKnowledge:
+        """The zones a robot's plan carries constraints for."""
+        if not self.uses_zones:
+            return ZoneKnowledge()
+        if self.all_known:
+            return ZoneKnowledge.everything(n_sensing, n_comm)
+        return known

@@ -63,6 +63,10 @@ class PlanInput:
     eps_comm: float
     weights: Weights = field(default_factory=Weights)
     use_c_star: bool = True  # False for the single-robot plan (c* = 0)
+    # Which robot plans around which zone slot, (M, S) and (M, C); None: every robot around
+    # every zone given. Under `individual` each robot knows only its own zones.
+    sensing_mask: np.ndarray | None = None
+    comm_mask: np.ndarray | None = None
 
 
 @dataclass
@@ -108,8 +112,8 @@ class Planner:
         self.shape = shape
         self.dt = float(dt)
         self.sensor = sensor
-        self._b: SolverBundle = build_solver(shape, self.dt, sensor, compiled=compiled,
-                                             cache_dir=cache_dir, max_iter=max_iter)
+        self._b: SolverBundle = shared_bundle(shape, self.dt, sensor, compiled=compiled,
+                                              cache_dir=cache_dir, max_iter=max_iter)
         self.build_seconds = time.perf_counter() - t0
         self.compiled = self._b.compiled
         lay = self._b.layout
@@ -165,17 +169,21 @@ class Planner:
         lo, hi = control_bounds(pos, inp.u_max, inp.bounds, self.dt, active)
         self._lbx[lay.u] = lo.ravel()
         self._ubx[lay.u] = hi.ravel()
-        self._set_slots(lay.nu, 0, sh.sensing_slots, ns, active)
-        self._set_slots(lay.xi, sh.robots * sh.sensing_slots, sh.comm_slots, nc, active)
+        self._set_slots(lay.nu, 0, sh.sensing_slots, ns, active, inp.sensing_mask)
+        self._set_slots(lay.xi, sh.robots * sh.sensing_slots, sh.comm_slots, nc, active,
+                        inp.comm_mask)
         return lo, hi
 
-    def _set_slots(self, xs: slice, g0: int, slots: int, n_on: int, active: np.ndarray):
+    def _set_slots(self, xs: slice, g0: int, slots: int, n_on: int, active: np.ndarray,
+                   mask: np.ndarray | None):
         """A slot is live for an active robot and a known zone; otherwise its slack is fixed
         at 0 and its constraint is dropped (lbg = −inf)."""
         if slots == 0:
             return
         on = np.zeros((self.shape.robots, slots), bool)
         on[:, :n_on] = active[:, None]
+        if mask is not None:
+            on[:, :n_on] &= np.asarray(mask, bool).reshape(self.shape.robots, -1)[:, :n_on]
         self._ubx[xs] = np.where(on.ravel(), np.inf, 0.0)
         self._lbg[g0:g0 + on.size] = np.where(on.ravel(), 0.0, -np.inf)
 
@@ -327,16 +335,26 @@ def posterior_traces(planner: Planner, inp: PlanInput, u: np.ndarray) -> np.ndar
     return np.asarray(planner._b.traces(x, planner._p)).ravel()
 
 
-_MEMO: dict[tuple, Planner] = {}
+_BUNDLES: dict[tuple, SolverBundle] = {}
+
+
+def shared_bundle(shape: PlanShape, dt: float, sensor: SensorModel, **options) -> SolverBundle:
+    """The built solver of a shape, once per process. Every Planner of that shape shares it
+    and keeps its own buffers and warm start."""
+    key = (shape, float(dt), sensor, tuple(sorted(options.items())))
+    bundle = _BUNDLES.get(key)
+    if bundle is None:
+        bundle = _BUNDLES[key] = build_solver(shape, dt, sensor, **options)
+    return bundle
 
 
 def planner_for(shape: PlanShape, dt: float, sensor: SensorModel) -> Planner:
-    """The process-wide planner of (shape, dt, sensor); built on first use."""
-    key = (shape, float(dt), sensor)
-    planner = _MEMO.get(key)
-    if planner is None:
-        planner = _MEMO[key] = Planner(shape, dt, sensor)
-    return planner
+    """A planner of its own for one user (its own warm start), on the shared solver.
+
+    Each robot owns its planners, in one process or many, so a warm start never carries
+    over from another robot's problem and every transport solves the same sequence.
+    """
+    return Planner(shape, dt, sensor)
 
 
 # keep the closed form importable from here for callers that score plans

@@ -21,10 +21,12 @@ import msgpack
 from . import keys
 from .messages import (
     COMMANDS,
+    EVENT_KINDS,
     MESSAGE_TYPES,
     MODES,
     SCHEMA_VERSION,
     ZONE_KINDS,
+    EventInfo,
     Header,
     ZoneInfo,
 )
@@ -225,6 +227,54 @@ def _zones(value, lim: Limits, path: str) -> list[ZoneInfo]:
     return [_zone(z, lim, f"{path}[{i}]") for i, z in enumerate(rows)]
 
 
+def _groups(value, lim: Limits, path: str) -> list[list[int]]:
+    rows = _list(value, path, lim.members)
+    out = [_ids(r, lim, f"{path}[{i}]") for i, r in enumerate(rows)]
+    flat = [x for r in out for x in r]
+    if len(set(flat)) != len(flat):
+        _reject(OUT_OF_RANGE, path, "a robot in two groups")
+    return out
+
+
+def _tag(value, lim: Limits, path: str) -> list[int]:
+    p = _list(value, path, 2, exact=2)
+    return [_int(p[0], lim, f"{path}[0]", -1, lim.members - 1), _int(p[1], lim, f"{path}[1]")]
+
+
+def _tags(value, lim: Limits, path: str) -> list[list[int]]:
+    rows = _list(value, path, lim.members + 1)
+    return [_tag(r, lim, f"{path}[{i}]") for i, r in enumerate(rows)]
+
+
+def _state_step(value, lim: Limits, path: str) -> int:
+    return _int(value, lim, path, -1)
+
+
+def _leader(value, lim: Limits, path: str) -> int:
+    return _int(value, lim, path, -1, lim.members - 1)
+
+
+_EVENT_FIELDS = ("kind", "robot", "step", "zone", "value")
+
+
+def _event(value, lim: Limits, path: str) -> EventInfo:
+    if not isinstance(value, dict):
+        _reject(BAD_TYPE, path, f"expected map, got {type(value).__name__}")
+    _check_names(value, _EVENT_FIELDS, path)
+    zone = _str(value["zone"], lim, f"{path}.zone")
+    if len(zone) > 32:
+        _reject(OUT_OF_RANGE, f"{path}.zone", "longer than 32 characters")
+    return EventInfo(kind=_choice(EVENT_KINDS)(value["kind"], lim, f"{path}.kind"),
+                     robot=_robot(value["robot"], lim, f"{path}.robot"),
+                     step=_step(value["step"], lim, f"{path}.step"), zone=zone,
+                     value=_int(value["value"], lim, f"{path}.value", -1))
+
+
+def _events(value, lim: Limits, path: str) -> list[EventInfo]:
+    rows = _list(value, path, lim.zones)
+    return [_event(e, lim, f"{path}[{i}]") for i, e in enumerate(rows)]
+
+
 def _commands(value, lim: Limits, path: str) -> dict[int, list[float]]:
     if not isinstance(value, dict):
         _reject(BAD_TYPE, path, f"expected map, got {type(value).__name__}")
@@ -247,7 +297,7 @@ def _nonneg_float(bound_attr: str) -> Callable:
 _HEADER = {"v": None, "src": _str, "seq": _step, "t": _time}
 
 _SCHEMAS: dict[str, dict[str, Callable]] = {
-    "tick": {"step": _step},
+    "tick": {"step": _step, "groups": _groups},
     "truth": {"step": _step, "positions": _points},
     "status": {
         "robot": _robot, "step": _step, "sensing_attacked": _bool, "comm_jammed": _bool,
@@ -260,15 +310,16 @@ _SCHEMAS: dict[str, dict[str, Callable]] = {
     },
     "meas": {
         "robot": _robot, "step": _step, "position": _position, "sensing_ok": _bool,
-        "readings": _readings,
+        "readings": _readings, "zones": _zones, "term": _step, "state_step": _state_step,
+        "rejoin": _bool,
     },
     "health": {
         "robot": _robot, "step": _step, "mode": _choice(MODES), "plan_age_steps": _step,
-        "view": _ids, "term": _step,
+        "view": _ids, "term": _step, "ready": _bool,
     },
     "rejoin": {
         "robot": _robot, "step": _step, "means": _points, "covs": _covs, "zones": _zones,
-        "term": _step,
+        "term": _step, "tag": _tag,
     },
     "plan": {
         "term": _step, "step": _step, "members": _ids, "commands": _commands,
@@ -276,7 +327,13 @@ _SCHEMAS: dict[str, dict[str, Callable]] = {
     },
     "estimate": {
         "term": _step, "step": _step, "members": _ids, "means": _points, "covs": _covs,
-        "zones": _zones,
+        "zones": _zones, "tag": _tag, "includes": _tags,
+    },
+    "report": {
+        "robot": _robot, "step": _step, "mode": _choice(MODES), "leader": _leader,
+        "term": _step, "members": _ids, "means": _points, "covs": _covs,
+        "solve_ms": _nonneg_float("solve_ms"), "plan_age_steps": _step,
+        "position": _position, "command": _velocity, "events": _events,
     },
 }
 
@@ -304,7 +361,7 @@ def _cross_checks(kind: str, out: dict, path: str) -> None:
         stray = set(out["commands"]) - set(out["members"])
         if stray:
             _reject(OUT_OF_RANGE, f"{path}.commands", f"commands for non-members {sorted(stray)}")
-    if kind in ("estimate", "rejoin") and len(out["means"]) != len(out["covs"]):
+    if kind in ("estimate", "rejoin", "report") and len(out["means"]) != len(out["covs"]):
         _reject(BAD_TYPE, path, f"{len(out['means'])} means but {len(out['covs'])} covs")
 
 
@@ -314,6 +371,8 @@ def _plain(value: Any) -> Any:
     """Numpy arrays and scalars, tuples and ZoneInfo → msgpack-native values."""
     if isinstance(value, ZoneInfo):
         return {name: _plain(getattr(value, name)) for name in _ZONE_FIELDS}
+    if isinstance(value, EventInfo):
+        return {name: _plain(getattr(value, name)) for name in _EVENT_FIELDS}
     if isinstance(value, dict):
         return {int(k): _plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):

@@ -11,6 +11,7 @@ rtt/<run>/robot/<id>/health        Health         sender "robot/<id>"
 rtt/<run>/robot/<id>/rejoin        Rejoin         sender "robot/<id>"
 rtt/<run>/group/<id>/plan          Plan           sender "robot/<id>" (the coordinator)
 rtt/<run>/group/<id>/estimate      GroupEstimate  sender "robot/<id>"
+rtt/<run>/report/<id>              Report         sender "robot/<id>" (to the referee)
 rtt/<run>/alive/<role>/<id>        liveliness token (no payload)
 ```
 Team traffic (the robots' radio) is `robot/**` and `group/**`; `world/**` is the simulator's
@@ -29,7 +30,7 @@ WORLD = "world"
 WORLD_KINDS = ("truth", "tick", "control")
 ROBOT_KINDS = ("meas", "pose", "health", "rejoin")
 GROUP_KINDS = ("plan", "estimate")
-ALL_KINDS = ("truth", "status", "tick", "control") + ROBOT_KINDS + GROUP_KINDS
+ALL_KINDS = ("truth", "status", "tick", "control") + ROBOT_KINDS + GROUP_KINDS + ("report",)
 
 # Zenoh reserves `* $ ? # /` in chunks; a run id is one plain chunk.
 _RUN_RE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -104,6 +105,15 @@ def group_estimate(run: str, coordinator: int) -> str:
     return group_key(run, coordinator, "estimate")
 
 
+def report(run: str, robot: int) -> str:
+    """A robot's per-step report to the referee: metrics, not team radio, so never gated."""
+    return f"{prefix(run)}/report/{_robot_id(robot)}"
+
+
+def report_expr(run: str) -> str:
+    return f"{prefix(run)}/report/*"
+
+
 def alive(run: str, role: str, ident) -> str:
     role = str(role)
     ident = str(ident)
@@ -142,7 +152,7 @@ class KeyInfo:
 
     @property
     def team(self) -> bool:
-        return self.sender != WORLD
+        return self.sender != WORLD and self.kind != "report"
 
 
 def _parse_id(chunk: str) -> int:
@@ -168,6 +178,9 @@ def parse(key: str) -> KeyInfo:
         if rest[1] in kinds:
             rid = _parse_id(rest[0])
             return KeyInfo(run, rest[1], f"robot/{rid}", rid)
+    elif family == "report" and len(rest) == 1:
+        rid = _parse_id(rest[0])
+        return KeyInfo(run, "report", f"robot/{rid}", rid)
     raise ValueError(f"not an rtt message key: {key!r}")
 
 

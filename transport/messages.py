@@ -14,7 +14,10 @@ SCHEMA_VERSION = 1
 
 MODES = ("nominal", "sensing_attacked", "jammed", "escaping", "local")
 ZONE_KINDS = ("sensing", "comm")
-COMMANDS = ("stop",)
+COMMANDS = ("hello", "stop")  # hello: the world is up (start-up barrier); stop: end the run
+# tracking.events.KINDS, restated so the wire schema is readable on its own.
+EVENT_KINDS = ("sensing_attack", "comm_attack", "sensing_recover", "comm_recover", "zone_known",
+               "leader", "merge", "fault")
 
 
 @dataclass(slots=True, kw_only=True)
@@ -64,6 +67,10 @@ class Tick(Header):
     """Lockstep: the world has published everything for `step`; robots may act on it."""
 
     step: int
+    # The simulated radio: which robots can reach each other this step (jamming and
+    # injected cuts). Lockstep robots take their group from here; wall-clock robots from
+    # whom they actually hear.
+    groups: list[list[int]] = field(default_factory=list)
     KIND: ClassVar[str] = "tick"
 
 
@@ -115,6 +122,10 @@ class Measurement(Header):
     position: list[float]  # [2], m: where the robot measured from
     sensing_ok: bool  # false under a sensing attack; then readings is empty
     readings: list[tuple[int, float, float]] = field(default_factory=list)  # (target, m, rad)
+    zones: list[ZoneInfo] = field(default_factory=list)  # every zone this robot knows
+    term: int = 0  # the highest term it has seen
+    state_step: int = -1  # step of the group state it holds (−1: the initial one)
+    rejoin: bool = False  # a Rejoin with its local estimate goes with this measurement
     KIND: ClassVar[str] = "meas"
 
 
@@ -128,6 +139,7 @@ class Health(Header):
     plan_age_steps: int  # steps since the last plan it applied
     view: list[int]  # robot ids it has heard from recently (itself included)
     term: int  # the highest term it has seen
+    ready: bool = False  # start-up barrier: it hears the world and every robot it expects
     KIND: ClassVar[str] = "health"
 
 
@@ -142,6 +154,9 @@ class Rejoin(Header):
     covs: list[list[float]]  # N×3 (P11, P12, P22), m²
     zones: list[ZoneInfo] = field(default_factory=list)
     term: int = 0  # the last term the robot followed before it was cut off
+    # Names the estimate ([coordinator or lone robot, term]): members of a healed partition
+    # send the same one, and the coordinator merges it once.
+    tag: list[int] = field(default_factory=lambda: [-1, 0])
     KIND: ClassVar[str] = "rejoin"
 
 
@@ -167,14 +182,49 @@ class GroupEstimate(Header):
     means: list[list[float]]  # N×2, m
     covs: list[list[float]]  # N×3 (P11, P12, P22), m²
     zones: list[ZoneInfo] = field(default_factory=list)  # every zone the group knows
+    tag: list[int] = field(default_factory=lambda: [-1, 0])  # [coordinator, term]
+    includes: list[list[int]] = field(default_factory=list)  # tags folded in this step
     KIND: ClassVar[str] = "estimate"
 
 
-Message = Tick | TargetTruth | RobotStatus | Control | Pose | Measurement | Health | Rejoin | Plan | GroupEstimate
+# ---- robot → referee (the world's metrics; an observer channel, never gated) ----
+
+
+@dataclass(slots=True)
+class EventInfo:
+    kind: str  # one of tracking.events.KINDS
+    robot: int
+    step: int
+    zone: str = ""  # "sensing0", "comm1", … or ""
+    value: int = -1  # the term of a `leader` event, the coordinator of a `merge`, else −1
+
+
+@dataclass(slots=True)
+class Report(Header):
+    """After acting on `step`: what the robot holds and did, for ground-truth metrics."""
+
+    robot: int
+    step: int
+    mode: str
+    leader: int  # the coordinator whose plan it applied, −1 when it planned alone
+    term: int
+    members: list[int]  # its group this step (itself alone when cut off)
+    means: list[list[float]]  # N×2, the estimate it holds after the step
+    covs: list[list[float]]  # N×3
+    solve_ms: float  # its own planner solve this step (0 when it did not plan)
+    plan_age_steps: int
+    position: list[float] = field(default_factory=lambda: [0.0, 0.0])  # [2], after the move
+    command: list[float] = field(default_factory=lambda: [0.0, 0.0])  # [2], m/s applied
+    events: list[EventInfo] = field(default_factory=list)
+    KIND: ClassVar[str] = "report"
+
+
+Message = Tick | TargetTruth | RobotStatus | Control | Pose | Measurement | Health | Rejoin | Plan | GroupEstimate | Report
 
 MESSAGE_TYPES: dict[str, type] = {
     cls.KIND: cls
-    for cls in (Tick, TargetTruth, RobotStatus, Control, Pose, Measurement, Health, Rejoin, Plan, GroupEstimate)
+    for cls in (Tick, TargetTruth, RobotStatus, Control, Pose, Measurement, Health, Rejoin, Plan,
+                GroupEstimate, Report)
 }
 
 

@@ -1,0 +1,250 @@
+"""`rtt agent`: one robot as its own OS process, talking to its team over Zenoh.
+
+Per step it reads the world's tick (truth and its attack status in simulation), senses,
+publishes its measurement to its group, elects the coordinator with its peers, and either
+coordinates (publishing the plan and the group estimate) or applies its coordinator's plan.
+Cut off, or without a plan before the deadline, it plans alone with its own EKF.
+
+Clocks: under `sim` (lockstep) the group is the one the world's simulated radio names in
+the tick and every wait is for a message that will come (or for its sender's liveliness to
+vanish); under `wall` the group is whoever was heard by the measurement deadline and the
+plan must arrive by the plan deadline, or the robot plans alone.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tracking.methods import Method
+from tracking.scenario import Scenario
+from transport import keys
+from transport.bus import Bus
+from transport.config import SessionSettings
+from transport.gate import Fault, LinkGate
+from transport.mailbox import Mailbox, Stopped
+from transport.messages import Health, Measurement, Plan, Rejoin, RobotStatus, TargetTruth, Tick
+
+from . import wire
+from .backend import Backend
+from .robot_core import LOCAL, Condition, RobotCore
+
+log = logging.getLogger("rtt.agent")
+
+# Fractions of dt after the tick: the coordinator plans with the measurements heard by the
+# first; a member without a plan by the second plans alone (wall clock).
+MEAS_DEADLINE = 0.35
+PLAN_DEADLINE = 0.8
+# Lockstep waits are for messages that will come; this bounds a wait on a live but silent
+# peer (e.g. under an injected drop) so the run degrades instead of hanging.
+LOCKSTEP_PATIENCE_S = 3.0
+BARRIER_TIMEOUT_S = 60.0
+
+
+@dataclass
+class AgentConfig:
+    scenario: Scenario
+    robot: int
+    run: str
+    settings: SessionSettings
+    method: Method = Method.RESILIENT
+    seed: int = 0
+    clock: str = "sim"
+    faults: list[Fault] = field(default_factory=list)
+
+
+class Agent:
+    def __init__(self, cfg: AgentConfig, backend: Backend):
+        self.cfg = cfg
+        self.sc = cfg.scenario
+        self.id = cfg.robot
+        self.backend = backend
+        self.core = RobotCore(self.sc, cfg.method, self.id)
+        self._t = 0.0  # run time of the current tick
+        self._tick_mono = time.monotonic()
+        self.gate = LinkGate(now=self._now, seed=cfg.seed * 1000 + self.id, name=f"robot{self.id}")
+        for f in cfg.faults:
+            if f.kind in ("cut", "drop", "delay") and f.robot == self.id:
+                self.gate.schedule(f)
+        self.ids = [r.id for r in self.sc.robots]
+
+    def _now(self) -> float:
+        """Run time: the tick's time plus what has elapsed since it arrived."""
+        return self._t + (time.monotonic() - self._tick_mono)
+
+    # ------------------------------------------------------------------------------------
+    def run(self) -> int:
+        run = self.cfg.run
+        with Bus(self.cfg.settings, run, keys.robot_sender(self.id), gate=self.gate,
+                 alive=("robot", self.id)) as bus:
+            bus.subscribe([keys.world_tick(run), keys.world_truth(run), keys.world_control(run),
+                           keys.world_status(run, self.id), *keys.team_exprs(run)])
+            self.bus, self.box = bus, Mailbox(bus)
+            self.watcher = bus.watcher()
+            try:
+                self._barrier()
+                step = -1
+                while True:
+                    tick = self._next_tick(step)
+                    step = tick.step
+                    self._step(tick)
+            except Stopped:
+                return 0
+
+    def _health(self, ready: bool, step: int = 0) -> None:
+        self.bus.publish(keys.robot_health(self.cfg.run, self.id),
+                         Health(self.id, step, "nominal", self.core.plan_age,
+                                sorted(self._heard), self.core.term, ready, t=self._t))
+
+    def _barrier(self) -> None:
+        """Heartbeat until it hears the world and every teammate; the world starts the run
+        once every robot says ready. Re-sent, since links come up pairwise at their pace."""
+        self._heard = {self.id}
+        deadline = time.monotonic() + BARRIER_TIMEOUT_S
+        world_heard = False
+        while time.monotonic() < deadline:
+            ready = world_heard and self._heard >= set(self.ids)
+            self._health(ready)
+            end = time.monotonic() + 0.1
+            while time.monotonic() < end:
+                item = self.bus.recv_keyed(max(0.0, end - time.monotonic()))
+                if item is None:
+                    continue
+                key, msg = item
+                if isinstance(msg, Health):
+                    self._heard.add(msg.robot)
+                elif getattr(msg, "command", None) == "hello":
+                    world_heard = True
+                elif isinstance(msg, Tick):
+                    self.box._store(key, msg)
+                    return
+                elif getattr(msg, "command", None) == "stop":
+                    raise Stopped()
+                else:
+                    self.box._store(key, msg)
+            if self.box.latest_step >= 0:
+                return
+        raise TimeoutError("start-up barrier: the world or a teammate never answered")
+
+    def _next_tick(self, last: int) -> Tick:
+        while True:
+            got = [self.box.get("tick", None, s) for s in range(last + 1, self.box.latest_step + 1)]
+            got = [t for t in got if t is not None]
+            if got:
+                tick = got[0]
+                ok = self.box.wait(lambda: self._world_inputs(tick.step) is not None,
+                                   time.monotonic() + LOCKSTEP_PATIENCE_S)
+                if ok:
+                    return tick
+                log.warning("robot %d: tick %d without truth/status; skipped", self.id, tick.step)
+                last = tick.step
+                continue
+            self.box.pump(0.5)
+            if self.box.stopped:
+                raise Stopped()
+
+    def _world_inputs(self, step: int):
+        truth = self.box.get("truth", None, step)
+        status = self.box.get("status", self.id, step)
+        return None if truth is None or status is None else (truth, status)
+
+    # ------------------------------------------------------------------------------------
+    def _step(self, tick: Tick) -> None:
+        run, k, sc = self.cfg.run, tick.step, self.sc
+        self._t, self._tick_mono = tick.t, time.monotonic()
+        truth, status = self._world_inputs(k)
+        truth: TargetTruth
+        status: RobotStatus
+        self.gate.set_jammed(status.comm_jammed)
+        link_up = status.link_up and self.gate.link_up()
+        cond = Condition(not status.sensing_attacked, link_up,
+                         tuple(z.index for z in status.revealed if z.kind == "sensing"),
+                         tuple(z.index for z in status.revealed if z.kind == "comm"))
+        position = self.backend.pose()
+        readings = self.backend.measurements(np.array(truth.positions, float), cond.sensing_ok)
+        mine = self.core.sense(k, cond, position, readings)
+        command = None
+        if mine is not None:
+            if mine.rejoin is not None:
+                self.bus.publish(keys.robot_rejoin(run, self.id), wire.rejoin(sc, mine, k, tick.t))
+            self.bus.publish(keys.robot_meas(run, self.id), wire.measurement(sc, mine, k, tick.t))
+            members = [mine] + self._gather(tick)
+            members.sort(key=lambda m: m.robot)
+            self._heard = {m.robot for m in members}
+            leader = self.core.elect(k, members)
+            if leader == self.id:
+                out = self.core.lead(k, members)
+                ids = [m.robot for m in members]
+                self.bus.publish(keys.group_plan(run, self.id),
+                                 wire.plan(self.core.term, k, ids, out.commands,
+                                           out.plan.solve_ms, out.plan.ok, tick.t))
+                self.bus.publish(keys.group_estimate(run, self.id),
+                                 wire.group_estimate(sc, self.core.term, ids, out.state, tick.t))
+                command = self.core.follow(out.state, out.commands[self.id])
+            else:
+                got = self._await_plan(leader, k)
+                if got is not None:
+                    plan, est = got
+                    command = self.core.follow(wire.group_state(est), plan.commands[self.id])
+                else:
+                    command = self.core.alone(k, LOCAL)
+        else:
+            command = self.core.alone(k)
+        self.backend.apply(command)
+        self._health(True, k)
+        self.bus.publish(keys.report(run, self.id),
+                         wire.report(self.core.report(k), self.backend.pose(), command, tick.t))
+
+    def _expected(self, tick: Tick) -> set[int]:
+        for g in tick.groups:
+            if self.id in g:
+                return set(g) - {self.id}
+        return set()
+
+    def _gather(self, tick: Tick):
+        """The other members' inputs for this step."""
+        k = tick.step
+        if self.cfg.clock == "sim":
+            expected = self._expected(tick)
+            deadline = time.monotonic() + LOCKSTEP_PATIENCE_S
+        else:
+            expected = set(self.ids) - {self.id}
+            deadline = self._tick_mono + MEAS_DEADLINE * self.sc.dt
+
+        def complete(i: int) -> bool:
+            m = self.box.get("meas", i, k)
+            return m is not None and (not m.rejoin or self.box.get("rejoin", i, k) is not None)
+
+        def gone() -> bool:
+            alive = self.watcher.alive_ids("robot")
+            return all(complete(i) or i not in alive for i in expected)
+
+        self.box.wait(lambda: all(complete(i) for i in expected), deadline, gone)
+        out = []
+        for i in sorted(expected):
+            if complete(i):
+                m: Measurement = self.box.get("meas", i, k)
+                rj: Rejoin | None = self.box.get("rejoin", i, k) if m.rejoin else None
+                out.append(wire.member_input(m, rj))
+        return out
+
+    def _await_plan(self, leader: int, k: int):
+        if self.cfg.clock == "sim":
+            deadline = time.monotonic() + LOCKSTEP_PATIENCE_S
+        else:
+            deadline = self._tick_mono + PLAN_DEADLINE * self.sc.dt
+
+        def plan_ok() -> bool:
+            p: Plan | None = self.box.get("plan", leader, k)
+            return (p is not None and self.box.get("estimate", leader, k) is not None)
+
+        self.box.wait(plan_ok, deadline, lambda: leader not in self.watcher.alive_ids("robot"))
+        p = self.box.get("plan", leader, k)
+        if p is None or self.id not in p.commands or p.term < self.core.term:
+            # A plan of an older term, or none in time: this robot plans alone.
+            return None
+        est = self.box.get("estimate", leader, k)
+        return (p, est) if est is not None else None

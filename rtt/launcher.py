@@ -1,0 +1,176 @@
+"""`rtt run --transport zenoh`: the world and one OS process per robot, on loopback Zenoh.
+
+The launcher picks free ports for a full peer mesh, starts the children, carries out kill
+faults (it owns the processes), and makes sure no child outlives the run: children get
+SIGKILL if the launcher itself dies (PR_SET_PDEATHSIG), SIGTERM at the end or on Ctrl-C, and
+SIGKILL if they are still there 5 s later.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from agents import wire
+from sim_backend.metrics import team_report
+from transport import keys
+from transport.bus import Bus
+from transport.config import free_tcp_ports, mesh_settings, settings_to_args
+from transport.gate import Fault
+from transport.messages import Report, Tick
+
+EXIT_GRACE_S = 5.0
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    except OSError:
+        pass  # not Linux: the end-of-run cleanup still applies
+
+
+@dataclass
+class LaunchSpec:
+    scenario_arg: str  # as given on the command line (name or path), passed to children
+    n_robots: int
+    method: str
+    seed: int
+    out: Path
+    clock: str = "sim"
+    steps: int | None = None
+    faults: list[Fault] = field(default_factory=list)
+    fault_specs: list[str] = field(default_factory=list)
+    log_level: str = "WARNING"
+
+
+@dataclass
+class Children:
+    world: subprocess.Popen
+    robots: dict[int, subprocess.Popen]
+
+    def all(self) -> list[subprocess.Popen]:
+        return [self.world, *self.robots.values()]
+
+
+def _spawn(args: list[str], log) -> subprocess.Popen:
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+    return subprocess.Popen([sys.executable, "-m", "rtt.cli", *args], stdin=subprocess.DEVNULL,
+                            stdout=log, stderr=subprocess.STDOUT, env=env,
+                            preexec_fn=_die_with_parent)
+
+
+def stop_all(procs: list[subprocess.Popen], grace: float = EXIT_GRACE_S) -> None:
+    """SIGTERM whoever is still running, then SIGKILL after `grace` seconds."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace
+    for p in procs:
+        try:
+            p.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def launch(spec: LaunchSpec, progress=None) -> int:
+    spec.out.mkdir(parents=True, exist_ok=True)
+    run = f"r{os.getpid()}-{secrets.token_hex(3)}"
+    n = spec.n_robots
+    ports = free_tcp_ports(n + 2)
+    mesh = mesh_settings(ports)
+    common = ["--scenario", spec.scenario_arg, "--run", run, "--method", spec.method,
+              "--seed", str(spec.seed), "--clock", spec.clock, "--log-level", spec.log_level]
+    for f in spec.fault_specs:
+        common += ["--fault", f]
+    logs_dir = spec.out / "logs"
+    logs_dir.mkdir(exist_ok=True)
+    opened = []
+
+    def log_file(name: str):
+        f = open(logs_dir / f"{name}.log", "w")
+        opened.append(f)
+        return f
+
+    world_args = ["world", *common, "--out", str(spec.out), *settings_to_args(mesh[0])]
+    if spec.steps:
+        world_args += ["--steps", str(spec.steps)]
+    children: Children | None = None
+    try:
+        with Bus(mesh[n + 1], run, "launcher") as bus:
+            bus.subscribe([keys.world_tick(run), keys.report_expr(run)])
+            world = _spawn(world_args, log_file("world"))
+            robots = {i: _spawn(["agent", *common, "--id", str(i), *settings_to_args(mesh[i + 1])],
+                                log_file(f"robot{i}")) for i in range(n)}
+            children = Children(world, robots)
+            (spec.out / "pids.json").write_text(json.dumps(
+                {"world": world.pid, "robots": {str(i): p.pid for i, p in robots.items()}}))
+            return _supervise(spec, bus, children, progress)
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        if children is not None:
+            stop_all(children.all())
+        for f in opened:
+            f.close()
+
+
+def _supervise(spec: LaunchSpec, bus: Bus, ch: Children, progress) -> int:
+    """Until the world exits: progress, kill faults, and early failure of any child."""
+    kills = sorted((f for f in spec.faults if f.kind == "kill"), key=lambda f: f.at)
+    reports: dict[int, Report] = {}
+    last_step = -1
+    while ch.world.poll() is None:
+        msg = bus.recv(0.2)
+        if isinstance(msg, Report):
+            reports[msg.robot] = msg
+        elif isinstance(msg, Tick) and msg.step > last_step:
+            last_step = msg.step
+            if progress:
+                progress(msg.step, spec.steps)
+            while kills and msg.t >= kills[0].at - 1e-9:
+                _kill(kills.pop(0), ch, reports)
+        dead = [i for i, p in ch.robots.items() if p.poll() not in (None, 0, -signal.SIGKILL)]
+        if dead and last_step < 0:
+            print(f"rtt run: robot process {dead[0]} failed at start-up; see "
+                  f"{spec.out / 'logs'}", file=sys.stderr)
+            return 1
+    code = ch.world.returncode
+    # The world said stop; agents leave on their own, else stop_all ends them.
+    deadline = time.monotonic() + EXIT_GRACE_S
+    for p in ch.robots.values():
+        try:
+            p.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+    if code != 0:
+        print(f"rtt run: the world process exited with {code}; see {spec.out / 'logs'}",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+def kill_target(fault: Fault, reports: dict[int, Report]) -> int | None:
+    """The robot a kill fault names: robotN, or the coordinator of the largest group."""
+    if fault.target != "leader":
+        return fault.robot
+    if not reports:
+        return 0
+    team = team_report({i: wire.step_report(r) for i, r in reports.items()})
+    return team.leader if team.leader >= 0 else None
+
+
+def _kill(fault: Fault, ch: Children, reports: dict[int, Report]) -> None:
+    target = kill_target(fault, reports)
+    proc = ch.robots.get(target) if target is not None else None
+    if proc is not None and proc.poll() is None:
+        proc.kill()

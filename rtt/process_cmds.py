@@ -1,0 +1,106 @@
+"""`rtt agent` and `rtt world`: the processes of a run, started by `rtt run` or by hand."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+from pathlib import Path
+
+from tracking.methods import Method
+
+DEFAULT_RUN = "rtt"
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True, help="shipped scenario name or YAML path")
+    p.add_argument("--run", default=DEFAULT_RUN,
+                   help="run id: every process of one run uses the same (default %(default)s)")
+    z = p.add_mutually_exclusive_group()
+    z.add_argument("--zenoh", metavar="CONFIG", help="Zenoh JSON5 config file")
+    z.add_argument("--zenoh-json", metavar="JSON", help=argparse.SUPPRESS)
+    p.add_argument("--method", choices=[m.value for m in Method], default=Method.RESILIENT.value)
+    p.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
+    p.add_argument("--clock", choices=["sim", "wall"], default="sim",
+                   help="sim: lockstep on the world's tick; wall: real time at dt")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="cut:robotN@T+D, drop:robotN=F@T+D, delay:robotN=200ms@T+D "
+                   "(kill faults are carried out by `rtt run`)")
+    p.add_argument("--log-level", default="WARNING")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    a = sub.add_parser("agent", help="one robot process",
+                       description="Run one robot: sense, talk to its group over Zenoh, plan.")
+    _common(a)
+    a.add_argument("--id", type=int, required=True, help="robot id in the scenario")
+    a.add_argument("--backend", choices=["sim"], default="sim")
+    a.set_defaults(func=agent_main)
+    w = sub.add_parser("world", help="the simulated world and referee process",
+                       description="Simulate targets, hidden danger zones and attacks; record "
+                       "the metrics into OUT/metrics.json.")
+    _common(w)
+    w.add_argument("--out", required=True, help="directory for metrics.json")
+    w.add_argument("--steps", type=int, default=None)
+    w.set_defaults(func=world_main)
+
+
+def _setup(args):
+    from rtt.scenarios_cmd import load_or_exit
+    from transport.config import load_settings, loopback_settings, settings_from_dict
+    from transport.gate import parse_fault
+
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    # SIGTERM from the launcher: unwind normally so the Zenoh session is closed.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    scenario = load_or_exit(args.scenario)
+    faults = []
+    specs = list(scenario.faults) + list(args.fault)
+    for spec in specs:
+        try:
+            faults.append(parse_fault(spec))
+        except ValueError as exc:
+            print(f"rtt: --fault: {exc}", file=sys.stderr)
+            raise SystemExit(2)
+    if args.zenoh_json:
+        settings = settings_from_dict(json.loads(args.zenoh_json))
+    elif args.zenoh:
+        settings = load_settings(args.zenoh)
+    else:
+        settings = loopback_settings(None)
+    seed = scenario.seed if args.seed is None else args.seed
+    return scenario, settings, faults, seed
+
+
+def agent_main(args) -> int:
+    from agents.agent import Agent, AgentConfig
+    from sim_backend.physics import SimRobot
+
+    scenario, settings, faults, seed = _setup(args)
+    if not 0 <= args.id < len(scenario.robots):
+        print(f"rtt agent: --id: no robot {args.id} in {scenario.name}", file=sys.stderr)
+        return 2
+    backend = SimRobot(scenario, args.id, seed)
+    cfg = AgentConfig(scenario, args.id, args.run, settings, Method(args.method), seed,
+                      args.clock, faults)
+    try:
+        return Agent(cfg, backend).run()
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        backend.close()
+
+
+def world_main(args) -> int:
+    from sim_backend.world_process import WorldConfig, WorldProcess
+
+    scenario, settings, faults, seed = _setup(args)
+    cfg = WorldConfig(scenario, args.run, settings, Path(args.out), Method(args.method), seed,
+                      args.clock, args.steps, faults)
+    try:
+        return WorldProcess(cfg).run()
+    except KeyboardInterrupt:
+        return 130

@@ -1,0 +1,171 @@
+"""`rtt world`: the simulated world and the referee, as their own process.
+
+It publishes target truth and each robot's attack status every step (lockstep: once every
+live robot has reported the previous step; wall clock: every dt), simulates the radio (which
+robots can reach each other, from jamming and injected cuts), and records the metrics from
+the robots' reports. World keys are physics, not team radio: no link gate touches them.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from agents import wire
+from tracking.events import Event
+from tracking.methods import Method
+from tracking.scenario import Scenario
+from transport import keys
+from transport.bus import Bus
+from transport.config import SessionSettings
+from transport.gate import Fault
+from transport.mailbox import Mailbox
+from transport.messages import Control, Health, RobotStatus, TargetTruth, Tick, ZoneInfo
+
+from .metrics import MetricsRecorder
+from .radio import groups as radio_groups
+from .world import World, recovery_events
+
+log = logging.getLogger("rtt.world")
+
+BARRIER_TIMEOUT_S = 60.0
+# Lockstep: re-send a step's tick when no report came for this long (a message published
+# before a link was fully up), and give up on a live robot that stays silent this long.
+RESEND_S = 1.0
+PATIENCE_S = 10.0
+
+
+@dataclass
+class WorldConfig:
+    scenario: Scenario
+    run: str
+    settings: SessionSettings
+    out: Path
+    method: Method = Method.RESILIENT
+    seed: int = 0
+    clock: str = "sim"
+    steps: int | None = None
+    faults: list[Fault] = field(default_factory=list)
+
+
+class WorldProcess:
+    def __init__(self, cfg: WorldConfig):
+        self.cfg = cfg
+        self.sc = cfg.scenario
+        self.ids = [r.id for r in self.sc.robots]
+        self.world = World(self.sc, cfg.seed)
+        self.steps = cfg.steps or self.sc.steps
+        self.rec = MetricsRecorder(self.sc.name, Method(cfg.method).value, cfg.seed, self.sc.dt,
+                                   self.steps, self.ids)
+        self.positions = {r.id: np.array(r.start, float) for r in self.sc.robots}
+
+    def cut_at(self, t: float) -> set[int]:
+        return {f.robot for f in self.cfg.faults
+                if f.kind == "cut" and f.at <= t + 1e-9 and (f.until is None or t < f.until - 1e-9)}
+
+    def _fault_events(self, k: int, t: float) -> list[Event]:
+        """Faults that start within this step, logged against the robot they hit (a kill
+        of the leader hits the coordinator of the largest group at that moment)."""
+        out = []
+        for f in self.cfg.faults:
+            if t - 1e-9 <= f.at < t + self.sc.dt - 1e-9:
+                robot = f.robot
+                if f.target == "leader":
+                    led = [l for l in self.rec.team_leader if l >= 0]
+                    robot = led[-1] if led else 0
+                out.append(Event(k, robot, "fault", f.kind))
+        return out
+
+    def run(self) -> int:
+        run = self.cfg.run
+        with Bus(self.cfg.settings, run, keys.WORLD, alive=("world", 0)) as bus:
+            bus.subscribe([keys.report_expr(run), f"{keys.prefix(run)}/robot/*/health"])
+            self.bus, self.box = bus, Mailbox(bus, keep_steps=4)
+            self.watcher = bus.watcher()
+            try:
+                self._barrier()
+                self._t0 = time.monotonic()
+                for k in range(self.steps):
+                    if self.cfg.clock == "wall":
+                        self.box.wait(lambda: False, self._t0 + k * self.sc.dt)
+                    self._step(k)
+            finally:
+                self.rec.messages_rejected += bus.rejected
+                self.rec.write(self.cfg.out)
+                for _ in range(3):
+                    bus.publish(keys.world_control(run), Control("stop", "run complete"))
+        return 0
+
+    def _barrier(self) -> None:
+        deadline = time.monotonic() + BARRIER_TIMEOUT_S
+        ready: set[int] = set()
+        while ready != set(self.ids):
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"start-up barrier: robots {sorted(set(self.ids) - ready)} "
+                                   "never became ready")
+            self.bus.publish(keys.world_control(self.cfg.run), Control("hello"))
+            end = time.monotonic() + 0.1
+            while time.monotonic() < end:
+                msg = self.bus.recv(max(0.0, end - time.monotonic()))
+                if isinstance(msg, Health) and msg.ready:
+                    ready.add(msg.robot)
+
+    def _publish_step(self, k: int, t: float, statuses, groups, cut) -> None:
+        run, sc = self.cfg.run, self.sc
+        self.bus.publish(keys.world_truth(run), TargetTruth(k, self.world.targets.tolist(), t=t))
+        for s in statuses:
+            revealed = ([ZoneInfo.from_zone(sc.sensing_zones[l], l) for l in s.new_sensing]
+                        + [ZoneInfo.from_zone(sc.comm_zones[c], c) for c in s.new_comm])
+            self.bus.publish(keys.world_status(run, s.robot),
+                             RobotStatus(s.robot, k, s.sensing_attacked, s.comm_jammed,
+                                         not s.comm_jammed and s.robot not in cut, revealed, t=t))
+        self.bus.publish(keys.world_tick(run), Tick(k, groups, t=t))
+
+    def _step(self, k: int) -> None:
+        t = k * self.sc.dt
+        alive_now = self.watcher.alive_ids("robot")
+        alive = np.array([i in alive_now for i in self.ids])
+        pos = np.array([self.positions[i] for i in self.ids])
+        statuses = self.world.attack(pos, alive)
+        cut = self.cut_at(t)
+        jammed = {s.robot for s in statuses if s.comm_jammed}
+        live_ids = [i for i in self.ids if alive[i]]
+        groups = radio_groups(live_ids, jammed, cut)
+        truth = self.world.targets.copy()
+        self._publish_step(k, t, statuses, groups, cut)
+        reports = self._collect(k, t, statuses, groups, cut, set(live_ids))
+        positions = {i: self.positions[i] for i in self.ids}
+        self.rec.record_step(truth, {i: wire.step_report(r) for i, r in reports.items()},
+                             positions,
+                             sum(self.world.inside_any_zone(self.positions[i]) for i in live_ids),
+                             recovery_events(k, statuses) + self._fault_events(k, t))
+        for i, r in reports.items():
+            self.positions[i] = np.array(r.position, float)
+        self.world.advance_targets()
+
+    def _collect(self, k, t, statuses, groups, cut, live: set[int]) -> dict:
+        """Every live robot's report for step k (wall clock: those in by the next tick)."""
+        box = self.box
+        if self.cfg.clock == "wall":
+            box.wait(lambda: all(box.get("report", i, k) for i in live),
+                     self._t0 + (k + 1) * self.sc.dt)
+        else:
+            start = last_send = time.monotonic()
+            while True:
+                alive = self.watcher.alive_ids("robot")
+                waiting = [i for i in live if i in alive and not box.get("report", i, k)]
+                if not waiting:
+                    break
+                now = time.monotonic()
+                if now - start > PATIENCE_S:
+                    log.warning("step %d: no report from %s; going on without", k, waiting)
+                    break
+                if now - last_send > RESEND_S:
+                    self._publish_step(k, t, statuses, groups, cut)
+                    last_send = now
+                box.pump(0.05)
+        return {i: box.get("report", i, k) for i in self.ids if box.get("report", i, k)}

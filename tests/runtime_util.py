@@ -1,0 +1,29 @@
+"""Running `rtt run` as a real command from tests."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ENV = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+
+
+def rtt(*args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "rtt.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, env=ENV)
+
+
+def rtt_run(scenario: str, out: Path, *args: str, timeout: float = 600) -> dict:
+    proc = rtt("run", scenario, "--out", str(out), "--quiet", *args, timeout=timeout)
+    assert proc.returncode == 0, proc.stdout + proc.stderr + logs(out)
+    return json.loads((out / "metrics.json").read_text())
+
+
+def logs(out: Path) -> str:
+    d = Path(out) / "logs"
+    if not d.is_dir():
+        return ""
+    return "".join(f"\n--- {p.name}\n{p.read_text()[-3000:]}" for p in sorted(d.glob("*.log")))

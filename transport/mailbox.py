@@ -1,0 +1,72 @@
+"""Messages kept by (kind, sender, step) until the process's loop asks for them.
+
+Lockstep and wall-clock loops both wait for "the Measurement of robot 2 for step 17" or
+"every Report for step 17"; the mailbox answers from what has arrived, and `wait` blocks on
+the bus (no polling sleep) until a condition holds, a deadline passes, or the run stops.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+from . import keys
+from .bus import Bus
+from .messages import Control, Header
+
+
+class Stopped(Exception):
+    """The world said stop."""
+
+
+class Mailbox:
+    def __init__(self, bus: Bus, keep_steps: int = 8):
+        self.bus = bus
+        self.keep = keep_steps
+        self._box: dict[tuple[str, int | None, int], Header] = {}
+        self.stopped = False
+        self.controls: list[Control] = []
+        self.latest_step = -1
+
+    def _store(self, key: str, msg: Header) -> None:
+        if isinstance(msg, Control):
+            self.controls.append(msg)
+            if msg.command == "stop":
+                self.stopped = True
+            return
+        info = keys.parse(key)
+        step = getattr(msg, "step", -1)
+        self._box[(info.kind, info.subject, step)] = msg
+        if step > self.latest_step:
+            self.latest_step = step
+            self._prune(step - self.keep)
+
+    def _prune(self, before: int) -> None:
+        for k in [k for k in self._box if 0 <= k[2] < before]:
+            del self._box[k]
+
+    def pump(self, timeout: float) -> None:
+        item = self.bus.recv_keyed(timeout)
+        while item is not None:
+            self._store(*item)
+            item = self.bus.recv_keyed(0)
+
+    def get(self, kind: str, sender: int | None, step: int) -> Header | None:
+        return self._box.get((kind, sender, step))
+
+    def take(self, kind: str, sender: int | None, step: int) -> Header | None:
+        return self._box.pop((kind, sender, step), None)
+
+    def wait(self, ready: Callable[[], bool], deadline: float,
+             give_up: Callable[[], bool] = lambda: False) -> bool:
+        """Until `ready()` (True), `deadline` (monotonic s) or `give_up()` (False).
+        Raises Stopped when the world ends the run meanwhile."""
+        while True:
+            if self.stopped:
+                raise Stopped()
+            if ready():
+                return True
+            left = deadline - time.monotonic()
+            if left <= 0 or give_up():
+                return False
+            self.pump(min(left, 0.05))
