@@ -65,11 +65,14 @@ class Agent:
         self.core = RobotCore(self.sc, cfg.method, self.id)
         self._t = 0.0  # run time of the current tick
         self._tick_mono = time.monotonic()
-        self.gate = LinkGate(now=self._now, seed=cfg.seed * 1000 + self.id, name=f"robot{self.id}")
+        self.gate = LinkGate(now=self._now, seed=cfg.seed * 1000 + self.id,
+                             name=f"robot{self.id}", robot=self.id)
         for f in cfg.faults:
-            if f.kind in ("cut", "drop", "delay") and f.robot == self.id:
+            if (f.kind in ("cut", "drop", "delay") and f.robot == self.id
+                    or f.kind == "partition"):
                 self.gate.schedule(f)
         self.ids = [r.id for r in self.sc.robots]
+        self._verdicts: dict[tuple[str, int, int], bool] = {}
 
     def _now(self) -> float:
         """Run time: the tick's time plus what has elapsed since it arrived."""
@@ -78,8 +81,9 @@ class Agent:
     # ------------------------------------------------------------------------------------
     def run(self) -> int:
         run = self.cfg.run
+        lockstep = self.cfg.clock == "sim"
         with Bus(self.cfg.settings, run, keys.robot_sender(self.id), gate=self.gate,
-                 alive=("robot", self.id)) as bus:
+                 alive=("robot", self.id), gate_inbound=not lockstep) as bus:
             bus.subscribe([keys.world_tick(run), keys.world_truth(run), keys.world_control(run),
                            keys.world_status(run, self.id), *keys.team_exprs(run)])
             self.bus, self.box = bus, Mailbox(bus)
@@ -97,16 +101,16 @@ class Agent:
     def _health(self, ready: bool, step: int = 0) -> None:
         self.bus.publish(keys.robot_health(self.cfg.run, self.id),
                          Health(self.id, step, "nominal", self.core.plan_age,
-                                sorted(self._heard), self.core.term, ready, t=self._t))
+                                sorted(self._heard_ids), self.core.term, ready, t=self._t))
 
     def _barrier(self) -> None:
         """Heartbeat until it hears the world and every teammate; the world starts the run
         once every robot says ready. Re-sent, since links come up pairwise at their pace."""
-        self._heard = {self.id}
+        self._heard_ids = {self.id}
         deadline = time.monotonic() + BARRIER_TIMEOUT_S
         world_heard = False
         while time.monotonic() < deadline:
-            ready = world_heard and self._heard >= set(self.ids)
+            ready = world_heard and self._heard_ids >= set(self.ids)
             self._health(ready)
             end = time.monotonic() + 0.1
             while time.monotonic() < end:
@@ -115,7 +119,7 @@ class Agent:
                     continue
                 key, msg = item
                 if isinstance(msg, Health):
-                    self._heard.add(msg.robot)
+                    self._heard_ids.add(msg.robot)
                 elif getattr(msg, "command", None) == "hello":
                     world_heard = True
                 elif isinstance(msg, Tick):
@@ -155,6 +159,7 @@ class Agent:
     def _step(self, tick: Tick) -> None:
         run, k, sc = self.cfg.run, tick.step, self.sc
         self._t, self._tick_mono = tick.t, time.monotonic()
+        self._verdicts = {key: v for key, v in self._verdicts.items() if key[2] >= k}
         truth, status = self._world_inputs(k)
         truth: TargetTruth
         status: RobotStatus
@@ -173,7 +178,7 @@ class Agent:
             self.bus.publish(keys.robot_meas(run, self.id), wire.measurement(sc, mine, k, tick.t))
             members = [mine] + self._gather(tick)
             members.sort(key=lambda m: m.robot)
-            self._heard = {m.robot for m in members}
+            self._heard_ids = {m.robot for m in members}
             leader = self.core.elect(k, members)
             if leader == self.id:
                 out = self.core.lead(k, members)
@@ -215,8 +220,8 @@ class Agent:
             deadline = self._tick_mono + MEAS_DEADLINE * self.sc.dt
 
         def complete(i: int) -> bool:
-            m = self.box.get("meas", i, k)
-            return m is not None and (not m.rejoin or self.box.get("rejoin", i, k) is not None)
+            m = self._heard("meas", i, k)
+            return m is not None and (not m.rejoin or self._heard("rejoin", i, k) is not None)
 
         def gone() -> bool:
             alive = self.watcher.alive_ids("robot")
@@ -226,8 +231,8 @@ class Agent:
         out = []
         for i in sorted(expected):
             if complete(i):
-                m: Measurement = self.box.get("meas", i, k)
-                rj: Rejoin | None = self.box.get("rejoin", i, k) if m.rejoin else None
+                m: Measurement = self._heard("meas", i, k)
+                rj: Rejoin | None = self._heard("rejoin", i, k) if m.rejoin else None
                 out.append(wire.member_input(m, rj))
         return out
 
@@ -238,13 +243,29 @@ class Agent:
             deadline = self._tick_mono + PLAN_DEADLINE * self.sc.dt
 
         def plan_ok() -> bool:
-            p: Plan | None = self.box.get("plan", leader, k)
-            return (p is not None and self.box.get("estimate", leader, k) is not None)
+            return (self._heard("plan", leader, k) is not None
+                    and self._heard("estimate", leader, k) is not None)
 
         self.box.wait(plan_ok, deadline, lambda: leader not in self.watcher.alive_ids("robot"))
-        p = self.box.get("plan", leader, k)
+        p: Plan | None = self._heard("plan", leader, k)
         if p is None or self.id not in p.commands or p.term < self.core.term:
             # A plan of an older term, or none in time: this robot plans alone.
             return None
-        est = self.box.get("estimate", leader, k)
+        est = self._heard("estimate", leader, k)
         return (p, est) if est is not None else None
+
+    def _heard(self, kind: str, sender: int, k: int):
+        """A team message of step k from `sender`, if it came through this robot's radio.
+
+        Lockstep judges the radio at the step the message belongs to (once per message, so
+        a drop fault draws once), not at whatever moment it happened to arrive.
+        """
+        m = self.box.get(kind, sender, k)
+        if m is None or self.cfg.clock != "sim":
+            return m
+        verdict = self._verdicts.get((kind, sender, k))
+        if verdict is None:
+            family = keys.group_key if kind in keys.GROUP_KINDS else keys.robot_key
+            verdict = self.gate.allow_in(family(self.cfg.run, sender, kind), self._t)
+            self._verdicts[(kind, sender, k)] = verdict
+        return m if verdict else None

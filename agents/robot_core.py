@@ -29,6 +29,9 @@ from tracking.scenario import Scenario
 
 from .solo_step import SoloStep
 
+# Robot ids fit in 8 bits (the wire protocol allows 256 robots).
+TERM_ID_BITS = 8
+
 NOMINAL, SENSING_ATTACKED, JAMMED, ESCAPING, LOCAL = (
     "nominal", "sensing_attacked", "jammed", "escaping", "local")
 
@@ -144,9 +147,15 @@ class RobotCore:
         return leader
 
     def _set_view(self, view: tuple[int, ...], heard_term: int) -> None:
-        """The term grows on every change of view, past any term heard."""
+        """The term grows on every change of view, past any term heard.
+
+        A term is (epoch, lowest id of the view) packed as epoch·256 + id: two partitions
+        that change view at the same moment get different terms, and the view after a heal
+        outranks both.
+        """
         if view != self.view:
-            self.term = max(self.term, heard_term) + 1
+            epoch = max(self.term, heard_term) >> TERM_ID_BITS
+            self.term = ((epoch + 1) << TERM_ID_BITS) | view[0]
             self.view = view
 
     # 3 ---------------------------------------------------------------------------------

@@ -72,6 +72,7 @@ def stop_all(procs: list[subprocess.Popen], grace: float = EXIT_GRACE_S) -> None
     """SIGTERM whoever is still running, then SIGKILL after `grace` seconds."""
     for p in procs:
         if p.poll() is None:
+            p.send_signal(signal.SIGCONT)  # a frozen child cannot act on SIGTERM
             p.send_signal(signal.SIGTERM)
     deadline = time.monotonic() + grace
     for p in procs:
@@ -126,7 +127,8 @@ def launch(spec: LaunchSpec, progress=None) -> int:
 
 def _supervise(spec: LaunchSpec, bus: Bus, ch: Children, progress) -> int:
     """Until the world exits: progress, kill faults, and early failure of any child."""
-    kills = sorted((f for f in spec.faults if f.kind == "kill"), key=lambda f: f.at)
+    kills = sorted((f for f in spec.faults if f.kind in ("kill", "freeze")), key=lambda f: f.at)
+    thaws: list[tuple[float, subprocess.Popen]] = []
     reports: dict[int, Report] = {}
     last_step = -1
     while ch.world.poll() is None:
@@ -138,7 +140,19 @@ def _supervise(spec: LaunchSpec, bus: Bus, ch: Children, progress) -> int:
             if progress:
                 progress(msg.step, spec.steps)
             while kills and msg.t >= kills[0].at - 1e-9:
-                _kill(kills.pop(0), ch, reports)
+                fault = kills.pop(0)
+                proc = _process_of(fault, ch, reports)
+                if proc is None:
+                    continue
+                if fault.kind == "kill":
+                    proc.kill()
+                else:  # freeze: the process stops mid-whatever, as a hung computer would
+                    proc.send_signal(signal.SIGSTOP)
+                    thaws.append((fault.until, proc))
+            for until, proc in [x for x in thaws if msg.t >= x[0] - 1e-9]:
+                thaws.remove((until, proc))
+                if proc.poll() is None:
+                    proc.send_signal(signal.SIGCONT)
         dead = [i for i, p in ch.robots.items() if p.poll() not in (None, 0, -signal.SIGKILL)]
         if dead and last_step < 0:
             print(f"rtt run: robot process {dead[0]} failed at start-up; see "
@@ -160,7 +174,7 @@ def _supervise(spec: LaunchSpec, bus: Bus, ch: Children, progress) -> int:
 
 
 def kill_target(fault: Fault, reports: dict[int, Report]) -> int | None:
-    """The robot a kill fault names: robotN, or the coordinator of the largest group."""
+    """The robot a kill or freeze names: robotN, or the coordinator of the largest group."""
     if fault.target != "leader":
         return fault.robot
     if not reports:
@@ -169,8 +183,7 @@ def kill_target(fault: Fault, reports: dict[int, Report]) -> int | None:
     return team.leader if team.leader >= 0 else None
 
 
-def _kill(fault: Fault, ch: Children, reports: dict[int, Report]) -> None:
+def _process_of(fault: Fault, ch: Children, reports: dict[int, Report]):
     target = kill_target(fault, reports)
     proc = ch.robots.get(target) if target is not None else None
-    if proc is not None and proc.poll() is None:
-        proc.kill()
+    return proc if proc is not None and proc.poll() is None else None

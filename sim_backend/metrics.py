@@ -47,6 +47,8 @@ class MetricsRecorder:
     team_leader: list[int] = field(default_factory=list)
     per_robot_trace: dict[int, list[float]] = field(default_factory=dict)
     per_robot_mode: dict[int, list[str]] = field(default_factory=dict)
+    per_robot_leader: dict[int, list[int]] = field(default_factory=dict)
+    per_robot_term: dict[int, list[int]] = field(default_factory=dict)
     positions: dict[int, list[list[float]]] = field(default_factory=dict)
     targets: list[list[list[float]]] = field(default_factory=list)
     estimates: list[list[list[float]]] = field(default_factory=list)
@@ -59,14 +61,19 @@ class MetricsRecorder:
     def record_step(self, truth: np.ndarray, reports: dict[int, "StepReport"],
                     positions: dict[int, np.ndarray], inside_zones: int,
                     world_events: list[Event] = ()) -> None:
-        team = team_report(reports)
-        est = team.estimate
-        self.trace.append(est.total_trace())
-        self.mse.append(est.mse(truth))
-        self.nees.append(est.nees(truth))
-        self.team_leader.append(team.leader)
         self.targets.append(np.asarray(truth, float).tolist())
-        self.estimates.append(est.means.tolist())
+        if reports:
+            team = team_report(reports)
+            est = team.estimate
+            self.trace.append(est.total_trace())
+            self.mse.append(est.mse(truth))
+            self.nees.append(est.nees(truth))
+            self.team_leader.append(team.leader)
+            self.estimates.append(est.means.tolist())
+        else:  # nobody left to report: the step happened, tracking did not
+            for series in (self.trace, self.mse, self.nees, self.estimates):
+                series.append(None)
+            self.team_leader.append(-1)
         self.time_in_zones_steps += inside_zones
         self.events.extend(world_events)
         for i in self.robots:
@@ -74,6 +81,8 @@ class MetricsRecorder:
             self.per_robot_trace.setdefault(i, []).append(
                 r.estimate.total_trace() if r else None)
             self.per_robot_mode.setdefault(i, []).append(r.mode if r else "dead")
+            self.per_robot_leader.setdefault(i, []).append(r.leader if r else -1)
+            self.per_robot_term.setdefault(i, []).append(r.term if r else -1)
             if i in positions:
                 self.positions.setdefault(i, []).append(np.asarray(positions[i]).tolist())
             if r:
@@ -84,7 +93,7 @@ class MetricsRecorder:
 
     @property
     def steps_completed(self) -> int:
-        return len(self.trace)
+        return sum(x is not None for x in self.trace)
 
     @property
     def leader_changes(self) -> int:
@@ -109,6 +118,8 @@ class MetricsRecorder:
             "nees": self.nees,
             "per_robot": {str(i): {"trace": self.per_robot_trace.get(i, []),
                                    "mode": self.per_robot_mode.get(i, []),
+                                   "leader": self.per_robot_leader.get(i, []),
+                                   "term": self.per_robot_term.get(i, []),
                                    "position": self.positions.get(i, [])}
                           for i in self.robots},
             "team_leader": self.team_leader,

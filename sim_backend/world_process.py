@@ -63,9 +63,16 @@ class WorldProcess:
                                    self.steps, self.ids)
         self.positions = {r.id: np.array(r.start, float) for r in self.sc.robots}
 
+    def _active(self, kind: str, t: float):
+        return [f for f in self.cfg.faults if f.kind == kind and f.at <= t + 1e-9
+                and (f.until is None or t < f.until - 1e-9)]
+
     def cut_at(self, t: float) -> set[int]:
-        return {f.robot for f in self.cfg.faults
-                if f.kind == "cut" and f.at <= t + 1e-9 and (f.until is None or t < f.until - 1e-9)}
+        return {f.robot for f in self._active("cut", t)}
+
+    def sides_at(self, t: float) -> list[set[int]] | None:
+        parts = self._active("partition", t)
+        return [set(side) for side in parts[0].sides] if parts else None
 
     def _fault_events(self, k: int, t: float) -> list[Event]:
         """Faults that start within this step, logged against the robot they hit (a kill
@@ -73,6 +80,9 @@ class WorldProcess:
         out = []
         for f in self.cfg.faults:
             if t - 1e-9 <= f.at < t + self.sc.dt - 1e-9:
+                if f.kind == "partition":
+                    out += [Event(k, i, "fault", f.kind) for side in f.sides for i in sorted(side)]
+                    continue
                 robot = f.robot
                 if f.target == "leader":
                     led = [l for l in self.rec.team_leader if l >= 0]
@@ -134,7 +144,7 @@ class WorldProcess:
         cut = self.cut_at(t)
         jammed = {s.robot for s in statuses if s.comm_jammed}
         live_ids = [i for i in self.ids if alive[i]]
-        groups = radio_groups(live_ids, jammed, cut)
+        groups = radio_groups(live_ids, jammed, cut, self.sides_at(t))
         truth = self.world.targets.copy()
         self._publish_step(k, t, statuses, groups, cut)
         reports = self._collect(k, t, statuses, groups, cut, set(live_ids))

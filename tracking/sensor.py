@@ -80,9 +80,14 @@ def predict_measurement(robot: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 def measure(robot: np.ndarray, target: np.ndarray, model: SensorModel,
             rng: np.random.Generator) -> np.ndarray:
-    """A noisy [range, bearing] reading of the true target."""
+    """A noisy [range, bearing] reading of the true target.
+
+    A range is never negative: close to a target the noise (σ ≈ 0.26 m) would otherwise
+    report one, which no sensor does and the wire protocol rightly refuses.
+    """
     std = np.sqrt(np.diag(noise_cov(robot, target, model)))
     z = predict_measurement(robot, target) + std * rng.standard_normal(2)
+    z[0] = max(0.0, z[0])
     z[1] = wrap_angle(z[1])
     return z
 

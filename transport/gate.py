@@ -35,7 +35,8 @@ HOLD = "hold"
 class Fault:
     """One `--fault` spec. Times are seconds on the run's clock (sim time for `--clock sim`).
 
-    kind: "kill" | "cut" | "drop" | "delay"; target: "leader" or "robot<N>" (robot = N).
+    kind: "kill" | "freeze" | "cut" | "drop" | "delay" | "partition"; target: "leader" or
+    "robot<N>" (robot = N), or for a partition its sides ("0,1|2,3").
     duration None means until the end of the run. value: drop fraction, or delay in s.
     """
 
@@ -46,6 +47,7 @@ class Fault:
     duration: float | None = None
     value: float | None = None
     spec: str = ""
+    sides: tuple[frozenset[int], ...] = ()  # partition: robots that still hear each other
 
     @property
     def until(self) -> float | None:
@@ -58,9 +60,33 @@ _FAULT_RE = re.compile(
     r"^(?P<kind>[a-z]+):(?P<target>[A-Za-z0-9_]+)(?:=(?P<value>[^@]+))?@(?P<at>[^+]+)(?:\+(?P<dur>.+))?$"
 )
 _FAULT_HELP = (
-    "fault specs: kill:leader@T, kill:robotN@T, cut:robotN@T[+D], drop:robotN=F@T[+D] "
-    "(0<=F<=1), delay:robotN=X@T[+D]; T, D, X are times like 3, 2.5s, 200ms"
+    "fault specs: kill:leader@T, kill:robotN@T, freeze:leader@T+D, freeze:robotN@T+D, "
+    "cut:robotN@T[+D], drop:robotN=F@T[+D] (0<=F<=1), delay:robotN=X@T[+D], "
+    "partition:0,1|2,3@T[+D]; T, D, X are times like 3, 2.5s, 200ms"
 )
+_PARTITION_RE = re.compile(r"^partition:(?P<sides>[0-9,|]+)@(?P<at>[^+]+)(?:\+(?P<dur>.+))?$")
+
+
+def _parse_partition(text: str) -> Fault:
+    m = _PARTITION_RE.match(text)
+    if not m:
+        raise ValueError(f"bad fault spec {text!r}; {_FAULT_HELP}")
+    try:
+        sides = tuple(frozenset(int(x) for x in side.split(",")) for side in
+                      m.group("sides").split("|"))
+    except ValueError:
+        raise ValueError(f"bad fault spec {text!r}: sides are robot ids like 0,1|2,3") from None
+    members = [i for side in sides for i in side]
+    if len(sides) < 2 or len(set(members)) != len(members):
+        raise ValueError(f"bad fault spec {text!r}: a partition needs two or more disjoint sides")
+    try:
+        at = parse_duration(m.group("at"))
+        duration = None if m.group("dur") is None else parse_duration(m.group("dur"))
+    except ValueError as e:
+        raise ValueError(f"bad fault spec {text!r}: {e}") from None
+    if duration is not None and duration <= 0:
+        raise ValueError(f"bad fault spec {text!r}: duration must be > 0")
+    return Fault("partition", m.group("sides"), None, at, duration, None, text, sides)
 
 
 def parse_duration(text: str) -> float:
@@ -77,18 +103,20 @@ def parse_duration(text: str) -> float:
 def parse_fault(spec: str) -> Fault:
     """Parse one fault spec of the DESIGN.md fault language; ValueError says what is wrong."""
     text = str(spec).strip()
+    if text.startswith("partition:"):
+        return _parse_partition(text)
     m = _FAULT_RE.match(text)
     if not m:
         raise ValueError(f"bad fault spec {spec!r}; {_FAULT_HELP}")
     kind, target, value_s, at_s, dur_s = m.group("kind", "target", "value", "at", "dur")
-    if kind not in ("kill", "cut", "drop", "delay"):
+    if kind not in ("kill", "freeze", "cut", "drop", "delay"):
         raise ValueError(f"bad fault spec {spec!r}: unknown kind {kind!r}; {_FAULT_HELP}")
     robot: int | None = None
     tm = re.fullmatch(r"robot(0|[1-9][0-9]*)", target)
     if tm:
         robot = int(tm.group(1))
-    elif not (target == "leader" and kind == "kill"):
-        allowed = "leader or robotN" if kind == "kill" else "robotN"
+    elif not (target == "leader" and kind in ("kill", "freeze")):
+        allowed = "leader or robotN" if kind in ("kill", "freeze") else "robotN"
         raise ValueError(f"bad fault spec {spec!r}: target {target!r}, {kind} takes {allowed}")
     try:
         at = parse_duration(at_s)
@@ -101,6 +129,10 @@ def parse_fault(spec: str) -> Fault:
     if kind == "kill":
         if value_s is not None or duration is not None:
             raise ValueError(f"bad fault spec {spec!r}: kill takes no value or duration ({_FAULT_HELP})")
+    elif kind == "freeze":
+        if value_s is not None or duration is None:
+            raise ValueError(f"bad fault spec {spec!r}: freeze takes a duration and no value "
+                             f"({_FAULT_HELP})")
     elif kind == "cut":
         if value_s is not None:
             raise ValueError(f"bad fault spec {spec!r}: cut takes no value ({_FAULT_HELP})")
@@ -125,19 +157,22 @@ def parse_fault(spec: str) -> Fault:
 
 @dataclass
 class _Window:
-    kind: str  # cut | drop | delay
+    kind: str  # cut | drop | delay | partition
     start: float
     end: float  # math.inf: open-ended
     value: float = 0.0
+    side: frozenset[int] = frozenset()  # partition: the robots still heard
 
     def active(self, now: float) -> bool:
         return self.start <= now < self.end
 
 
 class LinkGate:
-    def __init__(self, now: Callable[[], float] = time.monotonic, seed: int = 0, name: str = ""):
+    def __init__(self, now: Callable[[], float] = time.monotonic, seed: int = 0, name: str = "",
+                 robot: int | None = None):
         self.now = now
         self.name = name
+        self.robot = robot  # whose radio this is: a partition keeps only its own side
         self._windows: list[_Window] = []
         self._jammed = False
         # One stream per direction: drops going out do not shift which incoming ones drop.
@@ -188,6 +223,11 @@ class LinkGate:
             self.drop(fault.value, until=fault.until, start=fault.at)
         elif fault.kind == "delay":
             self.delay(fault.value, until=fault.until, start=fault.at)
+        elif fault.kind == "partition":
+            side = next((s for s in fault.sides if self.robot in s), frozenset())
+            end = math.inf if fault.until is None else fault.until
+            with self._lock:
+                self._windows.append(_Window("partition", fault.at, end, 0.0, side))
         else:
             raise ValueError(f"{fault.kind} faults are executed by the launcher, not a gate")
 
@@ -216,21 +256,31 @@ class LinkGate:
                 cut = True
             elif w.kind == "drop":
                 keep *= 1.0 - w.value
-            else:
+            elif w.kind == "delay":
                 delay = max(delay, w.value)
         return cut, 1.0 - keep, delay
+
+    def _side(self, t: float) -> frozenset[int] | None:
+        """The robots this one can hear under an active partition, else None."""
+        for w in self._windows:
+            if w.kind == "partition" and w.active(t):
+                return w.side
+        return None
 
     def link_up(self) -> bool:
         with self._lock:
             return not self._state(self.now())[0]
 
     # -- decisions
-    def _decide(self, direction: str, key: str) -> tuple[str, float]:
+    def _decide(self, direction: str, key: str, at: float | None = None) -> tuple[str, float]:
         if not keys.is_team(key):
             return PASS, 0.0
-        t = self.now()
+        t = self.now() if at is None else at
         cut, p_drop, delay = self._state(t)
         if cut:
+            return DROP, 0.0
+        side = self._side(t)
+        if side is not None and direction == IN and keys.sender_id(key) not in side:
             return DROP, 0.0
         if p_drop > 0.0 and self._rng[direction].random() < p_drop:
             return DROP, 0.0
@@ -245,9 +295,11 @@ class LinkGate:
         with self._lock:
             return self._decide(OUT, str(key))[0] != DROP
 
-    def allow_in(self, key: str) -> bool:
+    def allow_in(self, key: str, at: float | None = None) -> bool:
+        """Pass/drop for an incoming message; `at` judges it at that run time (lockstep:
+        the time of the step it belongs to) instead of now. A delay counts as a pass."""
         with self._lock:
-            return self._decide(IN, str(key))[0] != DROP
+            return self._decide(IN, str(key), at)[0] != DROP
 
     def admit(self, direction: str, key: str, payload: bytes) -> str:
         """PASS: deliver now. DROP: gone. HOLD: kept; `poll()` returns it when due."""

@@ -184,6 +184,14 @@ def parse(key: str) -> KeyInfo:
     raise ValueError(f"not an rtt message key: {key!r}")
 
 
+def sender_id(key: str) -> int | None:
+    """The robot id in a robot/<id>/… or group/<id>/… key, else None."""
+    parts = str(key).split("/")
+    if len(parts) >= 4 and parts[2] in ("robot", "group") and parts[3].isdigit():
+        return int(parts[3])
+    return None
+
+
 def is_team(key: str) -> bool:
     """True for robot/** and group/** keys; world keys and foreign keys are not team radio."""
     parts = str(key).split("/")
