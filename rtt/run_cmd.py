@@ -73,7 +73,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def summary_line(m: dict, wall: float, out: Path) -> str:
-    trace, mse = m["trace"], m["mse"]
+    trace = [x for x in m["trace"] if x is not None]
+    mse = [x for x in m["mse"] if x is not None]
     solve = m["solve_ms"]["median"]
     return (f"{m['scenario']} {m['method']} seed {m['seed']}: {m['steps_completed']}/"
             f"{m['steps']} steps in {wall:.1f} s, mean trace {sum(trace) / max(1, len(trace)):.3f}, "

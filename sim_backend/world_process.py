@@ -39,6 +39,20 @@ RESEND_S = 1.0
 PATIENCE_S = 10.0
 
 
+# Wall clock: a step is recorded this many ticks after it, so a report a little late is not
+# lost. The mailbox keeps more steps than this.
+WALL_RECORD_LAG = 3
+
+
+@dataclass
+class _Step:
+    step: int
+    truth: np.ndarray
+    positions: dict[int, np.ndarray]
+    inside: int
+    events: list
+
+
 @dataclass
 class WorldConfig:
     scenario: Scenario
@@ -62,6 +76,7 @@ class WorldProcess:
         self.rec = MetricsRecorder(self.sc.name, Method(cfg.method).value, cfg.seed, self.sc.dt,
                                    self.steps, self.ids)
         self.positions = {r.id: np.array(r.start, float) for r in self.sc.robots}
+        self._pending: list[_Step] = []
 
     def _active(self, kind: str, t: float):
         return [f for f in self.cfg.faults if f.kind == kind and f.at <= t + 1e-9
@@ -94,7 +109,7 @@ class WorldProcess:
         run = self.cfg.run
         with Bus(self.cfg.settings, run, keys.WORLD, alive=("world", 0)) as bus:
             bus.subscribe([keys.report_expr(run), f"{keys.prefix(run)}/robot/*/health"])
-            self.bus, self.box = bus, Mailbox(bus, keep_steps=4)
+            self.bus, self.box = bus, Mailbox(bus, keep_steps=WALL_RECORD_LAG + 3)
             self.watcher = bus.watcher()
             try:
                 self._barrier()
@@ -103,6 +118,7 @@ class WorldProcess:
                     if self.cfg.clock == "wall":
                         self.box.wait(lambda: False, self._t0 + k * self.sc.dt)
                     self._step(k)
+                self._finish()
             finally:
                 self.rec.messages_rejected += bus.rejected
                 self.rec.write(self.cfg.out)
@@ -139,23 +155,45 @@ class WorldProcess:
         t = k * self.sc.dt
         alive_now = self.watcher.alive_ids("robot")
         alive = np.array([i in alive_now for i in self.ids])
+        self._latest_positions(k)
         pos = np.array([self.positions[i] for i in self.ids])
         statuses = self.world.attack(pos, alive)
         cut = self.cut_at(t)
         jammed = {s.robot for s in statuses if s.comm_jammed}
         live_ids = [i for i in self.ids if alive[i]]
         groups = radio_groups(live_ids, jammed, cut, self.sides_at(t))
-        truth = self.world.targets.copy()
+        self._pending.append(_Step(k, self.world.targets.copy(),
+                                   {i: self.positions[i].copy() for i in self.ids},
+                                   sum(self.world.inside_any_zone(pos[i]) for i in live_ids),
+                                   recovery_events(k, statuses) + self._fault_events(k, t)))
         self._publish_step(k, t, statuses, groups, cut)
-        reports = self._collect(k, t, statuses, groups, cut, set(live_ids))
-        positions = {i: self.positions[i] for i in self.ids}
-        self.rec.record_step(truth, {i: wire.step_report(r) for i, r in reports.items()},
-                             positions,
-                             sum(self.world.inside_any_zone(self.positions[i]) for i in live_ids),
-                             recovery_events(k, statuses) + self._fault_events(k, t))
-        for i, r in reports.items():
-            self.positions[i] = np.array(r.position, float)
+        self._collect(k, t, statuses, groups, cut, set(live_ids))
+        # Lockstep records the step at once; wall clock lets late reports in for a few ticks.
+        lag = 0 if self.cfg.clock == "sim" else WALL_RECORD_LAG
+        while self._pending and self._pending[0].step <= k - lag:
+            self._record(self._pending.pop(0))
         self.world.advance_targets()
+
+    def _latest_positions(self, k: int) -> None:
+        """Where each robot is: the position in its newest report (of step k−1 in lockstep)."""
+        for i in self.ids:
+            for s in range(k - 1, max(-1, k - 1 - self.box.keep), -1):
+                r = self.box.get("report", i, s)
+                if r is not None:
+                    self.positions[i] = np.array(r.position, float)
+                    break
+
+    def _record(self, st: "_Step") -> None:
+        reports = {i: self.box.get("report", i, st.step) for i in self.ids}
+        reports = {i: wire.step_report(r) for i, r in reports.items() if r is not None}
+        self.rec.record_step(st.truth, reports, st.positions, st.inside, st.events)
+
+    def _finish(self) -> None:
+        """Wall clock: the last steps' reports, then record what is still pending."""
+        if self._pending and self.cfg.clock == "wall":
+            self.box.wait(lambda: False, self._t0 + (self.steps + WALL_RECORD_LAG) * self.sc.dt)
+        while self._pending:
+            self._record(self._pending.pop(0))
 
     def _collect(self, k, t, statuses, groups, cut, live: set[int]) -> dict:
         """Every live robot's report for step k (wall clock: those in by the next tick)."""
