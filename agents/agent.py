@@ -23,6 +23,7 @@ from tracking.methods import Method
 from tracking.scenario import Scenario
 from transport import keys
 from transport.bus import Bus
+from transport.codec import STALE_TERM, Rejected
 from transport.config import SessionSettings
 from transport.gate import Fault, LinkGate
 from transport.mailbox import Mailbox, Stopped
@@ -73,6 +74,7 @@ class Agent:
                 self.gate.schedule(f)
         self.ids = [r.id for r in self.sc.robots]
         self._verdicts: dict[tuple[str, int, int], bool] = {}
+        self._stale_seen: set[tuple] = set()
 
     def _now(self) -> float:
         """Run time: the tick's time plus what has elapsed since it arrived."""
@@ -123,14 +125,12 @@ class Agent:
                 elif getattr(msg, "command", None) == "hello":
                     world_heard = True
                 elif isinstance(msg, Tick):
-                    self.box._store(key, msg)
+                    self.box.store(key, msg)
                     return
                 elif getattr(msg, "command", None) == "stop":
                     raise Stopped()
                 else:
-                    self.box._store(key, msg)
-            if self.box.latest_step >= 0:
-                return
+                    self.box.store(key, msg)
         raise TimeoutError("start-up barrier: the world or a teammate never answered")
 
     def _next_tick(self, last: int) -> Tick:
@@ -159,6 +159,7 @@ class Agent:
     def _step(self, tick: Tick) -> None:
         run, k, sc = self.cfg.run, tick.step, self.sc
         self._t, self._tick_mono = tick.t, time.monotonic()
+        self.box.advance(k)
         self._verdicts = {key: v for key, v in self._verdicts.items() if key[2] >= k}
         truth, status = self._world_inputs(k)
         truth: TargetTruth
@@ -201,7 +202,8 @@ class Agent:
         self.backend.apply(command)
         self._health(True, k)
         self.bus.publish(keys.report(run, self.id),
-                         wire.report(self.core.report(k), self.backend.pose(), command, tick.t))
+                         wire.report(self.core.report(k), self.backend.pose(), command,
+                                     self.bus.rejected, tick.t))
 
     def _expected(self, tick: Tick) -> set[int]:
         for g in tick.groups:
@@ -243,8 +245,11 @@ class Agent:
             deadline = self._tick_mono + PLAN_DEADLINE * self.sc.dt
 
         def plan_ok() -> bool:
-            return (self._heard("plan", leader, k) is not None
-                    and self._heard("estimate", leader, k) is not None)
+            p = self._heard("plan", leader, k)
+            if p is not None and p.term < self.core.term:
+                self._stale(p)
+                return False
+            return p is not None and self._heard("estimate", leader, k) is not None
 
         self.box.wait(plan_ok, deadline, lambda: leader not in self.watcher.alive_ids("robot"))
         p: Plan | None = self._heard("plan", leader, k)
@@ -253,6 +258,14 @@ class Agent:
             return None
         est = self._heard("estimate", leader, k)
         return (p, est) if est is not None else None
+
+    def _stale(self, msg) -> None:
+        """A plan of an older term than this robot's view: dropped, counted, never applied."""
+        key = (msg.KIND, msg.step, msg.seq)
+        if key not in self._stale_seen:
+            self._stale_seen.add(key)
+            self.bus.counter.add(Rejected(STALE_TERM, f"term {msg.term} < {self.core.term}"))
+            self.box.take(msg.KIND, int(msg.src.split("/")[1]), msg.step)
 
     def _heard(self, kind: str, sender: int, k: int):
         """A team message of step k from `sender`, if it came through this robot's radio.

@@ -50,6 +50,8 @@ class LaunchSpec:
     faults: list[Fault] = field(default_factory=list)
     fault_specs: list[str] = field(default_factory=list)
     log_level: str = "WARNING"
+    # More Zenoh endpoints every process dials (an observer, a test's hostile peer).
+    extra_connect: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -89,6 +91,8 @@ def launch(spec: LaunchSpec, progress=None) -> int:
     n = spec.n_robots
     ports = free_tcp_ports(n + 2)
     mesh = mesh_settings(ports)
+    for m in mesh:
+        m.connect.extend(spec.extra_connect)
     common = ["--scenario", spec.scenario_arg, "--run", run, "--method", spec.method,
               "--seed", str(spec.seed), "--clock", spec.clock, "--log-level", spec.log_level]
     for f in spec.fault_specs:
@@ -114,7 +118,8 @@ def launch(spec: LaunchSpec, progress=None) -> int:
                                 log_file(f"robot{i}")) for i in range(n)}
             children = Children(world, robots)
             (spec.out / "pids.json").write_text(json.dumps(
-                {"world": world.pid, "robots": {str(i): p.pid for i, p in robots.items()}}))
+                {"run": run, "world": world.pid,
+                 "robots": {str(i): p.pid for i, p in robots.items()}}))
             return _supervise(spec, bus, children, progress)
     except KeyboardInterrupt:
         return 130

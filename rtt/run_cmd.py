@@ -28,6 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="kill:leader@T, kill:robotN@T, cut:robotN@T+D, drop:robotN=F@T+D, "
                    "delay:robotN=200ms@T+D (T, D in seconds of run time); repeatable")
+    p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+                   help="also connect every process to this Zenoh endpoint, e.g. "
+                   "tcp/127.0.0.1:7447 (an observer); repeatable")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)
 
@@ -61,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
         from rtt.launcher import LaunchSpec, launch
 
         spec = LaunchSpec(args.scenario, len(scenario.robots), args.method, seed, out,
-                          args.clock, args.steps or scenario.steps, faults, list(args.fault))
+                          args.clock, args.steps or scenario.steps, faults, list(args.fault),
+                          extra_connect=list(args.zenoh_connect))
         code = launch(spec, progress)
         if code != 0:
             return code

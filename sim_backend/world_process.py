@@ -77,6 +77,7 @@ class WorldProcess:
                                    self.steps, self.ids)
         self.positions = {r.id: np.array(r.start, float) for r in self.sc.robots}
         self._pending: list[_Step] = []
+        self._robot_rejected: dict[int, int] = {}
 
     def _active(self, kind: str, t: float):
         return [f for f in self.cfg.faults if f.kind == kind and f.at <= t + 1e-9
@@ -120,7 +121,7 @@ class WorldProcess:
                     self._step(k)
                 self._finish()
             finally:
-                self.rec.messages_rejected += bus.rejected
+                self.rec.messages_rejected += bus.rejected + sum(self._robot_rejected.values())
                 self.rec.write(self.cfg.out)
                 for _ in range(3):
                     bus.publish(keys.world_control(run), Control("stop", "run complete"))
@@ -153,6 +154,7 @@ class WorldProcess:
 
     def _step(self, k: int) -> None:
         t = k * self.sc.dt
+        self.box.advance(k)
         alive_now = self.watcher.alive_ids("robot")
         alive = np.array([i in alive_now for i in self.ids])
         self._latest_positions(k)
@@ -185,6 +187,9 @@ class WorldProcess:
 
     def _record(self, st: "_Step") -> None:
         reports = {i: self.box.get("report", i, st.step) for i in self.ids}
+        for i, r in reports.items():
+            if r is not None:
+                self._robot_rejected[i] = max(self._robot_rejected.get(i, 0), r.rejected)
         reports = {i: wire.step_report(r) for i, r in reports.items() if r is not None}
         self.rec.record_step(st.truth, reports, st.positions, st.inside, st.events)
 

@@ -45,6 +45,7 @@ NON_FINITE = "non_finite"
 OUT_OF_RANGE = "out_of_range"
 BAD_COVARIANCE = "bad_covariance"
 OVERSIZE = "oversize"
+STALE_TERM = "stale_term"  # a plan or estimate of an older term than the receiver's (election)
 SPOOFED = "spoofed_sender"
 REPLAY = "replay"
 REASONS = (
@@ -333,7 +334,7 @@ _SCHEMAS: dict[str, dict[str, Callable]] = {
         "robot": _robot, "step": _step, "mode": _choice(MODES), "leader": _leader,
         "term": _step, "members": _ids, "means": _points, "covs": _covs,
         "solve_ms": _nonneg_float("solve_ms"), "plan_age_steps": _step,
-        "position": _position, "command": _velocity, "events": _events,
+        "position": _position, "command": _velocity, "events": _events, "rejected": _step,
     },
 }
 

@@ -19,6 +19,11 @@ class Stopped(Exception):
     """The world said stop."""
 
 
+# Messages further ahead of the owner's step than this are not kept: a valid-looking
+# message from step 10⁹ must not evict the real ones or fill memory.
+AHEAD_STEPS = 64
+
+
 class Mailbox:
     def __init__(self, bus: Bus, keep_steps: int = 8):
         self.bus = bus
@@ -26,9 +31,16 @@ class Mailbox:
         self._box: dict[tuple[str, int | None, int], Header] = {}
         self.stopped = False
         self.controls: list[Control] = []
-        self.latest_step = -1
+        self.current = 0  # the owner's step; set with `advance`
+        self.latest_step = -1  # newest step kept
 
-    def _store(self, key: str, msg: Header) -> None:
+    def advance(self, step: int) -> None:
+        """The owner is at `step`: forget what is older than the kept window."""
+        self.current = step
+        for k in [k for k in self._box if 0 <= k[2] < step - self.keep]:
+            del self._box[k]
+
+    def store(self, key: str, msg: Header) -> None:
         if isinstance(msg, Control):
             self.controls.append(msg)
             if msg.command == "stop":
@@ -36,19 +48,20 @@ class Mailbox:
             return
         info = keys.parse(key)
         step = getattr(msg, "step", -1)
-        self._box[(info.kind, info.subject, step)] = msg
-        if step > self.latest_step:
-            self.latest_step = step
-            self._prune(step - self.keep)
-
-    def _prune(self, before: int) -> None:
-        for k in [k for k in self._box if 0 <= k[2] < before]:
-            del self._box[k]
+        if step >= 0 and not self.current - self.keep <= step <= self.current + AHEAD_STEPS:
+            return
+        slot = (info.kind, info.subject, step)
+        held = self._box.get(slot)
+        # A message of an older term never displaces one of a newer term for the same step.
+        if held is not None and getattr(msg, "term", 0) < getattr(held, "term", 0):
+            return
+        self._box[slot] = msg
+        self.latest_step = max(self.latest_step, step)
 
     def pump(self, timeout: float) -> None:
         item = self.bus.recv_keyed(timeout)
         while item is not None:
-            self._store(*item)
+            self.store(*item)
             item = self.bus.recv_keyed(0)
 
     def get(self, kind: str, sender: int | None, step: int) -> Header | None:

@@ -216,6 +216,7 @@ class Report(Header):
     position: list[float] = field(default_factory=lambda: [0.0, 0.0])  # [2], after the move
     command: list[float] = field(default_factory=lambda: [0.0, 0.0])  # [2], m/s applied
     events: list[EventInfo] = field(default_factory=list)
+    rejected: int = 0  # messages this process has dropped as invalid, so far
     KIND: ClassVar[str] = "report"
 
 

@@ -1,0 +1,90 @@
+"""A hostile peer on the bus: garbage, wrong versions, NaN, out-of-range values, spoofed
+senders and stale terms on every key. Nobody crashes, every bad message is dropped and
+counted, and the run's tracking is exactly that of an undisturbed run."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+
+import msgpack
+import zenoh
+
+from transport import keys
+from transport.codec import to_dict
+from transport.config import free_tcp_port, loopback_settings
+from transport.messages import Measurement, Plan, Report, Tick
+
+from runtime_util import ENV, logs, rtt_run
+
+STEPS = "120"
+
+
+def hostile_payloads(run: str) -> list[tuple[str, bytes]]:
+    """(key, bytes) for every kind of bad message, on every key family."""
+    meas = to_dict(Measurement(0, 5, [0.0, 0.0], True, [(0, 1.0, 0.1)], src="robot/0", seq=1))
+    plan = to_dict(Plan(0, 5, [0, 1], {0: [0.1, 0.0]}, 0.1, True, src="robot/0", seq=1))
+    tick = to_dict(Tick(5, [[0, 1]], src="world", seq=1))
+    report = to_dict(Report(0, 5, "nominal", 0, 1, [0], [[0, 0]], [[1, 0, 1]], 0.0, 0,
+                            src="robot/0", seq=1))
+    pack = lambda d: msgpack.packb(d, use_bin_type=True)
+    out = []
+    every_key = [keys.world_tick(run), keys.world_truth(run), keys.world_status(run, 0),
+                 keys.world_control(run), keys.report(run, 0)]
+    every_key += [keys.robot_key(run, i, k) for i in (0, 1) for k in keys.ROBOT_KINDS]
+    every_key += [keys.group_key(run, i, k) for i in (0, 1) for k in keys.GROUP_KINDS]
+    for key in every_key:
+        out.append((key, b"\x00\xffnot msgpack"))
+        out.append((key, pack(dict(meas, v=99))))
+    out += [
+        (keys.robot_meas(run, 0), pack(dict(meas, position=[math.nan, 0.0]))),
+        (keys.robot_meas(run, 0), pack(dict(meas, position=[1e9, 0.0]))),
+        (keys.robot_meas(run, 0), pack(dict(meas, readings=[[0, -1.0, 0.1]]))),
+        (keys.robot_meas(run, 0), pack(dict(meas, src="robot/1"))),  # spoofed sender
+        (keys.group_plan(run, 0), pack(dict(plan, commands={0: [math.inf, 0.0]}))),
+        (keys.group_plan(run, 0), pack(dict(plan, src="robot/1"))),  # spoofed coordinator
+        (keys.group_plan(run, 0), pack(plan)),  # stale term 0, and a replayed sequence number
+        (keys.world_tick(run), pack(dict(tick, src="robot/0"))),  # a robot posing as the world
+        (keys.world_tick(run), pack(dict(tick, step=-3))),
+        (keys.report(run, 0), pack(dict(report, covs=[[1.0, 2.0, 1.0]]))),  # not PD
+    ]
+    return out
+
+
+def test_hostile_peer_changes_nothing(tmp_path):
+    clean = rtt_run("sensing", tmp_path / "clean", "--steps", STEPS)
+    port = free_tcp_port()
+    cfg = loopback_settings(port).to_zenoh_config()
+    out = tmp_path / "attacked"
+    sent = 0
+    with zenoh.open(cfg) as session:
+        proc = subprocess.Popen([sys.executable, "-m", "rtt.cli", "run", "sensing", "--steps",
+                                 STEPS, "--out", str(out), "--quiet", "--zenoh-connect",
+                                 f"tcp/127.0.0.1:{port}"], env=ENV, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        try:
+            while not (out / "pids.json").exists():
+                assert proc.poll() is None, proc.stderr.read()
+                time.sleep(0.05)  # a file written by another process; nothing to await
+            run = json.loads((out / "pids.json").read_text())["run"]
+            payloads = hostile_payloads(run)
+            while proc.poll() is None:
+                for key, payload in payloads:
+                    session.put(key, payload)
+                    sent += 1
+                time.sleep(0.02)  # a steady stream of attacks, not a busy loop
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        assert proc.wait(60) == 0, proc.stderr.read() + logs(out)
+    attacked = json.loads((out / "metrics.json").read_text())
+    assert sent > 100
+    assert attacked["steps_completed"] == clean["steps_completed"] == int(STEPS)
+    assert attacked["trace"] == clean["trace"]
+    assert attacked["mse"] == clean["mse"]
+    assert attacked["events"] == clean["events"]
+    assert clean["messages_rejected"] == 0
+    assert attacked["messages_rejected"] > 100
