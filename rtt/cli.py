@@ -12,6 +12,10 @@ _COMMANDS = [
     "rtt.scenarios_cmd",
     "rtt.plan_bench",
     "rtt.process_cmds",
+    "rtt.bench_cmd",  # rtt bench
+    "rtt.view_cmd",  # rtt view
+    "rtt.hardware_cmds",  # rtt gateway, rtt estop
+    "rtt.deploy_cmds",  # rtt launch, rtt router
 ]
 
 

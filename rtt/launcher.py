@@ -52,6 +52,7 @@ class LaunchSpec:
     log_level: str = "WARNING"
     # More Zenoh endpoints every process dials (an observer, a test's hostile peer).
     extra_connect: list[str] = field(default_factory=list)
+    backend: str = "sim"  # sim | crazyflie-sim
 
 
 @dataclass

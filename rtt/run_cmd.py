@@ -28,6 +28,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="kill:leader@T, kill:robotN@T, cut:robotN@T+D, drop:robotN=F@T+D, "
                    "delay:robotN=200ms@T+D (T, D in seconds of run time); repeatable")
+    p.add_argument("--backend", choices=["sim", "crazyflie-sim"], default="sim",
+                   help="sim: the simulated physics loop; crazyflie-sim: agents → gateway → "
+                   "cflib → simulated Crazyflies (the code path of a flight)")
+    p.add_argument("--no-report", action="store_true", help="do not draw DIR/report.png")
     p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
                    help="also connect every process to this Zenoh endpoint, e.g. "
                    "tcp/127.0.0.1:7447 (an observer); repeatable")
@@ -53,6 +57,9 @@ def run(args: argparse.Namespace) -> int:
     progress = None if args.quiet else _progress_line
     t0 = time.perf_counter()
     if args.transport == "memory":
+        if args.backend != "sim":
+            print("rtt run: --backend needs --transport zenoh", file=sys.stderr)
+            return 2
         if faults:
             print("rtt run: --fault needs --transport zenoh (faults act on processes and "
                   "links)", file=sys.stderr)
@@ -65,15 +72,26 @@ def run(args: argparse.Namespace) -> int:
 
         spec = LaunchSpec(args.scenario, len(scenario.robots), args.method, seed, out,
                           args.clock, args.steps or scenario.steps, faults, list(args.fault),
-                          extra_connect=list(args.zenoh_connect))
+                          extra_connect=list(args.zenoh_connect), backend=args.backend)
         code = launch(spec, progress)
         if code != 0:
             return code
     wall = time.perf_counter() - t0
+    if not args.no_report:
+        _write_report(out)
     if not args.quiet:
         sys.stderr.write("\n")
     print(summary_line(json.loads((out / "metrics.json").read_text()), wall, out))
     return 0
+
+
+def _write_report(out: Path) -> None:
+    """DIR/report.png, when the reporting module is installed (it needs matplotlib)."""
+    try:
+        from rtt.report import write_report
+    except ModuleNotFoundError:
+        return
+    write_report(out)
 
 
 def summary_line(m: dict, wall: float, out: Path) -> str:
