@@ -53,6 +53,7 @@ class LaunchSpec:
     # More Zenoh endpoints every process dials (an observer, a test's hostile peer).
     extra_connect: list[str] = field(default_factory=list)
     backend: str = "sim"  # sim | crazyflie-sim
+    env: dict[str, str] = field(default_factory=dict)  # for every child (e.g. RTT_RERUN_*)
 
 
 @dataclass
@@ -64,8 +65,8 @@ class Children:
         return [self.world, *self.robots.values()]
 
 
-def _spawn(args: list[str], log) -> subprocess.Popen:
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1")
+def _spawn(args: list[str], log, extra_env: dict[str, str] | None = None) -> subprocess.Popen:
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1", **(extra_env or {}))
     return subprocess.Popen([sys.executable, "-m", "rtt.cli", *args], stdin=subprocess.DEVNULL,
                             stdout=log, stderr=subprocess.STDOUT, env=env,
                             preexec_fn=_die_with_parent)
@@ -114,9 +115,9 @@ def launch(spec: LaunchSpec, progress=None) -> int:
     try:
         with Bus(mesh[n + 1], run, "launcher") as bus:
             bus.subscribe([keys.world_tick(run), keys.report_expr(run)])
-            world = _spawn(world_args, log_file("world"))
+            world = _spawn(world_args, log_file("world"), spec.env)
             robots = {i: _spawn(["agent", *common, "--id", str(i), *settings_to_args(mesh[i + 1])],
-                                log_file(f"robot{i}")) for i in range(n)}
+                                log_file(f"robot{i}"), spec.env) for i in range(n)}
             children = Children(world, robots)
             (spec.out / "pids.json").write_text(json.dumps(
                 {"run": run, "world": world.pid,

@@ -27,7 +27,8 @@ def run_memory(scenario: Scenario, method: Method | str = Method.RESILIENT, seed
     world = World(scenario, seed)
     robots = {i: SimRobot(scenario, i, seed) for i in ids}
     cores = {i: RobotCore(scenario, method, i) for i in ids}
-    rec = MetricsRecorder(scenario.name, method.value, seed, scenario.dt, steps, ids)
+    rec = MetricsRecorder(scenario.name, method.value, seed, scenario.dt, steps, ids,
+                          source=scenario.source)
     for step in range(steps):
         positions = {i: robots[i].pose() for i in ids}
         statuses = world.attack(np.array([positions[i] for i in ids]))

@@ -57,6 +57,7 @@ class MetricsRecorder:
     plan_age_max_steps: int = 0
     time_in_zones_steps: int = 0
     messages_rejected: int = 0
+    source: str = ""  # the scenario file, for reports that need its zones
 
     def record_step(self, truth: np.ndarray, reports: dict[int, "StepReport"],
                     positions: dict[int, np.ndarray], inside_zones: int,
@@ -108,6 +109,7 @@ class MetricsRecorder:
                  {"median": None, "p95": None, "max": None})
         return {
             "scenario": self.scenario,
+            "scenario_source": self.source,
             "method": self.method,
             "seed": self.seed,
             "dt": self.dt,

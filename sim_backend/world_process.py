@@ -74,7 +74,7 @@ class WorldProcess:
         self.world = World(self.sc, cfg.seed)
         self.steps = cfg.steps or self.sc.steps
         self.rec = MetricsRecorder(self.sc.name, Method(cfg.method).value, cfg.seed, self.sc.dt,
-                                   self.steps, self.ids)
+                                   self.steps, self.ids, source=self.sc.source)
         self.positions = {r.id: np.array(r.start, float) for r in self.sc.robots}
         self._pending: list[_Step] = []
         self._robot_rejected: dict[int, int] = {}
