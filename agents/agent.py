@@ -200,7 +200,6 @@ class Agent:
         else:
             command = self.core.alone(k)
         self.backend.apply(command)
-        self._health(True, k)
         self.bus.publish(keys.report(run, self.id),
                          wire.report(self.core.report(k), self.backend.pose(), command,
                                      self.bus.rejected, tick.t))

@@ -7,6 +7,8 @@ run must reproduce.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from agents.robot_core import Condition, RobotCore
@@ -30,6 +32,7 @@ def run_memory(scenario: Scenario, method: Method | str = Method.RESILIENT, seed
     rec = MetricsRecorder(scenario.name, method.value, seed, scenario.dt, steps, ids,
                           source=scenario.source)
     for step in range(steps):
+        t_step = time.perf_counter()
         positions = {i: robots[i].pose() for i in ids}
         statuses = world.attack(np.array([positions[i] for i in ids]))
         conds = {s.robot: Condition(not s.sensing_attacked, not s.comm_jammed, s.new_sensing,
@@ -55,6 +58,7 @@ def run_memory(scenario: Scenario, method: Method | str = Method.RESILIENT, seed
         for i in ids:
             robots[i].apply(commands[i])
         world.advance_targets()
+        rec.step_ms.append(1e3 * (time.perf_counter() - t_step))
         if progress:
             progress(step + 1, steps)
     return rec

@@ -56,6 +56,10 @@ def _setup(args):
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     # SIGTERM from the launcher: unwind normally so the Zenoh session is closed.
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    # Zenoh's threads take the GIL to enqueue each sample; with the default 5 ms switch
+    # interval the control loop waited for it at every hop (measured: step median 9.8 →
+    # 7.2 ms on `sensing`).
+    sys.setswitchinterval(2e-4)
     scenario = load_or_exit(args.scenario)
     faults = []
     specs = list(scenario.faults) + list(args.fault)

@@ -33,6 +33,14 @@ def team_report(reports: dict[int, "StepReport"]) -> "StepReport":
     return reports[min(reports)]
 
 
+def _stats(values) -> dict:
+    a = np.asarray(values, float)
+    if not a.size:
+        return {"median": None, "p95": None, "max": None}
+    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)),
+            "max": float(a.max())}
+
+
 @dataclass
 class MetricsRecorder:
     scenario: str
@@ -58,6 +66,7 @@ class MetricsRecorder:
     time_in_zones_steps: int = 0
     messages_rejected: int = 0
     source: str = ""  # the scenario file, for reports that need its zones
+    step_ms: list[float] = field(default_factory=list)  # wall time of each step (timing only)
 
     def record_step(self, truth: np.ndarray, reports: dict[int, "StepReport"],
                     positions: dict[int, np.ndarray], inside_zones: int,
@@ -103,10 +112,7 @@ class MetricsRecorder:
         return sum(a != b for a, b in zip(led, led[1:]))
 
     def to_dict(self) -> dict:
-        solve = np.asarray(self.solve_ms, float)
-        stats = ({"median": float(np.median(solve)), "p95": float(np.percentile(solve, 95)),
-                  "max": float(solve.max())} if solve.size else
-                 {"median": None, "p95": None, "max": None})
+        stats = _stats(self.solve_ms)
         return {
             "scenario": self.scenario,
             "scenario_source": self.source,
@@ -133,6 +139,7 @@ class MetricsRecorder:
             "leader_changes": self.leader_changes,
             "time_in_zones_steps": self.time_in_zones_steps,
             "messages_rejected": self.messages_rejected,
+            "step_ms": dict(_stats(self.step_ms), series=self.step_ms),
         }
 
     def write(self, out_dir: str | Path) -> Path:

@@ -168,8 +168,10 @@ class WorldProcess:
                                    {i: self.positions[i].copy() for i in self.ids},
                                    sum(self.world.inside_any_zone(pos[i]) for i in live_ids),
                                    recovery_events(k, statuses) + self._fault_events(k, t)))
+        t_step = time.perf_counter()
         self._publish_step(k, t, statuses, groups, cut)
         self._collect(k, t, statuses, groups, cut, set(live_ids))
+        self.rec.step_ms.append(1e3 * (time.perf_counter() - t_step))
         # Lockstep records the step at once; wall clock lets late reports in for a few ticks.
         lag = 0 if self.cfg.clock == "sim" else WALL_RECORD_LAG
         while self._pending and self._pending[0].step <= k - lag:

@@ -1,0 +1,145 @@
+"""Runtime benchmarks: Zenoh lockstep vs in-memory, per-step overhead, failover, scale.
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/runtime_bench.py [--repeats 3]
+
+Prints medians and p95s. Each figure is measured, not asserted: tests assert behaviour.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from rtt.memory_run import run_memory  # noqa: E402
+from tracking.scenario import load_scenario  # noqa: E402
+from transport import keys  # noqa: E402
+from transport.config import free_tcp_port, loopback_settings  # noqa: E402
+
+ENV = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+
+
+def rtt(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "rtt.cli", *args], env=ENV, text=True,
+                          capture_output=True, check=True)
+
+
+def pct(values, q):
+    return float(np.percentile(np.asarray(values, float), q))
+
+
+def lockstep_vs_memory(repeats: int) -> None:
+    sc = load_scenario("sensing")
+    mem_wall, zen_wall, mem_loop, zen_loop, mem_steps, zen_steps = [], [], [], [], [], []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        m = run_memory(sc, "resilient", 0).to_dict()
+        mem_wall.append(time.perf_counter() - t0)
+        mem_loop.append(sum(m["step_ms"]["series"]) / 1e3)
+        mem_steps += m["step_ms"]["series"]
+        with tempfile.TemporaryDirectory() as d:
+            t0 = time.perf_counter()
+            rtt("run", "sensing", "--out", d, "--quiet", "--no-report")
+            zen_wall.append(time.perf_counter() - t0)
+            z = json.loads((Path(d) / "metrics.json").read_text())
+            zen_loop.append(sum(z["step_ms"]["series"]) / 1e3)
+            zen_steps += z["step_ms"]["series"]
+    print("sensing, 300 steps, lockstep (median of %d runs)" % repeats)
+    print(f"  in memory:   whole run {statistics.median(mem_wall):6.2f} s, step loop "
+          f"{statistics.median(mem_loop):6.2f} s")
+    print(f"  over Zenoh:  whole run {statistics.median(zen_wall):6.2f} s (processes, start-up "
+          f"barrier included), step loop {statistics.median(zen_loop):6.2f} s")
+    print(f"  ratio, step loop: {statistics.median(zen_loop) / statistics.median(mem_loop):.2f}x;"
+          f" whole run: {statistics.median(zen_wall) / statistics.median(mem_wall):.2f}x")
+    over = np.subtract(np.median(np.reshape(zen_steps, (repeats, -1)), axis=0),
+                       np.median(np.reshape(mem_steps, (repeats, -1)), axis=0))
+    print(f"  per-step: memory median {pct(mem_steps, 50):.2f} ms p95 {pct(mem_steps, 95):.2f};"
+          f" zenoh median {pct(zen_steps, 50):.2f} ms p95 {pct(zen_steps, 95):.2f};"
+          f" transport overhead median {pct(over, 50):.2f} ms p95 {pct(over, 95):.2f}")
+
+
+def failover(repeats: int) -> None:
+    """SIGKILL the coordinator mid-run (wall clock) and time the first plan of another."""
+    times = []
+    for r in range(repeats):
+        port = free_tcp_port()
+        with zenoh.open(loopback_settings(port).to_zenoh_config()) as session, \
+                tempfile.TemporaryDirectory() as d:
+            plans = []
+            proc = subprocess.Popen([sys.executable, "-m", "rtt.cli", "run", "sensing",
+                                     "--clock", "wall", "--steps", "80", "--out", d, "--quiet",
+                                     "--no-report", "--zenoh-connect", f"tcp/127.0.0.1:{port}"],
+                                    env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            pids_file = Path(d) / "pids.json"
+            while not pids_file.exists():
+                time.sleep(0.05)
+            pids = json.loads(pids_file.read_text())
+            sub = session.declare_subscriber(
+                f"{keys.prefix(pids['run'])}/group/*/plan",
+                lambda s: plans.append((time.monotonic(), str(s.key_expr))))
+            try:
+                while not any(k.endswith("/group/0/plan") for _, k in plans):
+                    time.sleep(0.01)
+                time.sleep(3.0)  # let the team settle before the fault
+                killed = time.monotonic()
+                os.kill(int(pids["robots"]["0"]), signal.SIGKILL)
+                while not any(t > killed and k.endswith("/group/1/plan") for t, k in plans):
+                    time.sleep(0.001)
+                first = min(t for t, k in plans if t > killed and k.endswith("/group/1/plan"))
+                times.append(1e3 * (first - killed))
+            finally:
+                sub.undeclare()
+                proc.wait(60)
+    print(f"failover SIGKILL -> first plan of the new coordinator (dt 100 ms): median "
+          f"{statistics.median(times):.0f} ms, max {max(times):.0f} ms over {repeats} runs")
+
+
+def sixteen(steps: int) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        scen = Path(d) / "m16.yaml"
+        scen.write_text(rtt("scenarios", "make", "--robots", "16", "--targets", "16", "--seed",
+                            "0").stdout)
+        out = Path(d) / "run"
+        t0 = time.perf_counter()
+        rtt("run", str(scen), "--clock", "wall", "--steps", str(steps), "--out", str(out),
+            "--quiet", "--no-report")
+        wall = time.perf_counter() - t0
+        m = json.loads((out / "metrics.json").read_text())
+    modes = [x for r in m["per_robot"].values() for x in r["mode"]]
+    late = sum(x in ("local", "dead") for x in modes)
+    print(f"16 robots x 16 targets, wall clock dt 0.1, {steps} steps: {m['steps_completed']} "
+          f"steps recorded, robot-steps without a plan in time {late} of {len(modes)}, "
+          f"plan_age_max {m['plan_age_max_steps']}, step p95 {m['step_ms']['p95']:.1f} ms, "
+          f"solve median {m['solve_ms']['median']:.1f} ms p95 {m['solve_ms']['p95']:.1f} ms, "
+          f"whole run {wall:.1f} s")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--only", choices=["lockstep", "failover", "sixteen"])
+    ap.add_argument("--steps16", type=int, default=200)
+    a = ap.parse_args()
+    if a.only in (None, "lockstep"):
+        lockstep_vs_memory(a.repeats)
+    if a.only in (None, "failover"):
+        failover(a.repeats)
+    if a.only in (None, "sixteen"):
+        sixteen(a.steps16)
+
+
+if __name__ == "__main__":
+    main()
