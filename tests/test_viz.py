@@ -1,0 +1,223 @@
+"""Rerun recording: ellipse math, one recording from many processes, dead viewers, replay."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import viz
+from viz.recording import Recorder
+
+ROOT = Path(__file__).resolve().parent.parent
+ENV = dict(os.environ, OPENBLAS_NUM_THREADS="1", RTT_RERUN_STRICT="1",
+           PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+ENV.pop("RERUN", None)
+
+# One process of a fake run: the world or robot<i>, STEPS steps through the viz API.
+CHILD = r"""
+import sys
+import numpy as np
+from tracking.events import Event
+from tracking.scenario import load_scenario
+import viz
+
+who, steps = sys.argv[1], int(sys.argv[2])
+sc = load_scenario("mixed")
+zones = viz.zone_table(sc)
+rec = viz.Recorder.from_env(who, zones=zones, primary=(who == "world"))
+assert rec.enabled
+n = len(sc.targets)
+truth = np.array([t.start for t in sc.targets], float)
+vel = np.array([t.velocity for t in sc.targets], float)
+for k in range(steps):
+    t = k * sc.dt
+    truth = truth + vel * sc.dt
+    covs = np.repeat(np.diag([0.04, 0.01])[None], n, 0)
+    if who == "world":
+        if k == 0:
+            rec.static_scene(sc.bounds, zones, title="fake mixed")
+        pos = {r.id: np.array(r.start) + [0.02 * k, 0.0] for r in sc.robots}
+        rec.world_step(k, t, truth, [[0, 1]] if k < steps // 2 else [[0], [1]],
+                       {"trace": 1.0 + 0.5 * k, "mse": 1.0 / (k + 1), "nees": 2.0},
+                       positions=pos, team_means=truth + 0.05, team_covs=covs)
+        if k == 7:
+            rec.events(k, t, [{"step": k, "robot": 1, "kind": "fault", "fault": "cut"}])
+    else:
+        i = int(who[len("robot"):])
+        p = np.array(sc.robots[i].start) + [0.02 * k, 0.0]
+        mode = "nominal" if k < 5 else ("sensing_attacked" if i == 0 else "jammed")
+        known = (["sensing0"] if i == 0 else ["comm0"]) if k >= 5 else []
+        rec.robot_step(k, t, i, p, mode, truth + 0.05, covs, solve_ms=3.0 + i,
+                       plan_age=k % 3, known_zones=known,
+                       is_coordinator=(i == 0 or k >= 5))
+        if k == 5:
+            kind, zone = ("sensing_attack", "sensing0") if i == 0 else ("comm_attack", "comm0")
+            rec.events(k, t, [Event(k, i, kind, zone), Event(k, i, "zone_known", zone)])
+rec.close()
+"""
+
+
+def closed_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+# ---------------------------------------------------------------------------------------
+def test_ellipse_of_rotated_covariance_follows_eigenvectors():
+    th = 0.7
+    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    cov = rot @ np.diag([0.09, 0.01]) @ rot.T  # σ = 0.3 along rot[:,0], 0.1 along rot[:,1]
+    mean = np.array([1.0, -2.0])
+    half, vecs = viz.ellipse_axes(cov, 2.0)
+    assert half == pytest.approx([0.6, 0.2])
+    assert abs(vecs[:, 0] @ rot[:, 0]) == pytest.approx(1.0)
+    assert abs(vecs[:, 1] @ rot[:, 1]) == pytest.approx(1.0)
+    for pts in (viz.ellipse_polyline(mean, cov, 2.0, 720),
+                viz.ellipse_polylines([mean], [cov], 2.0, 720)[0]):
+        d = pts - mean
+        # every point lies on the 2σ contour …
+        assert np.einsum("ni,ij,nj->n", d, np.linalg.inv(cov), d) == pytest.approx(4.0)
+        # … and the farthest and nearest points lie along the eigenvectors, 2σ out
+        far, near = d[np.argmax(np.hypot(*d.T))], d[np.argmin(np.hypot(*d.T))]
+        assert np.hypot(*far) == pytest.approx(0.6, abs=1e-4)
+        assert np.hypot(*near) == pytest.approx(0.2, abs=1e-4)
+        assert abs(far @ rot[:, 0]) / np.hypot(*far) == pytest.approx(1.0, abs=1e-5)
+        assert abs(near @ rot[:, 1]) / np.hypot(*near) == pytest.approx(1.0, abs=1e-5)
+        assert np.allclose(pts[0], pts[-1])  # closed
+
+
+def test_off_costs_nothing(tmp_path, monkeypatch):
+    monkeypatch.setenv("RERUN", "off")
+    env = viz.launch_env(tmp_path, "file")
+    assert env == {"RTT_RERUN": "off"}
+    rec = Recorder.from_env("robot0", env=env)
+    assert not rec.enabled
+    t0 = time.perf_counter()
+    for k in range(10000):
+        rec.robot_step(k, 0.1 * k, 0, (0.0, 0.0), "nominal")
+    assert (time.perf_counter() - t0) / 10000 < 20e-6
+    rec.close()
+    assert viz.finish(tmp_path) is None
+    assert not list(tmp_path.rglob("*.rrd"))
+
+
+def test_processes_share_one_recording(tmp_path):
+    env = dict(ENV, **viz.launch_env(tmp_path, "file"))
+    steps = 60
+    procs = [subprocess.Popen([sys.executable, "-c", CHILD, who, str(steps)], env=env,
+                              stderr=subprocess.PIPE, text=True)
+             for who in ("world", "robot0", "robot1")]
+    for p in procs:
+        _, err = p.communicate(timeout=60)
+        assert p.returncode == 0, err
+    assert sorted(f.name for f in (tmp_path / ".rerun-spool").iterdir()) == [
+        "robot0.rrd", "robot1.rrd", "world.rrd"]
+    rrd = viz.finish(tmp_path)
+    assert rrd == tmp_path / "run.rrd" and rrd.stat().st_size > 0
+    assert not (tmp_path / ".rerun-spool").exists()
+
+    s = viz.read_summary(rrd)
+    assert s["recordings"] == [("rtt", env["RTT_RERUN_RECORDING"])]
+    assert s["blueprints"] == 1
+    ents = set(s["entities"])
+    for e in ("world/robots/robot0", "world/robots/robot1", "world/targets/target0",
+              "world/targets/target1", "world/zones_known/robot0/sensing0/fill",
+              "world/zones_known/robot1/comm0/fill", "world/zones_truth/sensing2/outline",
+              "world/team_estimate/ellipses", "world/attacks/robot0/sensing",
+              "world/attacks/robot1/comm", "world/bounds", "plots/mode/robot1",
+              "plots/solve_ms/robot0", "plots/plan_age/robot1"):
+        assert e in ents, e
+    assert "world/bounds" in s["static"]
+    assert s["scalars"]["plots/trace"] == [(k, 1.0 + 0.5 * k) for k in range(steps)]
+    assert s["scalars"]["plots/mode/robot1"][5] == (5, viz.MODE_CODES["jammed"])
+    rows = s["text"]
+    assert {r["process"] for r in rows} == {"world", "robot0", "robot1"}
+    assert {"process": "robot0", "step": 5, "level": "WARN",
+            "text": "robot0 sensing_attack sensing0"} in rows
+    assert any(r["process"] == "world" and r["text"] == "robot1 fault cut" for r in rows)
+
+
+def test_dead_viewer_never_blocks_and_the_file_keeps_everything(tmp_path):
+    port = closed_port()
+    env = viz.launch_env(tmp_path, "live", connect=f"rerun+http://127.0.0.1:{port}/proxy")
+    assert env["RTT_RERUN"] == "live"
+    rec = Recorder.from_env("robot3", env=dict(env, RTT_RERUN_STRICT="1"))
+    t0 = time.perf_counter()
+    for k in range(300):
+        rec.robot_step(k, 0.2 * k, 3, (0.01 * k, 0.0), "nominal", np.zeros((2, 2)),
+                       np.repeat(np.eye(2)[None] * 0.1, 2, 0), solve_ms=float(k),
+                       plan_age=0, is_coordinator=True)
+    logging_s = time.perf_counter() - t0
+    rec.close()
+    assert not rec.live_connected
+    assert logging_s < 10.0, logging_s  # generous: a blocking connect would take 5 s per try
+    rrd = viz.finish(tmp_path)
+    s = viz.read_summary(rrd)
+    assert s["scalars"]["plots/solve_ms/robot3"] == [(k, float(k)) for k in range(300)]
+    assert "world/robots/robot3" in s["entities"]
+
+
+def test_live_viewer_receives_the_stream(tmp_path):
+    """A real gRPC server on loopback gets the same data as the file."""
+    port = closed_port()
+    saved = tmp_path / "viewer.rrd"
+    server = subprocess.Popen([sys.executable, "-m", "rerun", "--serve-grpc", "--bind",
+                               "127.0.0.1", "--port", str(port), "--save", str(saved)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
+    try:
+        env = viz.launch_env(tmp_path, "live", connect=f"rerun+http://127.0.0.1:{port}/proxy")
+        rec = Recorder.from_env("robot0", env=dict(env, RTT_RERUN_STRICT="1"))
+        deadline = time.monotonic() + 20
+        while not rec.live_connected and time.monotonic() < deadline:
+            rec._live_thread.join(0.2)
+        assert rec.live_connected
+        for k in range(20):
+            rec.robot_step(k, 0.2 * k, 0, (0.0, 0.0), "nominal", solve_ms=1.0)
+        rec.close()
+    finally:
+        server.terminate()
+        server.wait(10)
+    s = viz.read_summary(viz.finish(tmp_path))
+    assert len(s["scalars"]["plots/solve_ms/robot0"]) == 20
+    with pytest.warns(Warning):  # the server's --save file has no footer
+        seen = viz.read_summary(saved)
+    assert seen["scalars"]["plots/solve_ms/robot0"] == [(k, 1.0) for k in range(20)]
+
+
+def test_view_without_display_says_so(tmp_path):
+    (tmp_path / "run.rrd").write_bytes(b"")
+    env = {k: v for k, v in ENV.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    p = subprocess.run([sys.executable, "-m", "rtt.cli", "view", str(tmp_path)], env=env,
+                       capture_output=True, text=True, timeout=30)
+    assert p.returncode == 2
+    assert "no display" in p.stderr and "--web" in p.stderr
+    p = subprocess.run([sys.executable, "-m", "rtt.cli", "view", str(tmp_path / "nope")],
+                       env=env, capture_output=True, text=True, timeout=30)
+    assert p.returncode == 2 and "no recording" in p.stderr
+
+
+def test_view_web_serves_on_loopback(tmp_path):
+    from rtt.view_cmd import serve_web
+
+    rec = Recorder("world", "file", spool_dir=tmp_path / ".rerun-spool", primary=True)
+    rec.static_scene(((-1.0, 1.0), (-1.0, 1.0)), {})
+    rec.close()
+    rrd = viz.finish(tmp_path)
+    proc, url = serve_web(rrd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        assert url.startswith("http://127.0.0.1:") and "proxy" in url
+        import urllib.request
+
+        with urllib.request.urlopen(url, timeout=10) as r:
+            assert r.status == 200 and b"<html" in r.read(2000).lower()
+    finally:
+        proc.terminate()
+        proc.wait(10)

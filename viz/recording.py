@@ -1,0 +1,680 @@
+"""Rerun recording for every rtt process: one recording id, one spool file per process.
+
+API (everything takes plain numbers, numpy arrays, lists, or a `tracking` dataclass):
+
+    launch_env(out_dir, mode="file", connect=None, app_id="rtt") -> dict[str, str]
+        The launcher's side: the RTT_RERUN_* variables for every child, with a new
+        recording id per call. `RERUN=off` in the launcher's environment forces mode off.
+    Recorder.from_env(process, *, zones=None, primary=False, env=None) -> Recorder
+        A child's side. `process` names its spool file ("world", "robot0", ...).
+        `zones` is `zone_table(scenario)` so `robot_step` can take zone names;
+        `primary=True` (the world) also sends the default blueprint and the run's title.
+    rec.static_scene(bounds, zones_truth, title=None)
+    rec.world_step(step, t, truth, groups=(), metrics_row=None, *, positions=None,
+                   team_means=None, team_covs=None, dead=())
+    rec.robot_step(step, t, robot, position, mode, estimate_means=None, estimate_covs=None,
+                   solve_ms=0.0, plan_age=0, known_zones=(), is_coordinator=False)
+    rec.events(step, t, events, position=None)
+    rec.close()
+    finish(out_dir, dest=None) -> Path | None        (viz.files; the launcher, after the run)
+
+Environment (set by `launch_env`, read by `Recorder.from_env`):
+    RTT_RERUN            off | file | live (default file). `RERUN=off` also means off.
+    RTT_RERUN_APP        application id (default "rtt").
+    RTT_RERUN_RECORDING  recording id shared by every process of one run.
+    RTT_RERUN_DIR        spool directory; each process writes RTT_RERUN_DIR/<process>.rrd.
+                         Without it a process records nothing to file (a process started by
+                         hand has no run directory to be merged into).
+    RTT_RERUN_CONNECT    viewer address for live mode (default rerun+http://127.0.0.1:9876/proxy).
+
+Entity paths (who logs them), on timelines `step` (sequence) and `sim_time` (seconds):
+    world/bounds                         static, map outline                       world
+    world/zones_truth/<zone>/{fill,outline}  static, dimmed, every zone            world
+    world/zones_known/robot<c>/<zone>/{fill,outline}  a group's known zones, from the step
+                                         coordinator c knew them; cleared when c stops
+                                         coordinating                             robot c
+    world/targets/target<j>              target truth point                        world
+    world/trails/targets                 truth trails                              world
+    world/team_estimate/{means,ellipses} the largest group's estimate, 2σ ellipses world
+    world/links                          who can reach whom (the radio's groups)   world
+    world/robots/robot<i>                robot, coloured by mode (grey when dead)  robot i / world
+    world/trails/robot<i>                its trail                                 robot i
+    world/estimates/robot<i>/{means,ellipses}  the estimate robot i plans with while it
+                                         coordinates or plans alone                robot i
+    world/attacks/robot<i>/{sensing,comm}  red + sensing attacks, blue + comm      robot i
+    plots/{trace,mse,nees,...}           every number in the world's metrics row   world
+    plots/mode/robot<i>                  mode code (MODE_CODES)                    robot i
+    plots/solve_ms/robot<i>, plots/plan_age/robot<i>, plots/robot_trace/robot<i>   robot i
+    events/<process>                     TextLog of the events that process knows  each
+
+Mode palette (also the mode codes of plots/mode/*):
+    0 nominal green, 1 sensing_attacked orange, 2 jammed blue, 3 escaping (both) purple,
+    4 local (planning alone with its link up) yellow, 5 dead grey.
+
+A live viewer is best effort: the spool file is the record. Connecting to an address where
+nobody listens blocks Rerun's `set_sinks` for ~5 s and, with the file on the same stream,
+loses the file's tail at exit (measured on 0.41), so live data goes through a second stream
+that a background thread attaches only once a TCP probe of the viewer succeeds.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import os
+import re
+import socket
+import threading
+import time
+import uuid
+from collections import deque
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from urllib.parse import urlsplit
+
+import numpy as np
+import rerun as rr
+
+from tracking.events import Event, comm_zone, sensing_zone
+
+from . import geometry
+
+log = logging.getLogger("rtt.viz")
+
+DEFAULT_APP = "rtt"
+DEFAULT_CONNECT = "rerun+http://127.0.0.1:9876/proxy"
+SPOOL_DIRNAME = ".rerun-spool"
+MODES = ("off", "file", "live")
+
+MODE_CODES = {"nominal": 0, "sensing_attacked": 1, "jammed": 2, "escaping": 3, "local": 4,
+              "dead": 5}
+MODE_COLORS = {
+    "nominal": (46, 204, 113),
+    "sensing_attacked": (243, 156, 18),
+    "jammed": (52, 152, 219),
+    "escaping": (155, 89, 182),
+    "local": (241, 196, 15),
+    "dead": (127, 140, 141),
+}
+UNKNOWN_MODE_COLOR = (255, 255, 255)
+SENSING_COLOR = (231, 76, 60)
+COMM_COLOR = (52, 120, 219)
+TARGET_COLOR = (236, 240, 241)
+TEAM_ESTIMATE_COLOR = (255, 105, 180)
+ROBOT_ESTIMATE_ALPHA = 110
+LINK_COLOR = (149, 165, 166, 120)
+
+TRAIL_STEPS = 150  # a trail's length; long enough to see a detour round a zone
+MARKS_KEPT = 400  # attack markers per robot and kind
+PLUS_SIZE = 0.08
+ROBOT_RADIUS = 0.09
+TARGET_RADIUS = 0.06
+LIVE_PROBE_S = 0.5
+LIVE_RETRY_S = 2.0
+CLOSE_LIVE_S = 1.0
+FLUSH_FILE_S = 10.0
+# The column batch goes out after this many steps or seconds, whichever comes first: a
+# live viewer lags by at most that, a SIGKILLed process loses at most that.
+FLUSH_STEPS = 10
+FLUSH_S = 0.5
+
+_warned: set[str] = set()
+
+
+def _rgba(rgb, a: int) -> tuple[int, int, int, int]:
+    return (int(rgb[0]), int(rgb[1]), int(rgb[2]), int(a))
+
+
+def _guarded(fn):
+    """Recording must never take a process down: a failure is logged once per method and
+    the run goes on. RTT_RERUN_STRICT=1 (the tests) re-raises instead."""
+
+    @functools.wraps(fn)
+    def wrapper(self, *args, **kwargs):
+        if not self.enabled:
+            return None
+        try:
+            return fn(self, *args, **kwargs)
+        except Exception:
+            if self._strict:
+                raise
+            if fn.__name__ not in _warned:
+                _warned.add(fn.__name__)
+                log.exception("rerun: %s failed; recording goes on without it", fn.__name__)
+            return None
+
+    return wrapper
+
+
+# ---------------------------------------------------------------------------------------
+# configuration
+# ---------------------------------------------------------------------------------------
+
+
+def _forced_off(env: Mapping[str, str]) -> bool:
+    return env.get("RERUN", "").strip().lower() in ("off", "0", "false", "no")
+
+
+def launch_env(out_dir, mode: str = "file", connect: str | None = None,
+               app_id: str = DEFAULT_APP) -> dict[str, str]:
+    """RTT_RERUN_* for every child of one run: a fresh recording id, spool under out_dir.
+
+    Leftover spool files of an earlier run in the same directory are removed here, so
+    `finish` merges only this run's."""
+    if mode not in MODES:
+        raise ValueError(f"rerun mode must be one of {MODES}, got {mode!r}")
+    if _forced_off(os.environ):
+        mode = "off"
+    if mode == "off":
+        return {"RTT_RERUN": "off"}
+    spool = Path(out_dir) / SPOOL_DIRNAME
+    spool.mkdir(parents=True, exist_ok=True)
+    for old in spool.glob("*.rrd"):
+        old.unlink()
+    env = {"RTT_RERUN": mode, "RTT_RERUN_APP": app_id,
+           "RTT_RERUN_RECORDING": f"rtt-{uuid.uuid4()}", "RTT_RERUN_DIR": str(spool)}
+    if mode == "live":
+        env["RTT_RERUN_CONNECT"] = connect or DEFAULT_CONNECT
+    return env
+
+
+def zone_table(scenario) -> dict[str, object]:
+    """Zone name ("sensing0", "comm1", as in events) → the scenario's zone."""
+    out: dict[str, object] = {}
+    for l, z in enumerate(scenario.sensing_zones):
+        out[sensing_zone(l)] = z
+    for k, z in enumerate(scenario.comm_zones):
+        out[comm_zone(k)] = z
+    return out
+
+
+def zone_names(knowledge) -> list[str]:
+    """A `ZoneKnowledge` (indices) as zone names."""
+    return ([sensing_zone(l) for l in sorted(knowledge.sensing)]
+            + [comm_zone(k) for k in sorted(knowledge.comm)])
+
+
+def _safe_name(process: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", process) or "process"
+
+
+def _endpoint(url: str) -> tuple[str, int]:
+    u = urlsplit(url)
+    default = 443 if u.scheme in ("rerun", "rerun+https") else 9876
+    return u.hostname or "127.0.0.1", u.port or default
+
+
+def _reachable(url: str, timeout: float) -> bool:
+    try:
+        host, port = _endpoint(url)
+        with socket.create_connection((host, port), timeout=timeout):
+            return True
+    except (OSError, ValueError):
+        return False
+
+
+# ---------------------------------------------------------------------------------------
+# the recorder
+# ---------------------------------------------------------------------------------------
+
+
+class Recorder:
+    """One process's recording. When disabled every method returns at its first line."""
+
+    def __init__(self, process: str, mode: str = "off", *, app_id: str = DEFAULT_APP,
+                 recording_id: str | None = None, spool_dir=None,
+                 connect: str | None = None, zones: Mapping[str, object] | None = None,
+                 primary: bool = False, strict: bool = False):
+        self.process = _safe_name(process)
+        self.mode = mode if mode in MODES else "off"
+        self.zones = dict(zones or {})
+        self.primary = primary
+        self._strict = strict
+        self._file: rr.RecordingStream | None = None
+        self._live: rr.RecordingStream | None = None
+        self._lock = threading.Lock()
+        self._statics: list[tuple[str, tuple]] = []
+        self._stop = threading.Event()
+        self._live_thread: threading.Thread | None = None
+        self.path: Path | None = None
+        self.recording_id = recording_id or f"rtt-{uuid.uuid4()}"
+        self.app_id = app_id
+        # Per-robot memory: trails, markers, which zones a coordinator has drawn.
+        self._trails: dict[int, deque] = {}
+        self._target_trails: list[deque] = []
+        self._marks: dict[tuple[int, str], deque] = {}
+        self._last_pos: dict[int, np.ndarray] = {}
+        self._drawn_zones: dict[int, set[str]] = {}
+        self._coordinating: dict[int, bool] = {}
+        self._styled: set[str] = set()
+        self._looks: dict[str, object] = {}
+        self._batch = _ColumnBatch()
+        self._now = (0, 0.0)
+        self.enabled = False
+        if self.mode == "off":
+            return
+        if self.mode == "file" and spool_dir is None:
+            return
+        if spool_dir is not None:
+            spool = Path(spool_dir)
+            spool.mkdir(parents=True, exist_ok=True)
+            self.path = spool / f"{self.process}.rrd"
+            self._file = rr.RecordingStream(app_id, recording_id=self.recording_id,
+                                            send_properties=primary)
+            self._file.set_sinks(rr.FileSink(str(self.path)))
+        self.enabled = True
+        if primary and self._file is not None:
+            self._send_blueprint(self._file)
+        if self.mode == "live":
+            self._connect = connect or DEFAULT_CONNECT
+            self._live_thread = threading.Thread(target=self._attach_live, daemon=True,
+                                                 name=f"rerun-live-{self.process}")
+            self._live_thread.start()
+
+    @classmethod
+    def from_env(cls, process: str, *, zones: Mapping[str, object] | None = None,
+                 primary: bool = False, env: Mapping[str, str] | None = None) -> "Recorder":
+        env = os.environ if env is None else env
+        mode = env.get("RTT_RERUN", "file").strip().lower() or "file"
+        if _forced_off(env) or mode not in MODES:
+            mode = "off"
+        return cls(process, mode, app_id=env.get("RTT_RERUN_APP") or DEFAULT_APP,
+                   recording_id=env.get("RTT_RERUN_RECORDING") or None,
+                   spool_dir=env.get("RTT_RERUN_DIR") or None,
+                   connect=env.get("RTT_RERUN_CONNECT") or None, zones=zones,
+                   primary=primary, strict=env.get("RTT_RERUN_STRICT") == "1")
+
+    @property
+    def live_connected(self) -> bool:
+        return self._live is not None
+
+    # -- plumbing ------------------------------------------------------------------------
+    def _streams(self) -> list[rr.RecordingStream]:
+        live = self._live
+        return [s for s in (self._file, live) if s is not None]
+
+    def _at(self, step: int, t: float) -> list[rr.RecordingStream]:
+        self._now = (int(step), float(t))
+        streams = self._streams()
+        for s in streams:
+            s.set_time("step", sequence=int(step))
+            s.set_time("sim_time", duration=float(t))
+        return streams
+
+    @staticmethod
+    def _log(streams, path: str, *archetypes) -> None:
+        for s in streams:
+            s.log(path, *archetypes)
+
+    def _static(self, path: str, *archetypes) -> None:
+        # Kept for a live viewer that attaches later; static data is small and logged once.
+        with self._lock:
+            self._statics.append((path, archetypes))
+            for s in self._streams():
+                s.log(path, *archetypes, static=True)
+
+    def _send_blueprint(self, stream: rr.RecordingStream) -> None:
+        from .blueprint import default_blueprint
+
+        stream.send_blueprint(default_blueprint(), make_active=True, make_default=True)
+
+    def _attach_live(self) -> None:
+        """Background: probe the viewer until it answers, then tee into a live stream."""
+        warned = False
+        while not self._stop.is_set():
+            if _reachable(self._connect, LIVE_PROBE_S):
+                live = rr.RecordingStream(self.app_id, recording_id=self.recording_id,
+                                          send_properties=self.primary and self._file is None)
+                live.set_sinks(rr.GrpcSink(self._connect))
+                with self._lock:
+                    if self._stop.is_set():
+                        break
+                    for path, arch in self._statics:
+                        live.log(path, *arch, static=True)
+                    if self.primary:
+                        self._send_blueprint(live)
+                    self._live = live
+                log.info("rerun: %s streaming to %s", self.process, self._connect)
+                return
+            if not warned:
+                warned = True
+                log.warning("rerun: no viewer at %s; %s records to file and keeps trying",
+                            self._connect, self.process)
+            self._stop.wait(LIVE_RETRY_S)
+
+    def _put(self, streams, path: str, look, full, cls, field: str, value) -> None:
+        """Colours, radii and labels persist in Rerun until re-logged, and building them
+        is most of a log call's cost: send them only when `look` changes; otherwise the
+        one changing field goes into the column batch."""
+        if self._looks.get(path) != look:
+            self._looks[path] = look
+            self._log(streams, path, full())
+        else:
+            self._batch.add(path, cls, field, self._now, value)
+
+    def _scalar(self, path: str, value: float) -> None:
+        self._batch.add(path, rr.Scalars, "scalars", self._now, [float(value)])
+
+    def _end_step(self) -> None:
+        if self._batch.due():
+            self._batch.flush(self._streams())
+
+    def _forget_looks(self, prefix: str) -> None:
+        for path in [p for p in self._looks if p.startswith(prefix)]:
+            del self._looks[path]
+
+    def _style(self, streams, path: str, color, name: str, width: float = 1.5) -> None:
+        if path in self._styled:
+            return
+        self._styled.add(path)
+        self._static(path, rr.SeriesLines(colors=[_rgba(color, 255)], names=[name],
+                                          widths=[width]))
+
+    # -- the scene -----------------------------------------------------------------------
+    @_guarded
+    def static_scene(self, bounds, zones_truth: Mapping[str, object] | None = None,
+                     title: str | None = None) -> None:
+        """Map outline and every zone's truth, dimmed. `bounds` is a scenario `Bounds` or
+        ((x0, x1), (y0, y1)); `zones_truth` maps zone name → zone (mean, cov)."""
+        bx, by = (bounds.x, bounds.y) if hasattr(bounds, "x") else bounds
+        self._static("world/bounds", rr.LineStrips2D([geometry.bounds_polyline(bx, by)],
+                                                      colors=[(200, 200, 200, 255)],
+                                                      radii=[0.02]))
+        zones = self.zones if zones_truth is None else dict(zones_truth)
+        self.zones = {**self.zones, **zones}
+        for name, z in zones.items():
+            fill, outline = self._zone_archetypes(name, z, truth=True)
+            self._static(f"world/zones_truth/{name}/fill", fill)
+            self._static(f"world/zones_truth/{name}/outline", outline)
+        for key, color in (("trace", (241, 196, 15)), ("mse", (231, 76, 60)),
+                           ("nees", (52, 152, 219))):
+            self._style(None, f"plots/{key}", color, key, 2.0)
+        if title and self._file is not None:
+            self._file.send_recording_name(title)
+
+    def _zone_archetypes(self, name: str, zone, truth: bool):
+        mean, cov = (zone.mean, zone.cov) if hasattr(zone, "mean") else zone
+        color = COMM_COLOR if name.startswith("comm") else SENSING_COLOR
+        core = float(np.sqrt(np.sqrt(float(cov[0]) * float(cov[1]))))  # 1σ, geometric mean
+        fill_a, line_a, width = (40, 90, 0.01) if truth else (130, 255, 0.025)
+        fill = rr.Points2D([mean], radii=[core], colors=[_rgba(color, fill_a)],
+                           labels=[name], show_labels=not truth, draw_order=1.0 if truth else 2.0)
+        outline = rr.LineStrips2D([geometry.axis_ellipse(mean, cov, 2.0)],
+                                  colors=[_rgba(color, line_a)], radii=[width],
+                                  draw_order=1.0 if truth else 2.0)
+        return fill, outline
+
+    # -- the world / referee -------------------------------------------------------------
+    @_guarded
+    def world_step(self, step: int, t: float, truth, groups: Iterable[Iterable[int]] = (),
+                   metrics_row: Mapping[str, float | None] | None = None, *,
+                   positions: Mapping[int, object] | None = None, team_means=None,
+                   team_covs=None, dead: Iterable[int] = ()) -> None:
+        """Truth, the team estimate, the radio's groups, the referee's numbers.
+
+        `metrics_row`: {"trace": x, "mse": y, "nees": z, ...}; None values are gaps.
+        `positions`: robot id → position (for links and dead robots)."""
+        streams = self._at(step, t)
+        truth = np.asarray(truth, float).reshape(-1, 2)
+        if len(self._target_trails) != len(truth):
+            self._target_trails = [deque(maxlen=TRAIL_STEPS) for _ in truth]
+        for j, p in enumerate(truth):
+            self._put(streams, f"world/targets/target{j}", 0,
+                      lambda: rr.Points2D([p], radii=[TARGET_RADIUS], colors=[TARGET_COLOR],
+                                          labels=[f"t{j}"], draw_order=5.0),
+                      rr.Points2D, "positions", [p])
+            self._target_trails[j].append(p)
+        trails = [np.asarray(d) for d in self._target_trails]
+        self._put(streams, "world/trails/targets", len(trails),
+                  lambda: rr.LineStrips2D(trails, colors=[_rgba(TARGET_COLOR, 110)], radii=[0.01]),
+                  rr.LineStrips2D, "strips", trails)
+        if team_means is not None and team_covs is not None:
+            self._estimate(streams, "world/team_estimate", team_means, team_covs,
+                           _rgba(TEAM_ESTIMATE_COLOR, 255))
+        if positions is not None:
+            pos = {int(i): np.asarray(p, float) for i, p in positions.items()}
+            strips = [np.stack([pos[a], pos[b]]) for g in groups for a in g for b in g
+                      if a < b and a in pos and b in pos]
+            self._put(streams, "world/links", 0,
+                      lambda: rr.LineStrips2D(strips, colors=[LINK_COLOR], radii=[0.012]),
+                      rr.LineStrips2D, "strips", strips)
+            for i in dead:
+                if int(i) in pos:
+                    # Every step, since the robot's own process may have logged it last.
+                    self._log(streams, f"world/robots/robot{int(i)}",
+                              rr.Points2D([pos[int(i)]], radii=[ROBOT_RADIUS],
+                                          colors=[MODE_COLORS["dead"]],
+                                          labels=[f"r{int(i)} dead"], draw_order=6.0))
+        for i in dead:
+            self._scalar(f"plots/mode/robot{int(i)}", MODE_CODES["dead"])
+        for key, v in (metrics_row or {}).items():
+            if v is None or isinstance(v, (str, bytes, bool)) or not np.isscalar(v):
+                continue
+            if np.isfinite(v):
+                self._scalar(f"plots/{key}", v)
+        self._end_step()
+
+    def _estimate(self, streams, path: str, means, covs, color) -> None:
+        means = np.asarray(means, float).reshape(-1, 2)
+        covs = np.asarray(covs, float).reshape(-1, 2, 2)
+        strips = geometry.ellipse_polylines(means, covs, 2.0)
+        look = (len(means), color)
+        self._put(streams, f"{path}/means", look,
+                  lambda: rr.Points2D(means, radii=[0.04], colors=[color],
+                                      labels=[f"t{j}" for j in range(len(means))],
+                                      show_labels=False, draw_order=7.0),
+                  rr.Points2D, "positions", means)
+        self._put(streams, f"{path}/ellipses", look,
+                  lambda: rr.LineStrips2D(strips, colors=[color], radii=[0.012], draw_order=7.0),
+                  rr.LineStrips2D, "strips", list(strips))
+
+    # -- a robot ---------------------------------------------------------------------------
+    @_guarded
+    def robot_step(self, step: int, t: float, robot: int, position, mode: str,
+                   estimate_means=None, estimate_covs=None, solve_ms: float = 0.0,
+                   plan_age: float = 0, known_zones: Iterable[str] | Mapping[str, object] = (),
+                   is_coordinator: bool = False) -> None:
+        """One robot's step. `is_coordinator`: it leads a group or plans alone (a group of
+        one); then its estimate and its group's known zones are drawn. `known_zones`:
+        zone names (resolved through `zones`) or a name → zone mapping."""
+        streams = self._at(step, t)
+        i = int(robot)
+        p = np.asarray(position, float).reshape(2)
+        self._last_pos[i] = p
+        color = MODE_COLORS.get(mode, UNKNOWN_MODE_COLOR)
+        self._put(streams, f"world/robots/robot{i}", mode,
+                  lambda: rr.Points2D([p], radii=[ROBOT_RADIUS], colors=[color],
+                                      labels=[f"r{i} {mode}"], draw_order=6.0),
+                  rr.Points2D, "positions", [p])
+        trail = self._trails.setdefault(i, deque(maxlen=TRAIL_STEPS))
+        trail.append(p)
+        strip = [np.asarray(trail)]
+        self._put(streams, f"world/trails/robot{i}", mode,
+                  lambda: rr.LineStrips2D(strip, colors=[_rgba(color, 160)], radii=[0.012]),
+                  rr.LineStrips2D, "strips", strip)
+        self._style(streams, f"plots/mode/robot{i}", _robot_color(i), f"robot{i}")
+        self._scalar(f"plots/mode/robot{i}", MODE_CODES.get(mode, -1))
+        self._style(streams, f"plots/solve_ms/robot{i}", _robot_color(i), f"robot{i}")
+        self._scalar(f"plots/solve_ms/robot{i}", solve_ms)
+        self._style(streams, f"plots/plan_age/robot{i}", _robot_color(i), f"robot{i}")
+        self._scalar(f"plots/plan_age/robot{i}", plan_age)
+        if estimate_covs is not None:
+            self._style(streams, f"plots/robot_trace/robot{i}", _robot_color(i), f"robot{i}")
+            tr = float(np.trace(np.asarray(estimate_covs, float).reshape(-1, 2, 2),
+                                axis1=1, axis2=2).sum())
+            self._scalar(f"plots/robot_trace/robot{i}", tr)
+        was = self._coordinating.get(i, False)
+        self._coordinating[i] = bool(is_coordinator)
+        if is_coordinator:
+            if estimate_means is not None and estimate_covs is not None:
+                self._estimate(streams, f"world/estimates/robot{i}", estimate_means,
+                               estimate_covs, _rgba(_robot_color(i), ROBOT_ESTIMATE_ALPHA))
+            drawn = self._drawn_zones.setdefault(i, set())
+            table = known_zones if isinstance(known_zones, Mapping) else None
+            for name in known_zones:
+                if name in drawn:
+                    continue
+                zone = table[name] if table is not None else self.zones.get(name)
+                if zone is None:
+                    continue
+                drawn.add(name)
+                fill, outline = self._zone_archetypes(name, zone, truth=False)
+                self._log(streams, f"world/zones_known/robot{i}/{name}/fill", fill)
+                self._log(streams, f"world/zones_known/robot{i}/{name}/outline", outline)
+        elif was:
+            # Its group is gone (it follows another coordinator now, or is dead): so is
+            # the group's drawing.
+            self._drawn_zones.pop(i, None)
+            self._log(streams, f"world/zones_known/robot{i}", rr.Clear(recursive=True))
+            self._log(streams, f"world/estimates/robot{i}", rr.Clear(recursive=True))
+            self._forget_looks(f"world/estimates/robot{i}/")
+        self._end_step()
+
+    # -- events ----------------------------------------------------------------------------
+    @_guarded
+    def events(self, step: int, t: float, events: Iterable, position=None) -> None:
+        """Text rows for `events/<process>` (Event objects or metrics-style dicts). Attacks
+        also leave a marker at `position`, or at the robot's last logged position."""
+        events = list(events)
+        if not events:
+            return
+        streams = self._at(step, t)
+        marks_changed: set[tuple[int, str]] = set()
+        for e in events:
+            ev = _as_event(e, step)
+            self._log(streams, f"events/{self.process}",
+                      rr.TextLog(describe(ev), level=_LEVELS.get(ev.kind, "INFO")))
+            if ev.kind in ("sensing_attack", "comm_attack"):
+                where = position if position is not None else self._last_pos.get(ev.robot)
+                if where is None:
+                    continue
+                key = (ev.robot, "sensing" if ev.kind == "sensing_attack" else "comm")
+                self._marks.setdefault(key, deque(maxlen=MARKS_KEPT)).append(
+                    np.asarray(where, float).reshape(2))
+                marks_changed.add(key)
+        for robot, kind in marks_changed:
+            color = SENSING_COLOR if kind == "sensing" else COMM_COLOR
+            segs = geometry.plus_segments(np.asarray(self._marks[(robot, kind)]), PLUS_SIZE)
+            self._log(streams, f"world/attacks/robot{robot}/{kind}",
+                      rr.LineStrips2D(segs, colors=[_rgba(color, 255)], radii=[0.015],
+                                      draw_order=8.0))
+
+    # -- the end ---------------------------------------------------------------------------
+    def close(self) -> None:
+        """Flush the spool file (bounded) and let go of a live viewer without waiting on it."""
+        if not self.enabled:
+            return
+        self.enabled = False
+        self._stop.set()
+        try:
+            self._batch.flush(self._streams())
+        except Exception:
+            if self._strict:
+                raise
+            log.exception("rerun: the last column batch of %s was lost", self.process)
+        with self._lock:
+            live, self._live = self._live, None
+        if live is not None:
+            # A viewer that went away mid-run would hold flush/disconnect for seconds.
+            def drop():
+                try:
+                    live.flush(timeout_sec=CLOSE_LIVE_S)
+                    live.disconnect()
+                except Exception:
+                    pass
+
+            th = threading.Thread(target=drop, daemon=True, name="rerun-live-close")
+            th.start()
+            th.join(CLOSE_LIVE_S + 0.5)
+        if self._file is not None:
+            try:
+                self._file.flush(timeout_sec=FLUSH_FILE_S)
+            finally:
+                self._file.disconnect()
+            self._file = None
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class _ColumnBatch:
+    """Per-step values of the changing fields, sent as columns every few steps: one
+    `send_columns` per entity costs about what one `log` does, for all the rows."""
+
+    def __init__(self):
+        self.rows: dict[str, tuple] = {}
+        self.steps = 0
+        self.last = time.monotonic()
+        self._seen_step = None
+
+    def add(self, path: str, cls, field: str, now: tuple[int, float], value) -> None:
+        entry = self.rows.get(path)
+        if entry is None or entry[0] is not cls or entry[1] != field:
+            entry = self.rows[path] = (cls, field, [], [], [], [])
+        _, _, steps, times, values, counts = entry
+        steps.append(now[0])
+        times.append(now[1])
+        values.extend(value)
+        counts.append(len(value))
+        if now[0] != self._seen_step:
+            self._seen_step = now[0]
+            self.steps += 1
+
+    def due(self) -> bool:
+        return self.steps >= FLUSH_STEPS or time.monotonic() - self.last >= FLUSH_S
+
+    def flush(self, streams) -> None:
+        rows, self.rows = self.rows, {}
+        self.steps, self.last = 0, time.monotonic()
+        for path, (cls, field, steps, times, values, counts) in rows.items():
+            if field == "scalars":
+                data = np.asarray(values, float)
+            elif field == "positions":
+                data = np.asarray(values, float).reshape(-1, 2)
+            else:
+                data = values
+            cols = cls.columns(**{field: data}).partition(counts)
+            index = [rr.TimeColumn("step", sequence=np.asarray(steps, np.int64)),
+                     rr.TimeColumn("sim_time", duration=np.asarray(times, float))]
+            for s in streams:
+                s.send_columns(path, indexes=index, columns=cols)
+
+
+_LEVELS = {"sensing_attack": "WARN", "comm_attack": "WARN", "fault": "ERROR",
+           "sensing_recover": "INFO", "comm_recover": "INFO", "zone_known": "INFO",
+           "leader": "DEBUG", "merge": "INFO"}
+
+_ROBOT_PALETTE = [(26, 188, 156), (230, 126, 34), (155, 89, 182), (52, 152, 219),
+                  (241, 196, 15), (231, 76, 60), (149, 165, 166), (46, 204, 113)]
+
+
+def _robot_color(i: int):
+    return _ROBOT_PALETTE[i % len(_ROBOT_PALETTE)]
+
+
+def _as_event(e, step: int) -> Event:
+    if isinstance(e, Event):
+        return e
+    if isinstance(e, Mapping):
+        value = e.get("term", e.get("leader", e.get("value", -1)))
+        return Event(int(e.get("step", step)), int(e.get("robot", -1)), str(e["kind"]),
+                     str(e.get("zone", e.get("fault", "")) or ""), int(value))
+    return Event(int(getattr(e, "step", step)), int(e.robot), str(e.kind),
+                 str(getattr(e, "zone", "") or ""), int(getattr(e, "value", -1)))
+
+
+def describe(e: Event) -> str:
+    """One line per event, e.g. 'robot1 sensing_attack sensing0'."""
+    parts = [f"robot{e.robot}", e.kind]
+    if e.zone:
+        parts.append(e.zone)
+    if e.kind == "leader" and e.value >= 0:
+        parts.append(f"term {e.value}")
+    elif e.kind == "merge" and e.value >= 0:
+        parts.append(f"into robot{e.value}")
+    elif e.value >= 0:
+        parts.append(str(e.value))
+    return " ".join(parts)
