@@ -224,13 +224,15 @@ class RunStats:
 
     @classmethod
     def of(cls, m: dict) -> "RunStats":
+        # None marks a step nobody reported (every robot dead): not a zero, not a number.
         trace = _numbers(m["trace"])
+        trace = trace[np.isfinite(trace)]
         kinds = [e["kind"] for e in m["events"]]
         return cls(float(np.mean(trace)) if trace.size else float("nan"),
-                   float(np.nanmean(_numbers(m["mse"]))),
+                   _nanmean(m["mse"]),
                    float(trace[-1]) if trace.size else float("nan"),
                    kinds.count("sensing_attack"), kinds.count("comm_attack"),
-                   int(m["time_in_zones_steps"]), float(np.nanmean(_numbers(m["nees"]))))
+                   int(m["time_in_zones_steps"]), _nanmean(m["nees"]))
 
 
 @dataclass
@@ -254,6 +256,12 @@ class Cell:
 
 def _numbers(xs: Iterable) -> np.ndarray:
     return np.array([np.nan if x is None else x for x in xs], float)
+
+
+def _nanmean(xs: Iterable) -> float:
+    a = _numbers(xs)
+    a = a[np.isfinite(a)]
+    return float(a.mean()) if a.size else float("nan")
 
 
 def _finite(x) -> float | None:

@@ -74,7 +74,14 @@ def _load_scenario(m: dict):
 def write_report(run_dir: str | Path) -> Path:
     run_dir = Path(run_dir)
     m = json.loads((run_dir / "metrics.json").read_text())
-    scenario = _load_scenario(m)
+    fig = report_figure(m, _load_scenario(m))
+    path = run_dir / "report.png"
+    fig.savefig(path)  # not palettised like the bench figures: that costs ~0.15 s a run
+    return path
+
+
+def report_figure(m: dict, scenario):
+    """The figure of metrics `m`; axes[0] is the map. `scenario` None: no bounds or zones."""
     fig = new_figure(12, 5.6)
     grid = fig.add_gridspec(2, 2, width_ratios=(1.05, 1.0))
     ax_map = fig.add_subplot(grid[:, 0])
@@ -93,9 +100,7 @@ def write_report(run_dir: str | Path) -> Path:
     fig.text(0.01, 0.01, ZONE_CAPTION + "; ticks under the curves: attacks", fontsize=7.5,
              color="#444444")
     fig.subplots_adjust(left=0.06, right=0.98, top=0.91, bottom=0.1, wspace=0.22, hspace=0.12)
-    path = run_dir / "report.png"
-    fig.savefig(path)  # not palettised like the bench figures: that costs ~0.15 s a run
-    return path
+    return fig
 
 
 def _draw_map(ax, m: dict, scenario) -> None:
@@ -114,10 +119,10 @@ def _draw_map(ax, m: dict, scenario) -> None:
             step = known.get(z.key)
             w, h = (2 * z.semi_axes[0], 2 * z.semi_axes[1])
             if w > 0:
-                ax.add_patch(Ellipse(z.center, w, h, facecolor=z.color if step is not None
-                                     else "none", alpha=0.22 if step is not None else 1.0,
-                                     edgecolor=z.color, linestyle="-" if step is not None
-                                     else "--", linewidth=1.3))
+                style = (dict(fill=True, facecolor=z.color, alpha=0.22, linestyle="-")
+                         if step is not None else dict(fill=False, linestyle="--"))
+                ax.add_patch(Ellipse(z.center, w, h, edgecolor=z.color, linewidth=1.3,
+                                     gid=z.key, **style))
             ax.plot(*z.center, marker="x", color=z.color, markersize=5, linewidth=0)
             text = z.label if step is None else f"{z.label} seen step {step} ({step * dt:.0f} s)"
             ax.text(z.center[0], z.center[1] + h / 2 + 0.05, text, fontsize=8, color=z.color,
@@ -155,7 +160,7 @@ def _draw_attacks(ax, m: dict) -> None:
         if pts[kind]:
             p = np.array(pts[kind], float)
             ax.plot(p[:, 0], p[:, 1], linestyle="none", marker="+", color=color,
-                    markersize=8, markeredgewidth=1.6, label=f"{label} ({len(p)})")
+                    markersize=8, markeredgewidth=1.6, label=f"{label} ({len(p)})", gid=kind)
 
 
 def _draw_series(ax, values: list, dt: float, ylabel: str, attacks) -> None:

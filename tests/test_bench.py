@@ -1,0 +1,207 @@
+"""The bench: the paper's orderings on a small Monte Carlo, Ctrl-C and resume, summary."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rtt.bench import (DOC_BEGIN, DOC_END, BenchSpec, RunKey, RunStats, is_complete, load_cells,
+                       names_of, run_bench, run_dir, update_doc, write_summary)
+
+ROOT = Path(__file__).resolve().parent.parent
+# 5 seeds: the fewest at which every ordering comes out as it does at 10 (docs/results.md).
+SEEDS = 5
+
+
+def _env() -> dict[str, str]:
+    return dict(os.environ, OPENBLAS_NUM_THREADS="1")
+
+
+@pytest.fixture(scope="module")
+def cells(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench")
+    cells = {}
+    for scenario, methods in (("sensing", ("resilient", "vanilla", "oracle")),
+                              ("mixed", ("resilient", "individual", "vanilla", "oracle"))):
+        spec = BenchSpec((scenario,), methods, SEEDS, out, jobs=2)
+        result = run_bench(spec)
+        assert result.ran == SEEDS * len(methods) and not result.failed, result.failed
+        cells.update(load_cells(spec, names_of(spec.scenarios)))
+    return cells
+
+
+def _mean_trace(cells, scenario: str, method: str) -> np.ndarray:
+    return np.array([s.mean_trace for s in cells[scenario][method].stats])
+
+
+def _diff_and_noise(cells, scenario: str, a: str, b: str) -> tuple[float, float]:
+    """mean(a) − mean(b) and two standard errors of that difference."""
+    x, y = _mean_trace(cells, scenario, a), _mean_trace(cells, scenario, b)
+    se = np.sqrt(x.var(ddof=1) / len(x) + y.var(ddof=1) / len(y))
+    return float(x.mean() - y.mean()), float(2 * se)
+
+
+@pytest.mark.parametrize("scenario", ["sensing", "mixed"])
+def test_vanilla_tracks_worse_than_resilient(cells, scenario):
+    diff, noise = _diff_and_noise(cells, scenario, "vanilla", "resilient")
+    assert diff > noise, (diff, noise)
+
+
+def test_oracle_no_worse_than_resilient_on_sensing(cells):
+    diff, noise = _diff_and_noise(cells, "sensing", "oracle", "resilient")
+    assert diff <= noise, (diff, noise)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "mixed: robot 1 gets wedged between comm zone C0 and sensing zone S2, whose chance "
+    "margins overlap across target 1's path; the one-step planner cannot go around S2. "
+    "Knowing every zone from step 0 (oracle) wedges it in 10/10 seeds, resilient in 7/10, "
+    "so oracle's trace is higher, not lower."))
+def test_oracle_no_worse_than_resilient_on_mixed(cells):
+    diff, noise = _diff_and_noise(cells, "mixed", "oracle", "resilient")
+    assert diff <= noise, (diff, noise)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "mixed: individual is not worse than resilient (10 seeds: 0.100 ± 0.023 vs "
+    "0.104 ± 0.010). Sharing zone knowledge cuts attacks and time in zones, but it also "
+    "wedges robot 1 between C0 and S2 more often (7/10 vs 4/10 seeds), which costs trace."))
+def test_individual_tracks_worse_than_resilient_on_mixed(cells):
+    diff, noise = _diff_and_noise(cells, "mixed", "individual", "resilient")
+    assert diff > noise, (diff, noise)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "planner: after sensing0 is revealed to the group the warm-started SQP reports "
+    "Solve_Succeeded after 1 iteration at the previous full-speed escape command, step "
+    "after step, so both robots drive into the corners of the box and stay there. Zeroing "
+    "the multiplier warm start (lam_x0, lam_g0) fixes this run (mean trace 0.202 -> 0.058)."))
+def test_resilient_keeps_tracking_after_reveal_sensing_seed5():
+    from rtt.memory_run import run_memory
+    from tracking.scenario import load_scenario
+
+    sc = load_scenario("sensing")
+    resilient = np.mean(run_memory(sc, "resilient", 5).trace)
+    oracle = np.mean(run_memory(sc, "oracle", 5).trace)
+    assert resilient <= 1.5 * oracle, (resilient, oracle)
+
+
+def test_summary_matches_the_runs(cells, tmp_path):
+    spec = BenchSpec(("sensing", "mixed"), ("resilient", "vanilla"), SEEDS, tmp_path)
+    summary = json.loads(write_summary(spec, cells).read_text())
+    cell = summary["scenarios"]["sensing"]["vanilla"]
+    per_run = _mean_trace(cells, "sensing", "vanilla")
+    assert cell["seeds"] == SEEDS
+    assert cell["mean_trace"]["mean"] == pytest.approx(per_run.mean())
+    assert cell["mean_trace"]["std"] == pytest.approx(per_run.std(ddof=1))
+    for key in ("mean_mse", "final_trace", "sensing_attacks", "comm_attacks",
+                "steps_in_zones", "mean_nees"):
+        assert set(cell[key]) == {"mean", "std"}
+    # vanilla drives through the sensing zone; the knowledge-using methods keep out of it
+    assert cell["steps_in_zones"]["mean"] > summary["scenarios"]["sensing"]["oracle"][
+        "steps_in_zones"]["mean"]
+
+
+def test_run_stats_of_a_handmade_run():
+    m = {"trace": [1.0, None, 3.0], "mse": [0.1, None, 0.3], "nees": [2.0, None, 4.0],
+         "time_in_zones_steps": 7,
+         "events": [{"step": 0, "robot": 0, "kind": "sensing_attack", "zone": "sensing0"},
+                    {"step": 1, "robot": 1, "kind": "comm_attack", "zone": "comm0"},
+                    {"step": 1, "robot": 0, "kind": "sensing_attack", "zone": "sensing0"},
+                    {"step": 2, "robot": 0, "kind": "zone_known", "zone": "sensing0"}]}
+    s = RunStats.of(m)
+    assert (s.mean_trace, s.mean_mse, s.final_trace, s.mean_nees) == pytest.approx(
+        (2.0, 0.2, 3.0, 3.0))
+    assert (s.sensing_attacks, s.comm_attacks, s.steps_in_zones) == (2, 1, 7)
+
+
+def test_is_complete(tmp_path):
+    p = tmp_path / "metrics.json"
+    assert not is_complete(p)
+    p.write_text('{"steps": 300, "steps_completed": 120}')
+    assert not is_complete(p)
+    p.write_text('{"steps": 300, "steps_com')
+    assert not is_complete(p)
+    p.write_text('{"steps": 300, "steps_completed": 300}')
+    assert is_complete(p)
+
+
+def test_update_doc_keeps_the_prose(tmp_path):
+    doc = tmp_path / "results.md"
+    doc.write_text(f"# Results\n\nintro\n\n{DOC_BEGIN}\nold table\n{DOC_END}\n\nclosing words\n")
+    update_doc(doc, "new table")
+    text = doc.read_text()
+    assert "intro" in text and "closing words" in text and "new table" in text
+    assert "old table" not in text
+    update_doc(doc, "new table")
+    assert doc.read_text() == text
+
+
+_COUNTS = re.compile(r"ran (\d+), skipped (\d+)")
+
+
+def _bench_cmd(out: Path) -> list[str]:
+    return [sys.executable, "-m", "rtt.cli", "bench", "sensing", "--seeds", "6", "--methods",
+            "resilient,vanilla", "--steps", "150", "--jobs", "1", "--out", str(out)]
+
+
+def test_ctrl_c_keeps_finished_runs_and_rerun_skips_them(tmp_path):
+    total = 12
+    proc = subprocess.Popen(_bench_cmd(tmp_path), env=_env(), cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    runs = tmp_path / "runs"
+    deadline = time.monotonic() + 30
+    while not list(runs.glob("*/*/*/metrics.json")):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "no run finished in 30 s"
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, (out, err)
+    assert "interrupted" in out
+    finished = {p: p.read_bytes() for p in runs.glob("*/*/*/metrics.json")}
+    assert 1 <= len(finished) < total, "the interrupt came too late to test anything"
+    assert all(is_complete(p) for p in finished)
+    assert not list(runs.glob("**/*.tmp")), "a temp file survived the interrupt"
+    assert not (tmp_path / "summary.json").exists()
+
+    again = subprocess.run(_bench_cmd(tmp_path), env=_env(), cwd=ROOT, capture_output=True,
+                           text=True, timeout=120)
+    assert again.returncode == 0, again.stderr
+    ran, skipped = map(int, _COUNTS.search(again.stdout).groups())
+    assert (ran, skipped) == (total - len(finished), len(finished))
+    assert all(p.read_bytes() == b for p, b in finished.items()), "a finished run was redone"
+    assert len(list(runs.glob("*/*/*/metrics.json"))) == total
+    assert (tmp_path / "summary.json").exists()
+    assert (tmp_path / "sensing_trace_mse.png").stat().st_size > 0
+
+
+def test_zenoh_transport_runs_rtt_run_and_matches_memory(tmp_path):
+    keys = [RunKey("sensing", "sensing", "resilient", 0)]
+    results = {}
+    for transport in ("zenoh", "memory"):
+        spec = BenchSpec(("sensing",), ("resilient",), 1, tmp_path / transport, jobs=1,
+                         transport=transport, steps=15)
+        res = run_bench(spec)
+        assert (res.ran, res.failed) == (1, []), res.failed
+        results[transport] = json.loads(
+            (run_dir(spec.out, keys[0]) / "metrics.json").read_text())
+    assert results["zenoh"]["trace"] == results["memory"]["trace"]
+    assert results["zenoh"]["steps_completed"] == 15
+
+
+def test_bad_method_is_a_one_line_error(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "rtt.cli", "bench", "sensing", "--methods",
+                        "resilient,bogus", "--out", str(tmp_path)], env=_env(), cwd=ROOT,
+                       capture_output=True, text=True)
+    assert r.returncode == 2
+    assert "bogus" in r.stderr and "Traceback" not in r.stderr

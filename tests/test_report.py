@@ -1,0 +1,106 @@
+"""report.png of a run and the bench's figure pair: what they draw, and that they stay cheap."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+
+from rtt.figures import LOG_SPREAD, trace_mse_figure
+from rtt.report import danger_region, first_known, report_figure, write_report
+from tracking.scenario import load_scenario
+from tracking.zones import attack_field
+
+
+@pytest.fixture(scope="module")
+def sensing_run(tmp_path_factory):
+    """sensing, seed 0: the zone attacks robot 1 at step 67 and is revealed then."""
+    from rtt.memory_run import run_memory
+
+    out = tmp_path_factory.mktemp("run")
+    run_memory(load_scenario("sensing"), "resilient", 0, 120).write(out)
+    return out
+
+
+def test_write_report_draws_a_png_under_a_second(sensing_run):
+    write_report(sensing_run)  # the first call pays for matplotlib's import and fonts
+    t0 = time.perf_counter()
+    path = write_report(sensing_run)
+    assert time.perf_counter() - t0 < 1.0
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_revealed_zone_is_filled_and_dated(sensing_run):
+    m = json.loads((sensing_run / "metrics.json").read_text())
+    step = first_known(m["events"])["sensing0"]
+    ax = report_figure(m, load_scenario("sensing")).axes[0]
+    zone = next(p for p in ax.patches if p.get_gid() == "sensing0")
+    assert zone.get_fill() and zone.get_linestyle() == "-"
+    assert any(f"seen step {step}" in t.get_text() for t in ax.texts)
+
+
+def test_hidden_zones_dashed_and_attacks_at_the_robots_position():
+    sc = load_scenario("mixed")
+    steps = 4
+    pos = {"0": [[-3.0, -1.0 + 0.1 * k] for k in range(steps)],
+           "1": [[-3.0, 1.0 - 0.1 * k] for k in range(steps)]}
+    m = {"scenario": "mixed", "method": "resilient", "seed": 0, "dt": 0.2, "steps": steps,
+         "steps_completed": steps, "trace": [0.2, 0.1, 0.1, 0.1], "mse": [0.1] * steps,
+         "targets": [[[-2.5, -0.7], [-2.5, 0.7]]] * steps,
+         "per_robot": {r: {"position": p} for r, p in pos.items()},
+         "events": [{"step": 2, "robot": 1, "kind": "comm_attack", "zone": "comm1"},
+                    {"step": 2, "robot": 1, "kind": "zone_known", "zone": "comm1"},
+                    {"step": 3, "robot": 0, "kind": "sensing_attack", "zone": "sensing1"},
+                    {"step": 3, "robot": 0, "kind": "zone_known", "zone": "sensing1"},
+                    {"step": 3, "robot": 1, "kind": "zone_known", "zone": "comm1"}]}
+    ax = report_figure(m, sc).axes[0]
+    zones = {p.get_gid(): p for p in ax.patches if p.get_gid()}
+    assert set(zones) == {"sensing0", "sensing1", "sensing2", "comm0", "comm1"}
+    for gid in ("sensing0", "sensing2", "comm0"):
+        assert not zones[gid].get_fill() and zones[gid].get_linestyle() == "--"
+    assert zones["comm1"].get_fill() and zones["sensing1"].get_fill()
+    texts = [t.get_text() for t in ax.texts]
+    assert "C1 seen step 2 (0 s)" in texts, texts  # the first reveal, not the later one
+    marks = {ln.get_gid(): ln for ln in ax.lines if ln.get_gid()}
+    assert marks["comm_attack"].get_xydata().tolist() == [pos["1"][2]]
+    assert marks["sensing_attack"].get_xydata().tolist() == [pos["0"][3]]
+    assert marks["comm_attack"].get_marker() == "+"
+
+
+def test_danger_region_is_where_the_field_reaches_recover_eps():
+    mean, cov, eps = (0.5, -0.2), (0.3, 0.5), 0.15
+    a, b = danger_region(mean, cov, eps)
+    assert attack_field(np.array([mean[0] + a, mean[1]]), mean, cov) == pytest.approx(eps)
+    assert attack_field(np.array([mean[0], mean[1] - b]), mean, cov) == pytest.approx(eps)
+    peak = 1 / (2 * math.pi * math.sqrt(cov[0] * cov[1]))
+    assert danger_region(mean, cov, peak * 1.01) == (0.0, 0.0)
+
+
+class _Cell:
+    def __init__(self, trace, mse):
+        self.trace, self.mse, self.dt, self.seeds = trace, mse, 0.1, list(range(len(trace)))
+
+
+def _cells(scale_vanilla: float) -> dict:
+    rng = np.random.default_rng(0)
+    base = 0.05 + 0.01 * rng.random((3, 50))
+    return {"resilient": _Cell(base, base / 2), "vanilla": _Cell(base * scale_vanilla, base)}
+
+
+@pytest.mark.parametrize("scale, log", [(1.5, False), (LOG_SPREAD * 10, True)])
+def test_figure_pair_goes_log_only_for_a_wide_spread(tmp_path, scale, log):
+    from rtt.figures import mean_std, new_figure, series_panel
+
+    path = trace_mse_figure("demo", _cells(scale), tmp_path / "demo_trace_mse.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert path.stat().st_size <= 150_000
+    ax = new_figure(4, 3).subplots()
+    series_panel(ax, np.arange(50) * 0.1,
+                 {m: mean_std(c.trace) for m, c in _cells(scale).items()}, "y")
+    assert (ax.get_yscale() == "log") is log
+    assert ax.get_xlabel() == "time [s]"
+    colours = {ln.get_label(): ln.get_color() for ln in ax.lines}
+    assert colours == {"resilient": "#1f77b4", "vanilla": "#d62728"}
