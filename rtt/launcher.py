@@ -60,6 +60,9 @@ class LaunchSpec:
 class Children:
     world: subprocess.Popen
     robots: dict[int, subprocess.Popen]
+    # Flight processes (crazyflie-sim: gateway, then simulated drones), stopped after the
+    # robots and in this order, so the gateway lands its drones while they still answer.
+    flight: list[subprocess.Popen] = field(default_factory=list)
 
     def all(self) -> list[subprocess.Popen]:
         return [self.world, *self.robots.values()]
@@ -91,7 +94,8 @@ def launch(spec: LaunchSpec, progress=None) -> int:
     spec.out.mkdir(parents=True, exist_ok=True)
     run = f"r{os.getpid()}-{secrets.token_hex(3)}"
     n = spec.n_robots
-    ports = free_tcp_ports(n + 2)
+    flying = spec.backend == "crazyflie-sim"
+    ports = free_tcp_ports(n + 2 + int(flying))  # + the gateway's
     mesh = mesh_settings(ports)
     for m in mesh:
         m.connect.extend(spec.extra_connect)
@@ -112,15 +116,24 @@ def launch(spec: LaunchSpec, progress=None) -> int:
     if spec.steps:
         world_args += ["--steps", str(spec.steps)]
     children: Children | None = None
+    flight: list[subprocess.Popen] = []
+    pids: dict = {"run": run}
+    agent_args = ["--backend", "crazyflie"] if flying else []
     try:
         with Bus(mesh[n + 1], run, "launcher") as bus:
             bus.subscribe([keys.world_tick(run), keys.report_expr(run)])
+            if flying:
+                from hardware.launch import start_simulated_flight
+
+                pids.update(start_simulated_flight(spec, run, common, mesh[n + 2], logs_dir,
+                                                   log_file, flight, _spawn))
             world = _spawn(world_args, log_file("world"), spec.env)
-            robots = {i: _spawn(["agent", *common, "--id", str(i), *settings_to_args(mesh[i + 1])],
+            robots = {i: _spawn(["agent", *common, "--id", str(i), *agent_args,
+                                 *settings_to_args(mesh[i + 1])],
                                 log_file(f"robot{i}"), spec.env) for i in range(n)}
-            children = Children(world, robots)
+            children = Children(world, robots, flight)
             (spec.out / "pids.json").write_text(json.dumps(
-                {"run": run, "world": world.pid,
+                {**pids, "world": world.pid,
                  "robots": {str(i): p.pid for i, p in robots.items()}}))
             return _supervise(spec, bus, children, progress)
     except KeyboardInterrupt:
@@ -128,6 +141,8 @@ def launch(spec: LaunchSpec, progress=None) -> int:
     finally:
         if children is not None:
             stop_all(children.all())
+        for p in flight:
+            stop_all([p])
         for f in opened:
             f.close()
 

@@ -36,7 +36,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Run one robot: sense, talk to its group over Zenoh, plan.")
     _common(a)
     a.add_argument("--id", type=int, required=True, help="robot id in the scenario")
-    a.add_argument("--backend", choices=["sim"], default="sim")
+    a.add_argument("--backend", choices=["sim", "crazyflie"], default="sim",
+                   help="sim: simulated physics; crazyflie: a drone flown by `rtt gateway`")
     a.set_defaults(func=agent_main)
     w = sub.add_parser("world", help="the simulated world and referee process",
                        description="Simulate targets, hidden danger zones and attacks; record "
@@ -81,13 +82,23 @@ def _setup(args):
 
 def agent_main(args) -> int:
     from agents.agent import Agent, AgentConfig
-    from sim_backend.physics import SimRobot
 
     scenario, settings, faults, seed = _setup(args)
     if not 0 <= args.id < len(scenario.robots):
         print(f"rtt agent: --id: no robot {args.id} in {scenario.name}", file=sys.stderr)
         return 2
-    backend = SimRobot(scenario, args.id, seed)
+    if args.backend == "crazyflie":
+        from hardware.crazyflie_backend import CrazyflieBackend, DroneUnavailable
+
+        try:
+            backend = CrazyflieBackend(scenario, args.id, seed, settings, args.run)
+        except DroneUnavailable as exc:
+            print(f"rtt agent: {exc}", file=sys.stderr)
+            return 1
+    else:
+        from sim_backend.physics import SimRobot
+
+        backend = SimRobot(scenario, args.id, seed)
     cfg = AgentConfig(scenario, args.id, args.run, settings, Method(args.method), seed,
                       args.clock, faults)
     try:

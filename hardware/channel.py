@@ -1,0 +1,152 @@
+"""One zenoh session for the gateway channel (hardware.messages), with the Bus's habits:
+callbacks only enqueue raw samples, decoding and validation happen on the consumer's
+thread, anything invalid or replayed is dropped and counted, sessions close in `finally`."""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import queue
+import threading
+import time
+from collections import Counter
+
+import zenoh
+
+from transport.bus import init_zenoh_logging
+from transport.config import SessionSettings
+from transport.membership import declare_alive
+
+from . import messages as hm
+
+log = logging.getLogger("rtt.hw.channel")
+
+
+class HwChannel:
+    def __init__(self, settings: SessionSettings, run: str, src: str,
+                 alive: tuple[str, int] | None = None):
+        self.settings = settings
+        self.run = run
+        self.src = src
+        self._alive = alive
+        self._session: zenoh.Session | None = None
+        self._token = None
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._subs: list = []
+        self._seq = itertools.count(time.time_ns() // 1000)
+        self._seq_lock = threading.Lock()
+        self._last_seq: dict[str, int] = {}
+        self.inbox: queue.Queue = queue.Queue(maxsize=100_000)
+        self.rejected = Counter()
+        self._last_warn = 0.0
+
+    def open(self) -> "HwChannel":
+        init_zenoh_logging()
+        self._session = zenoh.open(self.settings.to_zenoh_config())
+        try:
+            if self._alive is not None:
+                self._token = declare_alive(self._session, self.run, *self._alive)
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def close(self) -> None:
+        items = [self._token, *self._subs, *self._pubs.values()]
+        self._token, self._subs, self._pubs = None, [], {}
+        for item in items:
+            if item is None:
+                continue
+            try:
+                item.undeclare()
+            except Exception as exc:  # keep closing the rest
+                log.debug("undeclare failed: %s", exc)
+        session, self._session = self._session, None
+        if session is not None:
+            session.close()
+
+    def __enter__(self) -> "HwChannel":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            raise RuntimeError("channel is not open")
+        return self._session
+
+    # ------------------------------------------------------------------ send
+    def publish(self, key: str, msg: hm.HwHeader) -> None:
+        with self._seq_lock:
+            msg.src, msg.seq = self.src, next(self._seq)
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.DROP, express=True)
+            self._pubs[key] = pub
+        pub.put(hm.encode(msg))
+
+    def wait_matching(self, key: str, timeout: float) -> bool:
+        """Until a subscriber in another session matches `key` (or timeout)."""
+        probe = self.session.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)
+        seen = threading.Event()
+        listener = probe.declare_matching_listener(
+            lambda status: seen.set() if status.matching else None)
+        try:
+            return probe.matching_status.matching or seen.wait(timeout)
+        finally:
+            listener.undeclare()
+            probe.undeclare()
+
+    # ------------------------------------------------------------------ receive
+    def subscribe(self, expr: str, sink: queue.Queue | None = None, tag: str = "zenoh") -> None:
+        """Samples go to `sink` (default: this channel's inbox) as (tag, key, payload)."""
+        sink = self.inbox if sink is None else sink
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.DELETE:
+                return
+            try:
+                sink.put_nowait((tag, str(sample.key_expr), sample.payload.to_bytes()))
+            except queue.Full:
+                pass
+
+        self._subs.append(self.session.declare_subscriber(
+            expr, on_sample, allowed_origin=zenoh.Locality.REMOTE))
+
+    def decode(self, key: str, payload: bytes) -> hm.HwHeader | None:
+        """Validated and fresh (seq above the last on its key), else None, counted."""
+        try:
+            msg = hm.decode(key, payload)
+        except hm.Invalid as exc:
+            self._reject(key, str(exc))
+            return None
+        last = self._last_seq.get(key)
+        if last is not None and msg.seq <= last:
+            self._reject(key, f"replay: seq {msg.seq} ≤ {last}")
+            return None
+        self._last_seq[key] = msg.seq
+        return msg
+
+    def recv(self, timeout: float | None) -> tuple[str, hm.HwHeader] | None:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if deadline is None else max(0.0, deadline - time.monotonic())
+            try:
+                _, key, payload = self.inbox.get(timeout=left) if left != 0 else \
+                    self.inbox.get_nowait()
+            except queue.Empty:
+                return None
+            msg = self.decode(key, payload)
+            if msg is not None:
+                return key, msg
+
+    def _reject(self, key: str, why: str) -> None:
+        self.rejected[why.split(":")[0]] += 1
+        now = time.monotonic()
+        if now - self._last_warn > 1.0:
+            self._last_warn = now
+            log.warning("dropped a message on %s: %s (%d dropped so far)", key, why,
+                        sum(self.rejected.values()))

@@ -1,0 +1,33 @@
+"""`rtt run --backend crazyflie-sim`: the flight processes beside the world and the robots.
+
+Simulated Crazyflies on free UDP ports (`rtt cfsim`) and one gateway dialling them through
+real cflib (`rtt gateway`), so the robots → gateway → cflib → drone path is the flight's.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from sim_backend.crazyflie_sim import free_udp_ports
+from transport.config import SessionSettings, settings_to_args
+
+SIM_TAKEOFF_S = 1.0  # a short take-off: CI time, not realism
+
+
+def start_simulated_flight(spec, run: str, common: list[str], gateway_settings: SessionSettings,
+                           logs_dir: Path, log_file, flight: list, spawn) -> dict:
+    """Start the drones, then the gateway; `flight` gets [gateway, drones] (the stop order).
+    Returns what pids.json records about them."""
+    n = spec.n_robots
+    ports = free_udp_ports(n)
+    scenario = ["--scenario", spec.scenario_arg, "--log-level", spec.log_level]
+    drones = spawn(["cfsim", *scenario, "--ports", *map(str, ports),
+                    "--stats", str(logs_dir / "cfsim-stats.json")], log_file("cfsim"), spec.env)
+    flight.append(drones)
+    gateway = spawn(["gateway", "--radio", "0", "--uris",
+                     *[f"udp://127.0.0.1:{p}" for p in ports], *scenario, "--run", run,
+                     "--takeoff-s", str(SIM_TAKEOFF_S), "--toc-cache", str(logs_dir / "cf-toc"),
+                     *settings_to_args(gateway_settings)], log_file("gateway"), spec.env)
+    flight.insert(0, gateway)
+    return {"gateway": gateway.pid, "gateway_endpoint": gateway_settings.listen[0],
+            "cfsim": drones.pid, "drone_ports": ports}
