@@ -144,6 +144,9 @@ def test_update_doc_keeps_the_prose(tmp_path):
     assert "old table" not in text
     update_doc(doc, "new table")
     assert doc.read_text() == text
+    doc.write_text("prose\n<!-- bench:begin -->\n<!-- bench:end -->\nend\n")
+    update_doc(doc, "t")
+    assert doc.read_text() == f"prose\n{DOC_BEGIN}\nt\n{DOC_END}\nend\n"
 
 
 _COUNTS = re.compile(r"ran (\d+), skipped (\d+)")
