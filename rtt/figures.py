@@ -93,7 +93,7 @@ def trace_mse_figure(scenario: str, cells: dict[str, "Cell"], path: Path) -> Pat
     series_panel(ax_mse, t, {m: mean_std(c.mse) for m, c in cells.items()},
                  "MSE of target estimates [m²]")
     n = max(len(c.seeds) for c in cells.values())
-    ax_tr.set_title(r"trace $\sum_j \mathrm{tr}(P_j)$")
+    ax_tr.set_title(r"trace $\Sigma_j\,\mathrm{tr}(P_j)$")
     ax_mse.set_title("mean squared position error")
     ax_tr.legend(loc="upper left", fontsize=9)
     fig.suptitle(f"{scenario}: mean ± 1 std over {n} seeds", fontsize=12)
