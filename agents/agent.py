@@ -42,7 +42,8 @@ PLAN_DEADLINE = 0.8
 # Lockstep waits are for messages that will come; this bounds a wait on a live but silent
 # peer (e.g. under an injected drop) so the run degrades instead of hanging.
 LOCKSTEP_PATIENCE_S = 3.0
-BARRIER_TIMEOUT_S = 60.0
+# Generous: 16 robot processes building their planners on 2 cores take over a minute.
+BARRIER_TIMEOUT_S = 300.0
 
 
 @dataclass

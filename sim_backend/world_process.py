@@ -32,7 +32,8 @@ from .world import World, recovery_events
 
 log = logging.getLogger("rtt.world")
 
-BARRIER_TIMEOUT_S = 60.0
+# Generous: 16 robot processes building their planners on 2 cores take over a minute.
+BARRIER_TIMEOUT_S = 300.0
 # Lockstep: re-send a step's tick when no report came for this long (a message published
 # before a link was fully up), and give up on a live robot that stays silent this long.
 RESEND_S = 1.0
