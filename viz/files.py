@@ -21,7 +21,7 @@ class MergeError(RuntimeError):
 
 def rerun_cli() -> list[str]:
     """The rerun CLI of the installed SDK (the one that wrote the files)."""
-    return [sys.executable, "-m", "rerun"]
+    return [sys.executable, "-m", "rerun_cli"]  # not `-m rerun`: that imports the SDK first
 
 
 def finish(out_dir, dest=None, *, keep_spool: bool = False) -> Path | None:

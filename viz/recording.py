@@ -105,6 +105,7 @@ ROBOT_ESTIMATE_ALPHA = 110
 LINK_COLOR = (149, 165, 166, 120)
 
 TRAIL_STEPS = 150  # a trail's length; long enough to see a detour round a zone
+TRAIL_EVERY = 5  # trails are redrawn every few steps: the tip lags the robot by < 5 steps
 MARKS_KEPT = 400  # attack markers per robot and kind
 PLUS_SIZE = 0.08
 ROBOT_RADIUS = 0.09
@@ -114,9 +115,11 @@ LIVE_RETRY_S = 2.0
 CLOSE_LIVE_S = 1.0
 FLUSH_FILE_S = 10.0
 # The column batch goes out after this many steps or seconds, whichever comes first: a
-# live viewer lags by at most that, a SIGKILLed process loses at most that.
-FLUSH_STEPS = 10
-FLUSH_S = 0.5
+# live viewer lags by at most that, a SIGKILLed process loses at most that. Each
+# send_columns costs ~0.3 ms of CPU however few rows it has (measured, interleaved with a
+# run's other work), so file mode batches more; live mode trades CPU for a fresher view.
+FLUSH_STEPS = {"file": 25, "live": 5}
+FLUSH_S = {"file": 1.0, "live": 0.25}
 
 _warned: set[str] = set()
 
@@ -248,7 +251,7 @@ class Recorder:
         self._coordinating: dict[int, bool] = {}
         self._styled: set[str] = set()
         self._looks: dict[str, object] = {}
-        self._batch = _ColumnBatch()
+        self._batch = _ColumnBatch(FLUSH_STEPS.get(self.mode, 25), FLUSH_S.get(self.mode, 1.0))
         self._now = (0, 0.0)
         self.enabled = False
         if self.mode == "off":
@@ -294,16 +297,16 @@ class Recorder:
         return [s for s in (self._file, live) if s is not None]
 
     def _at(self, step: int, t: float) -> list[rr.RecordingStream]:
+        # Rerun's time context is set only for a direct log: most steps log nothing
+        # directly, and set_time is not free.
         self._now = (int(step), float(t))
-        streams = self._streams()
-        for s in streams:
-            s.set_time("step", sequence=int(step))
-            s.set_time("sim_time", duration=float(t))
-        return streams
+        return self._streams()
 
-    @staticmethod
-    def _log(streams, path: str, *archetypes) -> None:
+    def _log(self, streams, path: str, *archetypes) -> None:
+        step, t = self._now
         for s in streams:
+            s.set_time("step", sequence=step)
+            s.set_time("sim_time", duration=t)
             s.log(path, *archetypes)
 
     def _static(self, path: str, *archetypes) -> None:
@@ -424,10 +427,12 @@ class Recorder:
                                           labels=[f"t{j}"], draw_order=5.0),
                       rr.Points2D, "positions", [p])
             self._target_trails[j].append(p)
-        trails = [np.asarray(d) for d in self._target_trails]
-        self._put(streams, "world/trails/targets", len(trails),
-                  lambda: rr.LineStrips2D(trails, colors=[_rgba(TARGET_COLOR, 110)], radii=[0.01]),
-                  rr.LineStrips2D, "strips", trails)
+        if step % TRAIL_EVERY == 0:
+            trails = [np.asarray(d) for d in self._target_trails]
+            self._put(streams, "world/trails/targets", len(trails),
+                      lambda: rr.LineStrips2D(trails, colors=[_rgba(TARGET_COLOR, 110)],
+                                              radii=[0.01]),
+                      rr.LineStrips2D, "strips", trails)
         if team_means is not None and team_covs is not None:
             self._estimate(streams, "world/team_estimate", team_means, team_covs,
                            _rgba(TEAM_ESTIMATE_COLOR, 255))
@@ -457,16 +462,17 @@ class Recorder:
     def _estimate(self, streams, path: str, means, covs, color) -> None:
         means = np.asarray(means, float).reshape(-1, 2)
         covs = np.asarray(covs, float).reshape(-1, 2, 2)
-        strips = geometry.ellipse_polylines(means, covs, 2.0)
         look = (len(means), color)
         self._put(streams, f"{path}/means", look,
                   lambda: rr.Points2D(means, radii=[0.04], colors=[color],
                                       labels=[f"t{j}" for j in range(len(means))],
                                       show_labels=False, draw_order=7.0),
                   rr.Points2D, "positions", means)
+        # Ellipses are drawn at flush time, all rows in one vectorised call.
         self._put(streams, f"{path}/ellipses", look,
-                  lambda: rr.LineStrips2D(strips, colors=[color], radii=[0.012], draw_order=7.0),
-                  rr.LineStrips2D, "strips", list(strips))
+                  lambda: rr.LineStrips2D(geometry.ellipse_polylines(means, covs, 2.0),
+                                          colors=[color], radii=[0.012], draw_order=7.0),
+                  rr.LineStrips2D, "ellipses", [(m, c) for m, c in zip(means, covs)])
 
     # -- a robot ---------------------------------------------------------------------------
     @_guarded
@@ -488,10 +494,11 @@ class Recorder:
                   rr.Points2D, "positions", [p])
         trail = self._trails.setdefault(i, deque(maxlen=TRAIL_STEPS))
         trail.append(p)
-        strip = [np.asarray(trail)]
-        self._put(streams, f"world/trails/robot{i}", mode,
-                  lambda: rr.LineStrips2D(strip, colors=[_rgba(color, 160)], radii=[0.012]),
-                  rr.LineStrips2D, "strips", strip)
+        if step % TRAIL_EVERY == 0 or self._looks.get(f"world/trails/robot{i}") != mode:
+            strip = [np.asarray(trail)]
+            self._put(streams, f"world/trails/robot{i}", mode,
+                      lambda: rr.LineStrips2D(strip, colors=[_rgba(color, 160)], radii=[0.012]),
+                      rr.LineStrips2D, "strips", strip)
         self._style(streams, f"plots/mode/robot{i}", _robot_color(i), f"robot{i}")
         self._scalar(f"plots/mode/robot{i}", MODE_CODES.get(mode, -1))
         self._style(streams, f"plots/solve_ms/robot{i}", _robot_color(i), f"robot{i}")
@@ -604,7 +611,8 @@ class _ColumnBatch:
     """Per-step values of the changing fields, sent as columns every few steps: one
     `send_columns` per entity costs about what one `log` does, for all the rows."""
 
-    def __init__(self):
+    def __init__(self, max_steps: int, max_s: float):
+        self.max_steps, self.max_s = max_steps, max_s
         self.rows: dict[str, tuple] = {}
         self.steps = 0
         self.last = time.monotonic()
@@ -624,7 +632,7 @@ class _ColumnBatch:
             self.steps += 1
 
     def due(self) -> bool:
-        return self.steps >= FLUSH_STEPS or time.monotonic() - self.last >= FLUSH_S
+        return self.steps >= self.max_steps or time.monotonic() - self.last >= self.max_s
 
     def flush(self, streams) -> None:
         rows, self.rows = self.rows, {}
@@ -634,6 +642,11 @@ class _ColumnBatch:
                 data = np.asarray(values, float)
             elif field == "positions":
                 data = np.asarray(values, float).reshape(-1, 2)
+            elif field == "ellipses":
+                # A (rows·N, points, 2) array takes Rerun's one-conversion fast path.
+                field = "strips"
+                data = geometry.ellipse_polylines(np.array([m for m, _ in values]),
+                                                  np.array([c for _, c in values]), 2.0)
             else:
                 data = values
             cols = cls.columns(**{field: data}).partition(counts)
