@@ -20,17 +20,19 @@ if TYPE_CHECKING:
 
 
 def team_report(reports: dict[int, "StepReport"]) -> "StepReport":
-    """The report holding the estimate of the largest group: its coordinator's. Ties go
-    to the lowest coordinator id; with no group at all, the lowest robot id."""
+    """The report holding the estimate of the largest communication group (the paper's
+    R^c): its coordinator's. A jammed robot planning alone is outside every group, as in
+    the paper; its own estimate is in per_robot. Ties between groups (a partition) go to
+    the best-informed estimate (lowest trace), then the lowest id; with no group at all,
+    the best-informed lone robot stands for the team."""
     sizes: dict[int, int] = {}
     for r in reports.values():
         if r.leader >= 0:
             sizes[r.leader] = sizes.get(r.leader, 0) + 1
-    led = [l for l in sizes if l in reports and reports[l].leader == l]
-    if led:
-        best = max(led, key=lambda l: (sizes[l], -l))
-        return reports[best]
-    return reports[min(reports)]
+    heads = [h for h in sizes if h in reports and reports[h].leader == h]
+    pool = heads or list(reports)
+    best = min(pool, key=lambda h: (-sizes.get(h, 1), reports[h].estimate.total_trace(), h))
+    return reports[best]
 
 
 def _stats(values) -> dict:
@@ -107,7 +109,8 @@ class MetricsRecorder:
 
     @property
     def leader_changes(self) -> int:
-        """Times the coordinator of the largest group changed hands."""
+        """Times the coordinator of the largest group changed hands (steps where that
+        group is a lone robot, −1, do not count as a coordinator)."""
         led = [l for l in self.team_leader if l >= 0]
         return sum(a != b for a, b in zip(led, led[1:]))
 

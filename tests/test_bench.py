@@ -61,11 +61,6 @@ def test_oracle_no_worse_than_resilient_on_sensing(cells):
     assert diff <= noise, (diff, noise)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "mixed: robot 1 gets wedged between comm zone C0 and sensing zone S2, whose chance "
-    "margins overlap across target 1's path; the one-step planner cannot go around S2. "
-    "Knowing every zone from step 0 (oracle) wedges it in 10/10 seeds, resilient in 7/10, "
-    "so oracle's trace is higher, not lower."))
 def test_oracle_no_worse_than_resilient_on_mixed(cells):
     diff, noise = _diff_and_noise(cells, "mixed", "oracle", "resilient")
     assert diff <= noise, (diff, noise)
@@ -80,12 +75,10 @@ def test_individual_tracks_worse_than_resilient_on_mixed(cells):
     assert diff > noise, (diff, noise)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "planner: after sensing0 is revealed to the group the warm-started SQP reports "
-    "Solve_Succeeded after 1 iteration at the previous full-speed escape command, step "
-    "after step, so both robots drive into the corners of the box and stay there. Zeroing "
-    "the multiplier warm start (lam_x0, lam_g0) fixes this run (mean trace 0.202 -> 0.058)."))
 def test_resilient_keeps_tracking_after_reveal_sensing_seed5():
+    """Regression: the warm-started SQP once accepted the last step's full-speed escape
+    command as optimal after one iteration (stale multipliers), step after step, and both
+    robots drove into the corners of the box (mean trace 0.202 vs 0.058)."""
     from rtt.memory_run import run_memory
     from tracking.scenario import load_scenario
 

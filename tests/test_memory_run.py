@@ -55,3 +55,26 @@ def test_rtt_run_memory_writes_metrics(tmp_path):
     assert m["scenario"] == "comm" and m["seed"] == 1 and m["steps_completed"] == 40
     assert set(m["per_robot"]) == {"0", "1"}
     assert len(m["per_robot"]["0"]["mode"]) == 40
+
+
+def test_jammed_robot_escapes_far_enough_to_recover():
+    """comm2's lone-robot risk (ε = 0.1) puts the margin inside the no-recovery region;
+    the lone plan tightens it, so every jammed robot gets its radio back, and soon."""
+    from tracking.plan_inputs import _lone_risk
+    from tracking.methods import ZoneKnowledge
+    from tracking.zones import margin_coefficient, recovery_coefficient
+
+    sc = load_scenario("comm2")
+    known = {0: ZoneKnowledge(comm=frozenset({0, 1}))}
+    kappa = margin_coefficient(_lone_risk(sc, [0], known))
+    assert margin_coefficient(sc.planner.eps_comm_single) < max(
+        recovery_coefficient(z.cov, sc.attack.recover_eps) for z in sc.comm_zones) <= kappa
+    for seed in range(3):
+        m = run_memory(sc, "resilient", seed).to_dict()
+        for r, per in m["per_robot"].items():
+            modes = per["mode"]
+            longest = run = 0
+            for x in modes:
+                run = run + 1 if x in ("jammed", "escaping") else 0
+                longest = max(longest, run)
+            assert longest < 60, (seed, r, longest)  # under 6 s without a radio

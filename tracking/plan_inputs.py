@@ -14,6 +14,10 @@ from .ekf import Estimate
 from .methods import ZoneKnowledge
 from .planner import PlanInput, PlanShape, Weights
 from .scenario import Scenario
+from .zones import recovery_coefficient, risk_for_coefficient
+
+# Margin over the recovery ellipse, so a lone robot settles clearly outside it.
+RECOVERY_CUSHION = 1.05
 
 
 def shape_for(scenario: Scenario, robots: int) -> PlanShape:
@@ -58,7 +62,21 @@ def plan_input(scenario: Scenario, robot_ids: Sequence[int], positions: Mapping[
         sensing_mask=sens_mask,
         comm_mask=comm_mask,
         eps_sensing=pl.eps_sensing,
-        eps_comm=pl.eps_comm_single if single else pl.eps_comm,
+        eps_comm=_lone_risk(scenario, ids, knowledge) if single else pl.eps_comm,
         weights=_weights(scenario, escape),
         use_c_star=not single,
     )
+
+
+def _lone_risk(scenario: Scenario, ids, knowledge: Mapping[int, ZoneKnowledge]) -> float:
+    """ε2 of the lone robot's plan: `eps_comm_single`, made stricter where its margin would
+    end inside a known comm zone's no-recovery region (φ ≥ recover_eps).
+
+    A jammed robot recovers only once the field drops below recover_eps; a margin that stops
+    short of that keeps it jammed for good (comm2 with ε = 0.1: κσ = 0.70 m against a
+    0.77 m recovery radius, the robot sat there jammed for the rest of the run).
+    """
+    eps = scenario.planner.eps_comm_single
+    needed = max((recovery_coefficient(scenario.comm_zones[k].cov, scenario.attack.recover_eps)
+                  for i in ids for k in knowledge[i].comm), default=0.0)
+    return min(eps, risk_for_coefficient(RECOVERY_CUSHION * needed)) if needed > 0 else eps

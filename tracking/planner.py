@@ -1,7 +1,7 @@
 """One-step look-ahead chance-constrained planner (group, jammed-single and escape plans).
 
 One CasADi NLP per `PlanShape`, built once and re-solved every step with new parameters,
-warm-started from the previous primal and dual solution. The solver is CasADi's SQP
+warm-started from the previous primal solution. The solver is CasADi's SQP
 (`sqpmethod`) with the active-set QP `qrqp`, a Hessian assembled from the problem's
 structure (see `planner_model`) and eigenvalue clipping: a warm-started step usually needs
 1–2 SQP iterations, where IPOPT, which must re-centre from a warm start, needs ~5 and is
@@ -203,6 +203,15 @@ class Planner:
         np.clip(x0, self._lbx, self._ubx, out=x0)
         try:
             self._run()
+            if not self._multipliers_consistent():
+                # The last step's multipliers let sqpmethod accept a stale vertex at once:
+                # its termination test checks stationarity and feasibility, not the signs
+                # of the multipliers (seen on `sensing` seeds 5 and 7: both robots parked
+                # in the box corners for 200 steps, "converged" after one iteration).
+                # Solve again from the same primal point without them.
+                self._lam_x0.fill(0.0)
+                self._lam_g0.fill(0.0)
+                self._run()
         except RuntimeError as exc:  # CasADi raises on evaluation errors
             log.debug("planner solve raised: %s", exc)
             return self._fallback(inp, lo, hi, t0, 0)
@@ -235,6 +244,16 @@ class Planner:
             comm_slack=x[lay.xi].reshape(sh.robots, sh.comm_slots).copy(),
             ok=ok, fallback=False, iterations=iters,
             solve_ms=1e3 * (time.perf_counter() - t0), objective=float(self._f[0]))
+
+    def _multipliers_consistent(self, tol: float = 1e-6) -> bool:
+        """KKT signs (CasADi: λ > 0 at an active upper bound, < 0 at an active lower one)
+        and complementarity: no multiplier on a bound or constraint that is not active."""
+        x, lam_x, g, lam_g = self._x, self._lam_x, self._g, self._lam_g
+        scale = tol * (1.0 + np.max(np.abs(lam_x), initial=0.0) + np.max(np.abs(lam_g), initial=0.0))
+        gap = 1e-7
+        bad_x = ((lam_x > scale) & (x < self._ubx - gap)) | ((lam_x < -scale) & (x > self._lbx + gap))
+        bad_g = ((lam_g > scale) & (g < self._ubg - gap)) | ((lam_g < -scale) & (g > self._lbg + gap))
+        return not (bad_x.any() or bad_g.any())
 
     def _feasible(self) -> bool:
         return bool(np.all(self._g >= self._lbg - FEAS_TOL)

@@ -73,3 +73,18 @@ def chance_residual(ax, ay, cov, offset, kappa, xp=np):
     uy = ay / norm
     spread = ux * ux * cov[0] + uy * uy * cov[1]
     return ux * ax + uy * ay - offset - kappa * xp.sqrt(spread)
+
+
+def recovery_coefficient(cov, eps_recover: float) -> float:
+    """c such that φ(x) < ε_recover outside the ellipse aᵀΣ⁻¹a = c² (0: nowhere above).
+
+    A margin of κ standard deviations along â clears that ellipse in every direction when
+    κ ≥ c, since (âᵀΣâ)(âᵀΣ⁻¹â) ≥ 1.
+    """
+    peak = 1.0 / (2.0 * math.pi * math.sqrt(cov[0] * cov[1]))
+    return math.sqrt(2.0 * math.log(peak / eps_recover)) if peak > eps_recover else 0.0
+
+
+def risk_for_coefficient(kappa: float) -> float:
+    """The ε whose margin coefficient is κ (inverse of `margin_coefficient`)."""
+    return 1.0 - NormalDist().cdf(kappa)
