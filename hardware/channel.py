@@ -24,11 +24,15 @@ log = logging.getLogger("rtt.hw.channel")
 
 class HwChannel:
     def __init__(self, settings: SessionSettings, run: str, src: str,
-                 alive: tuple[str, int] | None = None):
+                 alive: tuple[str, int] | None = None,
+                 congestion: zenoh.CongestionControl = zenoh.CongestionControl.DROP):
+        """`congestion`: DROP by default, so a publisher never blocks (the gateway's loop
+        must not); a robot's commands use BLOCK, since a lost one costs a step."""
         self.settings = settings
         self.run = run
         self.src = src
         self._alive = alive
+        self._congestion = congestion
         self._session: zenoh.Session | None = None
         self._token = None
         self._pubs: dict[str, zenoh.Publisher] = {}
@@ -84,7 +88,7 @@ class HwChannel:
         pub = self._pubs.get(key)
         if pub is None:
             pub = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.DROP, express=True)
+                key, congestion_control=self._congestion, express=True)
             self._pubs[key] = pub
         pub.put(hm.encode(msg))
 

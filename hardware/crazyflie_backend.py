@@ -24,6 +24,7 @@ import threading
 import time
 
 import numpy as np
+import zenoh
 
 from tracking.ekf import Reading
 from tracking.scenario import Scenario
@@ -59,7 +60,8 @@ class CrazyflieBackend:
         self.run = run
         # Its own session, dialling the same peers as the agent's, listening on nothing.
         self.ch = HwChannel(dataclasses.replace(settings, listen=[]), run,
-                            keys.robot_sender(robot_id)).open()
+                            keys.robot_sender(robot_id), congestion=zenoh.CongestionControl.BLOCK
+                            ).open()
         self._cond = threading.Condition()
         self._state: hm.DroneState | None = None
         self._feed: tuple[float, np.ndarray] | None = None
@@ -78,9 +80,11 @@ class CrazyflieBackend:
             self._reader.start()
             self._keepalive = threading.Thread(target=self._keep_alive, daemon=True,
                                                name=f"cf-keepalive-{robot_id}")
+            # Before the take-off: its commands feed the gateway's watchdog, and a take-off
+            # longer than the watchdog's hover time must not end in a hover.
+            self._keepalive.start()
             if take_off:
                 self._take_off(start_timeout)
-            self._keepalive.start()
         except BaseException:
             self.close(land=False)
             raise
@@ -179,8 +183,8 @@ class CrazyflieBackend:
         last_ask = -1.0
         while time.monotonic() < deadline:
             st = self.state
-            if st is not None and st.flight == "flying":
-                return
+            if st is not None and st.flight in ("flying", "hover"):
+                return  # hover: airborne, holding (the latest state may already say so)
             if st is not None and st.flight in ("failed", "lost", "estop"):
                 raise DroneUnavailable(f"robot {self.id}: drone is {st.flight}: {st.reason}")
             if st is not None and st.reason.startswith("take-off refused"):

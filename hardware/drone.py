@@ -220,6 +220,9 @@ class Drone:
             self._complete_pending()
 
     def _stream(self, now: float) -> None:
+        gap = now - self._last_sent
+        if self.flight in ("flying", "hover") and 0.15 < gap < 10:
+            log.warning("robot %d: %.0f ms since the last setpoint", self.robot, gap * 1e3)
         xy = self.ref.at(now)
         self.setpoint = np.array([xy[0], xy[1], self.altitude])
         if self._send(lambda: self.cf.commander.send_position_setpoint(
@@ -231,8 +234,8 @@ class Drone:
 
     def _takeoff(self, now: float) -> None:
         if self.flight not in ("idle", "landed"):
-            if self.flight in AIRBORNE:
-                return
+            if self.flight in AIRBORNE or self.flight == "connecting":
+                return  # already up, or not yet connected: the robot asks again
             self.reason = f"take-off refused: drone is {self.flight}"
             self.dirty = True
             return
@@ -254,6 +257,7 @@ class Drone:
         self._send(lambda: self.cf.high_level_commander.takeoff(
             self.altitude, self.timing.takeoff_s))
         self._phase_end = now + self.timing.takeoff_s
+        self._last_sent = -math.inf  # a new stint of the stream
         self.setpoint = np.array([self.pos[0], self.pos[1], self.altitude])
         self._set("takeoff", "")
 

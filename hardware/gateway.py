@@ -16,6 +16,7 @@ watchdog (hover, then land), low battery, and the e-stop from any `rtt estop`.
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 import time
@@ -84,6 +85,9 @@ class Gateway:
         cfg = self.cfg
         if factory_needs_drivers(self.factory):
             cflink.init_drivers()
+        if cfg.toc_cache:
+            # cflib creates it without exist_ok: concurrent connectors would race.
+            os.makedirs(cfg.toc_cache, exist_ok=True)
         with HwChannel(cfg.settings, cfg.run, f"gateway/{cfg.radio}",
                        alive=("gateway", cfg.radio)) as ch:
             self.ch = ch
@@ -100,10 +104,16 @@ class Gateway:
                 self._shutdown()
             finally:
                 self.stop_event.set()
+                # In parallel: a link's close can wait ~1 s on its receive thread.
+                closers = [threading.Thread(target=cflink.close_quietly, args=(d.cf,),
+                                            daemon=True) for d in self.drones.values()
+                           if d.cf is not None]
+                for t in closers:
+                    t.start()
+                for t in closers:
+                    t.join(4.0)
                 for d in self.drones.values():
-                    if d.cf is not None:
-                        cflink.close_quietly(d.cf)
-                        d.cf = None
+                    d.cf = None
                 for t in self._connectors:
                     t.join(0.1)
         failed = [r for r, d in self.drones.items() if d.flight == "failed"]

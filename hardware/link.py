@@ -35,6 +35,19 @@ def init_drivers() -> None:
             _drivers_ready = True
 
 
+def raise_priority(niceness: int = -10) -> bool:
+    """Ask the OS to schedule this process first: a setpoint stream that the machine's other
+    work delays by 0.5 s makes the firmware level the drone, 2 s cuts its motors. Needs
+    CAP_SYS_NICE (or root); without it the process runs at its normal priority."""
+    import os
+
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, niceness)
+        return True
+    except (OSError, AttributeError):
+        return False
+
+
 def default_factory(cache_dir: str | None) -> Callable[[], object]:
     def make():
         from cflib.crazyflie import Crazyflie
@@ -77,11 +90,12 @@ def connect(uri: str, robot: int, sink: queue.Queue, timeout: float,
         left = deadline - time.monotonic()
         if left <= 0:
             break
-        cf = factory()
         answer: queue.Queue = queue.Queue()
-        cf.fully_connected.add_callback(lambda _uri: answer.put(("ok", "")))
-        cf.connection_failed.add_callback(lambda _uri, msg: answer.put(("fail", str(msg))))
+        cf = None
         try:
+            cf = factory()
+            cf.fully_connected.add_callback(lambda _uri: answer.put(("ok", "")))
+            cf.connection_failed.add_callback(lambda _uri, msg: answer.put(("fail", str(msg))))
             cf.open_link(uri)
             kind, msg = answer.get(timeout=left)
         except queue.Empty:
@@ -106,7 +120,8 @@ def connect(uri: str, robot: int, sink: queue.Queue, timeout: float,
                 kind, msg = "fail", f"telemetry set-up: {type(exc).__name__}: {exc}"
         last = msg
         log.info("robot %d: %s: %s", robot, uri, msg)
-        close_quietly(cf)
+        if cf is not None:
+            close_quietly(cf)
         if kind == "timeout":
             break
         stop.wait(min(RETRY_S, max(0.0, deadline - time.monotonic())))

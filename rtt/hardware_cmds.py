@@ -152,6 +152,12 @@ def gateway_main(args) -> int:
                         args.radio, drones, fence, Limits(u_max, args.max_speed), timing,
                         args.hover_after, args.land_after, args.vbat_land, args.vbat_takeoff,
                         args.connect_timeout, args.toc_cache or None)
+    from hardware.link import raise_priority
+
+    if not raise_priority():
+        logging.getLogger("rtt.hw.gateway").warning(
+            "could not raise the gateway's scheduling priority (needs CAP_SYS_NICE); a busy "
+            "machine can delay setpoints")
     gw = Gateway(cfg)
     # SIGTERM/SIGINT: land first, then leave (the loop does it; the handler only asks).
     signal.signal(signal.SIGTERM, lambda *_: gw.stop())

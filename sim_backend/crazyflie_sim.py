@@ -32,6 +32,7 @@ import argparse
 import json
 import logging
 import math
+import os
 import signal
 import socket
 import struct
@@ -55,9 +56,10 @@ P_PLATFORM, P_LINK = 0xD, 0xF
 
 WDT_LEVEL_S = 0.5  # firmware COMMANDER_WDT_TIMEOUT_STABILIZE
 WDT_CUT_S = 2.0  # firmware COMMANDER_WDT_TIMEOUT_SHUTDOWN
-PHYSICS_HZ = 200.0
+PHYSICS_HZ = 50.0  # at least this often, whatever the log blocks ask
 GRAVITY = 9.81
 ENOENT, E2BIG, EEXIST, ENOMEM = 2, 7, 17, 12
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux
 
 # (group, name, log type id): 1 u8, 2 u16, 4 i8, 7 float.
 LOG_TOC = [
@@ -136,6 +138,12 @@ class SimCrazyflie:
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((host, port))
         self.host, self.port = self._sock.getsockname()
+        try:
+            self._sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        except OSError:
+            pass  # then arrival is stamped when read
+        self._wall_offset = time.time() - time.monotonic()
+        self._rx_stamp = time.monotonic()
         self._peer = None
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -213,9 +221,13 @@ class SimCrazyflie:
         gaps = [b - a for w in windows for a, b in zip(w, w[1:])]
         span = sum(w[-1] - w[0] for w in windows)
         n = sum(len(w) for w in windows)
+        worst = sorted(((b - a, a - windows[0][0]) for w in windows for a, b in zip(w, w[1:])),
+                       reverse=True)[:3] if windows else []
         return {"setpoints": n, "windows": len(windows), "span_s": span,
+                "worst_gaps": [[round(g, 3), round(at, 3)] for g, at in worst],
                 "rate_hz": (n - len(windows)) / span if span > 0 else 0.0,
-                "max_gap_s": max(gaps) if gaps else 0.0}
+                "max_gap_s": max(gaps) if gaps else 0.0,
+                "p99_gap_s": float(np.percentile(gaps, 99)) if gaps else 0.0}
 
     # ------------------------------------------------------------------ internals
     def _event(self, kind: str, detail: str = "") -> None:
@@ -235,11 +247,28 @@ class SimCrazyflie:
         except OSError as exc:
             log.debug("%s: send failed: %s", self.name, exc)
 
+    def _kernel_stamp(self, ancillary) -> float:
+        """When the packet reached the socket (the kernel's stamp, on the monotonic clock),
+        not when this thread got round to reading it: what a drone's radio would see, even
+        when this simulator is starved of CPU."""
+        for level, kind, data in ancillary:
+            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= 16:
+                sec, nsec = struct.unpack("qq", data[:16])
+                return sec + nsec * 1e-9 - self._wall_offset
+        return time.monotonic()
+
+    def _next_due(self, now: float) -> float:
+        due = [b.next_t for b in self._blocks.values() if b.running]
+        return max(0.001, min([now + 1.0 / PHYSICS_HZ] + due) - now)
+
     def _run(self) -> None:
-        self._sock.settimeout(1.0 / PHYSICS_HZ)
         while not self._stop.is_set():
+            # Wake for the next packet or the next log sample: the dynamics integrate
+            # exactly over any interval, so no fixed physics tick is needed.
+            self._sock.settimeout(self._next_due(time.monotonic()))
             try:
-                raw, addr = self._sock.recvfrom(64)
+                raw, anc, _flags, addr = self._sock.recvmsg(64, 64)
+                stamp = self._kernel_stamp(anc)
             except socket.timeout:
                 raw = None
             except OSError:
@@ -247,6 +276,10 @@ class SimCrazyflie:
                     return
                 raw = None
             now = time.monotonic()
+            self._rx_stamp = stamp if raw else now
+            if now - self._last_phys > 0.15:
+                log.warning("%s: simulation thread stalled %.0f ms", self.name,
+                            (now - self._last_phys) * 1e3)
             with self._lock:
                 self._physics(now)
                 if raw:
@@ -269,7 +302,7 @@ class SimCrazyflie:
         self._level = False
 
     def _physics(self, now: float) -> None:
-        dt = min(0.05, max(0.0, now - self._last_phys))
+        dt = min(0.2, max(0.0, now - self._last_phys))
         self._last_phys = now
         if dt <= 0:
             return
@@ -329,7 +362,7 @@ class SimCrazyflie:
             self._ll_active = False
             self._motors_off("stop setpoint")
             return
-        self.setpoint_times.append(now)
+        self.setpoint_times.append(self._rx_stamp)
         if not self._ll_active:
             self._event("ll_start", kind)
         self._ll_active, self._ll_kind, self._level = True, kind, False
@@ -644,6 +677,10 @@ def main(args) -> int:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     scenario = load_or_exit(args.scenario)
     starts = [r.start for r in scenario.robots]
+    try:  # firmware runs on its own CPU: keep the simulated one from being starved
+        os.setpriority(os.PRIO_PROCESS, 0, -10)
+    except OSError:
+        pass
     if len(args.ports) != len(starts):
         print(f"rtt cfsim: {len(starts)} robots but {len(args.ports)} ports", file=sys.stderr)
         return 2
