@@ -185,7 +185,12 @@ class Team:
             gossip = self.topology == "router"
         cfg["connect"]["retry"] = dict(CONNECT_RETRY)
         cfg["scouting"] = {"multicast": {"enabled": False}, "gossip": {"enabled": gossip}}
-        cfg["transport"] = {"link": {"tx": {"lease": self.lease_ms}}}
+        # Low-latency transport (no TX pipeline, so no priorities): with zenoh 1.10's
+        # pipelined transport, a link that goes dead without a reset (a cable pulled, a
+        # radio gone) stalls the process's other links too until it comes back; measured
+        # on namespaced hosts, ~3 s of no ticks for a 3 s cut. Both ends of a link must agree.
+        cfg["transport"] = {"link": {"tx": {"lease": self.lease_ms}},
+                            "unicast": {"lowlatency": True, "qos": {"enabled": False}}}
         if self.security is not None:
             cert, key = self.security.cert(cert_name)
             cfg["transport"]["link"]["tls"] = {

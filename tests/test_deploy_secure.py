@@ -1,0 +1,195 @@
+"""A secured team on loopback: TLS with mutual authentication against the team's CA, and
+zenoh access control so each member may publish only on its own keys.
+
+Certificates are made at test time (tests/certs_util.py, openssl). The run goes through a
+router (`rtt router`) started by `rtt launch` like every other process.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import ssl
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+import zenoh
+
+import certs_util
+from rtt.deploy_cmds import write_configs
+from rtt.team import load_team
+from runtime_util import ENV, logs
+from transport.config import free_tcp_ports
+
+pytestmark = pytest.mark.skipif(not certs_util.have_openssl(), reason="no openssl command")
+
+WAIT = 10.0
+
+
+@pytest.fixture(scope="module")
+def pki(tmp_path_factory):
+    d = tmp_path_factory.mktemp("pki")
+    ca = certs_util.make_ca(d)
+    for name in ("world", "robot0", "robot1", "router"):
+        certs_util.make_leaf(d, ca, name)
+    stranger_ca = certs_util.make_ca(d / "stranger", "stranger-ca")
+    # A stranger using a team member's name, signed by the wrong CA.
+    stranger = certs_util.make_leaf(d / "stranger", stranger_ca, "robot0")
+    return {"dir": d, "ca": ca, "stranger": stranger}
+
+
+def secure_team(d: Path, pki, steps: int = 40, topology: str = "router") -> Path:
+    ports = free_tcp_ports(4)
+    hosts = {"hub": {"address": "127.0.0.1", "port": ports[0], "router": True},
+             "ground": {"address": "127.0.0.1", "port": ports[1], "world": True},
+             "a": {"address": "127.0.0.1", "port": ports[2], "robots": [0]},
+             "b": {"address": "127.0.0.1", "port": ports[3], "robots": [1]}}
+    if topology == "mesh":
+        del hosts["hub"]
+    team = {"run": f"sec{ports[0]}", "scenario": "sensing", "clock": "sim", "seed": 1,
+            "steps": steps, "topology": topology,
+            "security": {"ca": str(pki["ca"].cert), "certs": str(pki["dir"])}, "hosts": hosts}
+    path = d / "team.yaml"
+    path.write_text(yaml.safe_dump(team, sort_keys=False))
+    return path
+
+
+def test_secured_team_run_through_a_router(tmp_path, pki):
+    team = secure_team(tmp_path, pki)
+    procs = {h: subprocess.Popen([sys.executable, "-m", "rtt.cli", "launch", str(team), "--host", h,
+                                  "--out", str(tmp_path / h)], env=ENV, stdout=subprocess.PIPE,
+                                 stderr=subprocess.STDOUT, text=True)
+             for h in ("hub", "ground", "a", "b")}
+    try:
+        for h in ("ground", "a", "b", "hub"):
+            out, _ = procs[h].communicate(timeout=90)
+            assert procs[h].returncode == 0, f"{h}: {out}" + "".join(
+                logs(tmp_path / x) for x in procs)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.terminate()
+                p.wait(10)
+    m = json.loads((tmp_path / "ground" / "metrics.json").read_text())
+    assert m["steps_completed"] == 40
+    assert m["messages_rejected"] == 0
+    cfg = json.loads((tmp_path / "a" / "zenoh" / "robot0.json5").read_text())
+    assert cfg["transport"]["link"]["tls"]["enable_mtls"] is True
+    assert all(e.startswith("tls/") for e in cfg["listen"]["endpoints"] + cfg["connect"]["endpoints"])
+    assert cfg["access_control"]["default_permission"] == "deny"
+
+
+# ------------------------------------------------------------------ who may do what
+@pytest.fixture
+def world_session(tmp_path, pki):
+    """A session with the world's generated config (TLS + ACL) listening on the world's
+    endpoint, subscribed to everything of the run."""
+    team = load_team(secure_team(tmp_path, pki, topology="mesh"))
+    paths = write_configs(team, "ground", tmp_path / "cfg")
+    write_configs(team, "a", tmp_path / "cfg")
+    write_configs(team, "b", tmp_path / "cfg")
+    cfg = json.loads(paths["world"].read_text())
+    cfg["connect"]["endpoints"] = []
+    paths["world"].write_text(json.dumps(cfg))
+    got: list[str] = []
+    arrived = threading.Condition()
+
+    def on_sample(sample):
+        with arrived:
+            got.append(str(sample.key_expr))
+            arrived.notify_all()
+
+    s = zenoh.open(zenoh.Config.from_file(str(paths["world"])))
+    sub = s.declare_subscriber(f"rtt/{team.run}/**", on_sample)
+    try:
+        yield team, cfg["listen"]["endpoints"][0], got, arrived, tmp_path / "cfg"
+    finally:
+        sub.undeclare()
+        s.close()
+
+
+def member_session(cfg_path: Path, endpoint: str, **tls) -> zenoh.Session:
+    cfg = json.loads(cfg_path.read_text())
+    cfg["listen"]["endpoints"] = []
+    cfg["connect"]["endpoints"] = [endpoint]
+    cfg["transport"]["link"]["tls"].update(tls)
+    cfg_path.with_suffix(".test.json5").write_text(json.dumps(cfg))
+    return zenoh.open(zenoh.Config.from_file(str(cfg_path.with_suffix(".test.json5"))))
+
+
+def wait_peer(session: zenoh.Session, timeout: float = WAIT) -> bool:
+    deadline = time.monotonic() + timeout
+    while not session.info.peers_zid():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)  # zenoh has no event for "a transport opened" in Python
+    return True
+
+
+def test_team_member_cannot_publish_on_world_keys(world_session):
+    team, endpoint, got, arrived, cfgs = world_session
+    robot = member_session(cfgs / "zenoh" / "robot0.json5", endpoint)
+    try:
+        assert wait_peer(robot)
+        run = team.run
+        # Re-sent until the allowed one arrives (declarations travel on their own); the
+        # forbidden put always goes first on the same link, so it would be there by then.
+        deadline = time.monotonic() + WAIT
+        with arrived:
+            while f"rtt/{run}/robot/0/pose" not in got:
+                assert time.monotonic() < deadline, got
+                robot.put(f"rtt/{run}/world/tick", b"forged")
+                robot.put(f"rtt/{run}/world/control", b"forged")
+                robot.put(f"rtt/{run}/robot/0/pose", b"ok")
+                arrived.wait(0.2)
+        assert not [k for k in got if "/world/" in k], got
+    finally:
+        robot.close()
+
+
+def test_stranger_cannot_connect(world_session, pki):
+    team, endpoint, got, arrived, cfgs = world_session
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+
+    def handshake(cert=None) -> str:
+        ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
+        ctx.load_verify_locations(str(pki["ca"].cert))
+        if cert is not None:
+            ctx.load_cert_chain(str(cert.cert), str(cert.key))
+        with socket.create_connection((host, int(port)), timeout=WAIT) as raw:
+            with ctx.wrap_socket(raw, server_hostname=host) as tls:
+                tls.settimeout(1.0)
+                try:
+                    data = tls.recv(1)  # TLS 1.3: the server's verdict on our cert comes now
+                except socket.timeout:
+                    return "accepted"  # the server waits for zenoh's handshake: we are in
+                except (ssl.SSLError, ConnectionError) as exc:
+                    return f"refused: {exc}"
+                return "accepted" if data else "refused: closed"
+
+    assert handshake(certs_util.Cert("robot1", pki["dir"] / "robot1.pem",
+                                     pki["dir"] / "robot1.key")) == "accepted"
+    assert handshake(None).startswith("refused"), "no client certificate"
+    assert handshake(pki["stranger"]).startswith("refused"), "certificate of another CA"
+    # The same through zenoh: neither ever becomes a peer, while a member does at once.
+    nocert = member_session(cfgs / "zenoh" / "robot1.json5", endpoint,
+                            connect_certificate=None, connect_private_key=None,
+                            listen_certificate=None, listen_private_key=None)
+    stranger = member_session(cfgs / "zenoh" / "robot1.json5", endpoint,
+                              connect_certificate=str(pki["stranger"].cert),
+                              connect_private_key=str(pki["stranger"].key))
+    member = member_session(cfgs / "zenoh" / "robot1.json5", endpoint)
+    try:
+        assert wait_peer(member)
+        assert not nocert.info.peers_zid() and not stranger.info.peers_zid()
+        nocert.put(f"rtt/{team.run}/robot/1/pose", b"x")
+        stranger.put(f"rtt/{team.run}/robot/0/pose", b"x")
+        assert not got
+    finally:
+        for s in (nocert, stranger, member):
+            s.close()
