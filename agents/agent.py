@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from coordinator.group_step import MemberInput
 from tracking.methods import Method
 from tracking.scenario import Scenario
 from transport import keys
@@ -27,7 +28,7 @@ from transport.codec import STALE_TERM, Rejected
 from transport.config import SessionSettings
 from transport.gate import Fault, LinkGate
 from transport.mailbox import Mailbox, Stopped
-from transport.messages import Health, Measurement, Plan, Rejoin, RobotStatus, TargetTruth, Tick
+from transport.messages import Health, Measurement, Plan, Rejoin, RobotStatus, Tick
 
 from . import wire
 from .backend import Backend
@@ -158,52 +159,49 @@ class Agent:
 
     # ------------------------------------------------------------------------------------
     def _step(self, tick: Tick) -> None:
-        run, k, sc = self.cfg.run, tick.step, self.sc
+        k = tick.step
         self._t, self._tick_mono = tick.t, time.monotonic()
         self.box.advance(k)
         self._verdicts = {key: v for key, v in self._verdicts.items() if key[2] >= k}
         truth, status = self._world_inputs(k)
-        truth: TargetTruth
-        status: RobotStatus
-        self.gate.set_jammed(status.comm_jammed)
-        link_up = status.link_up and self.gate.link_up()
-        cond = Condition(not status.sensing_attacked, link_up,
-                         tuple(z.index for z in status.revealed if z.kind == "sensing"),
-                         tuple(z.index for z in status.revealed if z.kind == "comm"))
-        position = self.backend.pose()
+        cond = self._condition(status)
         readings = self.backend.measurements(np.array(truth.positions, float), cond.sensing_ok)
-        mine = self.core.sense(k, cond, position, readings)
-        command = None
-        if mine is not None:
-            if mine.rejoin is not None:
-                self.bus.publish(keys.robot_rejoin(run, self.id), wire.rejoin(sc, mine, k, tick.t))
-            self.bus.publish(keys.robot_meas(run, self.id), wire.measurement(sc, mine, k, tick.t))
-            members = [mine] + self._gather(tick)
-            members.sort(key=lambda m: m.robot)
-            self._heard_ids = {m.robot for m in members}
-            leader = self.core.elect(k, members)
-            if leader == self.id:
-                out = self.core.lead(k, members)
-                ids = [m.robot for m in members]
-                self.bus.publish(keys.group_plan(run, self.id),
-                                 wire.plan(self.core.term, k, ids, out.commands,
-                                           out.plan.solve_ms, out.plan.ok, tick.t))
-                self.bus.publish(keys.group_estimate(run, self.id),
-                                 wire.group_estimate(sc, self.core.term, ids, out.state, tick.t))
-                command = self.core.follow(out.state, out.commands[self.id])
-            else:
-                got = self._await_plan(leader, k)
-                if got is not None:
-                    plan, est = got
-                    command = self.core.follow(wire.group_state(est), plan.commands[self.id])
-                else:
-                    command = self.core.alone(k, LOCAL)
-        else:
-            command = self.core.alone(k)
+        mine = self.core.sense(k, cond, self.backend.pose(), readings)
+        command = self.core.alone(k) if mine is None else self._with_team(tick, mine)
         self.backend.apply(command)
-        self.bus.publish(keys.report(run, self.id),
+        self.bus.publish(keys.report(self.cfg.run, self.id),
                          wire.report(self.core.report(k), self.backend.pose(), command,
                                      self.bus.rejected, tick.t))
+
+    def _condition(self, status: RobotStatus) -> Condition:
+        """The world's verdict for this step; jamming closes this robot's radio."""
+        self.gate.set_jammed(status.comm_jammed)
+        return Condition(not status.sensing_attacked, status.link_up and self.gate.link_up(),
+                         tuple(z.index for z in status.revealed if z.kind == "sensing"),
+                         tuple(z.index for z in status.revealed if z.kind == "comm"))
+
+    def _with_team(self, tick: Tick, mine: MemberInput) -> np.ndarray:
+        """Send this robot's input, elect with the members heard, coordinate or follow."""
+        run, k, sc = self.cfg.run, tick.step, self.sc
+        if mine.rejoin is not None:
+            self.bus.publish(keys.robot_rejoin(run, self.id), wire.rejoin(sc, mine, k, tick.t))
+        self.bus.publish(keys.robot_meas(run, self.id), wire.measurement(sc, mine, k, tick.t))
+        members = sorted([mine] + self._gather(tick), key=lambda m: m.robot)
+        leader = self.core.elect(k, members)
+        if leader == self.id:
+            out = self.core.lead(k, members)
+            ids = [m.robot for m in members]
+            self.bus.publish(keys.group_plan(run, self.id),
+                             wire.plan(self.core.term, k, ids, out.commands, out.plan.solve_ms,
+                                       out.plan.ok, tick.t))
+            self.bus.publish(keys.group_estimate(run, self.id),
+                             wire.group_estimate(sc, self.core.term, ids, out.state, tick.t))
+            return self.core.follow(out.state, out.commands[self.id])
+        got = self._await_plan(leader, k)
+        if got is None:
+            return self.core.alone(k, LOCAL)
+        plan, est = got
+        return self.core.follow(wire.group_state(est), plan.commands[self.id])
 
     def _expected(self, tick: Tick) -> set[int]:
         for g in tick.groups:

@@ -203,29 +203,31 @@ class Planner:
         np.clip(x0, self._lbx, self._ubx, out=x0)
         try:
             self._run()
-            if not self._multipliers_consistent():
+            ok, stats = self._outcome()
+            if ok and not self._multipliers_consistent():
                 # The last step's multipliers let sqpmethod accept a stale vertex at once:
                 # its termination test checks stationarity and feasibility, not the signs
                 # of the multipliers (seen on `sensing` seeds 5 and 7: both robots parked
                 # in the box corners for 200 steps, "converged" after one iteration).
-                # Solve again from the same primal point without them.
+                # Solve again from the same primal point without them; keep the first
+                # answer if that one does not converge.
+                first = [a.copy() for a in self._outputs()]
                 self._lam_x0.fill(0.0)
                 self._lam_g0.fill(0.0)
                 self._run()
+                ok, stats2 = self._outcome()
+                if ok:
+                    stats = stats2
+                else:
+                    for a, saved in zip(self._outputs(), first):
+                        a[:] = saved
+                    ok = True
         except RuntimeError as exc:  # CasADi raises on evaluation errors
             log.debug("planner solve raised: %s", exc)
             return self._fallback(inp, lo, hi, t0, 0)
-        try:
-            stats = self._buf.stats()
-        except RuntimeError:  # sqpmethod leaves no status when it aborts internally
-            stats = {}
         iters = int(stats.get("iter_count", 0))
         x = self._x
-        # sqpmethod may report success=False beside "Solve_Succeeded" when it converges on
-        # the first iterate of a warm start; the status string is the reliable one.
         finite = bool(np.all(np.isfinite(x)) and np.isfinite(self._f[0]))
-        ok = finite and (bool(stats.get("success", False))
-                         or stats.get("return_status") in _CONVERGED)
         # An SQP iterate cut off by the iteration limit has still descended from the warm
         # start; if it keeps every (slackened) margin it is a better command than the
         # fallback. It is reported as not ok, but not as a fallback.
@@ -244,6 +246,21 @@ class Planner:
             comm_slack=x[lay.xi].reshape(sh.robots, sh.comm_slots).copy(),
             ok=ok, fallback=False, iterations=iters,
             solve_ms=1e3 * (time.perf_counter() - t0), objective=float(self._f[0]))
+
+    def _outputs(self) -> tuple[np.ndarray, ...]:
+        return (self._x, self._f, self._g, self._lam_x, self._lam_g)
+
+    def _outcome(self) -> tuple[bool, dict]:
+        try:
+            stats = self._buf.stats()
+        except RuntimeError:  # sqpmethod leaves no status when it aborts internally
+            stats = {}
+        # sqpmethod may report success=False beside "Solve_Succeeded" when it converges on
+        # the first iterate of a warm start; the status string is the reliable one.
+        finite = bool(np.all(np.isfinite(self._x)) and np.isfinite(self._f[0]))
+        ok = finite and (bool(stats.get("success", False))
+                         or stats.get("return_status") in _CONVERGED)
+        return ok, stats
 
     def _multipliers_consistent(self, tol: float = 1e-6) -> bool:
         """KKT signs (CasADi: λ > 0 at an active upper bound, < 0 at an active lower one)
