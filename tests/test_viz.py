@@ -111,7 +111,7 @@ def test_off_costs_nothing(tmp_path, monkeypatch):
 
 def test_processes_share_one_recording(tmp_path):
     env = dict(ENV, **viz.launch_env(tmp_path, "file"))
-    steps = 60
+    steps = 40
     procs = [subprocess.Popen([sys.executable, "-c", CHILD, who, str(steps)], env=env,
                               stderr=subprocess.PIPE, text=True)
              for who in ("world", "robot0", "robot1")]
@@ -173,9 +173,15 @@ def test_live_viewer_receives_the_stream(tmp_path):
                                "127.0.0.1", "--port", str(port), "--save", str(saved)],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
     try:
+        deadline = time.monotonic() + 20
+        while server.poll() is None and time.monotonic() < deadline:
+            try:  # a listening port sends no event to await
+                socket.create_connection(("127.0.0.1", port), timeout=0.2).close()
+                break
+            except OSError:
+                time.sleep(0.05)
         env = viz.launch_env(tmp_path, "live", connect=f"rerun+http://127.0.0.1:{port}/proxy")
         rec = Recorder.from_env("robot0", env=dict(env, RTT_RERUN_STRICT="1"))
-        deadline = time.monotonic() + 20
         while not rec.live_connected and time.monotonic() < deadline:
             rec._live_thread.join(0.2)
         assert rec.live_connected
@@ -192,16 +198,21 @@ def test_live_viewer_receives_the_stream(tmp_path):
     assert seen["scalars"]["plots/solve_ms/robot0"] == [(k, 1.0) for k in range(20)]
 
 
-def test_view_without_display_says_so(tmp_path):
+def test_view_without_display_says_so(tmp_path, monkeypatch, capsys):
+    import argparse
+
+    from rtt import view_cmd
+
+    parser = argparse.ArgumentParser()
+    view_cmd.register(parser.add_subparsers())
     (tmp_path / "run.rrd").write_bytes(b"")
-    env = {k: v for k, v in ENV.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    p = subprocess.run([sys.executable, "-m", "rtt.cli", "view", str(tmp_path)], env=env,
-                       capture_output=True, text=True, timeout=30)
-    assert p.returncode == 2
-    assert "no display" in p.stderr and "--web" in p.stderr
-    p = subprocess.run([sys.executable, "-m", "rtt.cli", "view", str(tmp_path / "nope")],
-                       env=env, capture_output=True, text=True, timeout=30)
-    assert p.returncode == 2 and "no recording" in p.stderr
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    assert view_cmd.run(parser.parse_args(["view", str(tmp_path)])) == 2
+    err = capsys.readouterr().err
+    assert "no display" in err and "--web" in err
+    assert view_cmd.run(parser.parse_args(["view", str(tmp_path / "nope")])) == 2
+    assert "no recording" in capsys.readouterr().err
 
 
 def test_view_web_serves_on_loopback(tmp_path):

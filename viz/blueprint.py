@@ -5,7 +5,8 @@ from __future__ import annotations
 import rerun.blueprint as rrb
 
 
-def default_blueprint() -> rrb.Blueprint:
+def default_blueprint(bounds=None) -> rrb.Blueprint:
+    """`bounds` ((x0, x1), (y0, y1)) frames the map; None lets the viewer fit the data."""
     plots = rrb.Vertical(
         rrb.TimeSeriesView(origin="plots", contents=["plots/trace", "plots/robot_trace/**"],
                            name="trace (team, per robot)"),
@@ -17,7 +18,13 @@ def default_blueprint() -> rrb.Blueprint:
             rrb.TimeSeriesView(origin="plots/plan_age", name="plan age"),
         ),
     )
-    top = rrb.Horizontal(rrb.Spatial2DView(origin="world", name="map"), plots,
+    framing = None
+    if bounds is not None:
+        (x0, x1), (y0, y1) = bounds
+        pad = 0.04 * max(x1 - x0, y1 - y0)
+        framing = rrb.VisualBounds2D(x_range=[x0 - pad, x1 + pad], y_range=[y0 - pad, y1 + pad])
+    top = rrb.Horizontal(rrb.Spatial2DView(origin="world", name="map", visual_bounds=framing,
+                                           background=(250, 250, 250)), plots,
                          column_shares=[3, 2])
     return rrb.Blueprint(
         rrb.Vertical(top, rrb.TextLogView(origin="events", name="events"), row_shares=[4, 1]),

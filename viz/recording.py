@@ -8,7 +8,8 @@ API (everything takes plain numbers, numpy arrays, lists, or a `tracking` datacl
     Recorder.from_env(process, *, zones=None, primary=False, env=None) -> Recorder
         A child's side. `process` names its spool file ("world", "robot0", ...).
         `zones` is `zone_table(scenario)` so `robot_step` can take zone names;
-        `primary=True` (the world) also sends the default blueprint and the run's title.
+        `primary=True` (the world) also sends the default blueprint (from static_scene,
+        framed on the map; at close if static_scene never came) and the run's title.
     rec.static_scene(bounds, zones_truth, title=None)
     rec.world_step(step, t, truth, groups=(), metrics_row=None, *, positions=None,
                    team_means=None, team_covs=None, dead=())
@@ -99,10 +100,10 @@ MODE_COLORS = {
 UNKNOWN_MODE_COLOR = (255, 255, 255)
 SENSING_COLOR = (231, 76, 60)
 COMM_COLOR = (52, 120, 219)
-TARGET_COLOR = (236, 240, 241)
+TARGET_COLOR = (40, 40, 40)
 TEAM_ESTIMATE_COLOR = (255, 105, 180)
-ROBOT_ESTIMATE_ALPHA = 110
-LINK_COLOR = (149, 165, 166, 120)
+ROBOT_ESTIMATE_TINT = 0.55  # opaque tints: alpha renders dark on the light map
+LINK_COLOR = (150, 150, 150)
 
 TRAIL_STEPS = 150  # a trail's length; long enough to see a detour round a zone
 TRAIL_EVERY = 5  # trails are redrawn every few steps: the tip lags the robot by < 5 steps
@@ -251,6 +252,8 @@ class Recorder:
         self._coordinating: dict[int, bool] = {}
         self._styled: set[str] = set()
         self._looks: dict[str, object] = {}
+        self._bounds = None
+        self._blueprint_sent = False  # one blueprint store per recording: sent once
         self._batch = _ColumnBatch(FLUSH_STEPS.get(self.mode, 25), FLUSH_S.get(self.mode, 1.0))
         self._now = (0, 0.0)
         self.enabled = False
@@ -266,8 +269,6 @@ class Recorder:
                                             send_properties=primary)
             self._file.set_sinks(rr.FileSink(str(self.path)))
         self.enabled = True
-        if primary and self._file is not None:
-            self._send_blueprint(self._file)
         if self.mode == "live":
             self._connect = connect or DEFAULT_CONNECT
             self._live_thread = threading.Thread(target=self._attach_live, daemon=True,
@@ -319,7 +320,8 @@ class Recorder:
     def _send_blueprint(self, stream: rr.RecordingStream) -> None:
         from .blueprint import default_blueprint
 
-        stream.send_blueprint(default_blueprint(), make_active=True, make_default=True)
+        stream.send_blueprint(default_blueprint(self._bounds), make_active=True,
+                              make_default=True)
 
     def _attach_live(self) -> None:
         """Background: probe the viewer until it answers, then tee into a live stream."""
@@ -334,7 +336,7 @@ class Recorder:
                         break
                     for path, arch in self._statics:
                         live.log(path, *arch, static=True)
-                    if self.primary:
+                    if self.primary and self._blueprint_sent:
                         self._send_blueprint(live)
                     self._live = live
                 log.info("rerun: %s streaming to %s", self.process, self._connect)
@@ -380,6 +382,12 @@ class Recorder:
         """Map outline and every zone's truth, dimmed. `bounds` is a scenario `Bounds` or
         ((x0, x1), (y0, y1)); `zones_truth` maps zone name → zone (mean, cov)."""
         bx, by = (bounds.x, bounds.y) if hasattr(bounds, "x") else bounds
+        self._bounds = (tuple(map(float, bx)), tuple(map(float, by)))
+        if self.primary and not self._blueprint_sent:
+            with self._lock:
+                self._blueprint_sent = True
+                for s in self._streams():
+                    self._send_blueprint(s)
         self._static("world/bounds", rr.LineStrips2D([geometry.bounds_polyline(bx, by)],
                                                       colors=[(200, 200, 200, 255)],
                                                       radii=[0.02]))
@@ -398,13 +406,21 @@ class Recorder:
     def _zone_archetypes(self, name: str, zone, truth: bool):
         mean, cov = (zone.mean, zone.cov) if hasattr(zone, "mean") else zone
         color = COMM_COLOR if name.startswith("comm") else SENSING_COLOR
-        core = float(np.sqrt(np.sqrt(float(cov[0]) * float(cov[1]))))  # 1σ, geometric mean
-        fill_a, line_a, width = (40, 90, 0.01) if truth else (130, 255, 0.025)
-        fill = rr.Points2D([mean], radii=[core], colors=[_rgba(color, fill_a)],
-                           labels=[name], show_labels=not truth, draw_order=1.0 if truth else 2.0)
-        outline = rr.LineStrips2D([geometry.axis_ellipse(mean, cov, 2.0)],
-                                  colors=[_rgba(color, line_a)], radii=[width],
-                                  draw_order=1.0 if truth else 2.0)
+        sigma = float(np.sqrt(np.sqrt(float(cov[0]) * float(cov[1]))))  # geometric mean
+        if truth:
+            # Dimmed rings at 1σ and 2σ, no fill: the hidden truth must not hide the map.
+            # Translucent point fills render dark in Rerun's 2D view, so none are used.
+            fill = rr.Points2D([mean], radii=[0.03], colors=[_mix(color, 0.45)],
+                               labels=[name], show_labels=False, draw_order=1.0)
+            outline = rr.LineStrips2D([geometry.axis_ellipse(mean, cov, 1.0),
+                                       geometry.axis_ellipse(mean, cov, 2.0)],
+                                      colors=[_mix(color, 0.45)], radii=[0.008], draw_order=1.0)
+        else:
+            # Known: an opaque pale disc out to 2σ under everything, a strong 2σ ring.
+            fill = rr.Points2D([mean], radii=[2.0 * sigma], colors=[_mix(color, 0.22)],
+                               labels=[name], show_labels=True, draw_order=0.5)
+            outline = rr.LineStrips2D([geometry.axis_ellipse(mean, cov, 2.0)],
+                                      colors=[_rgba(color, 255)], radii=[0.02], draw_order=2.0)
         return fill, outline
 
     # -- the world / referee -------------------------------------------------------------
@@ -430,7 +446,7 @@ class Recorder:
         if step % TRAIL_EVERY == 0:
             trails = [np.asarray(d) for d in self._target_trails]
             self._put(streams, "world/trails/targets", len(trails),
-                      lambda: rr.LineStrips2D(trails, colors=[_rgba(TARGET_COLOR, 110)],
+                      lambda: rr.LineStrips2D(trails, colors=[(90, 90, 90)],
                                               radii=[0.01]),
                       rr.LineStrips2D, "strips", trails)
         if team_means is not None and team_covs is not None:
@@ -497,7 +513,7 @@ class Recorder:
         if step % TRAIL_EVERY == 0 or self._looks.get(f"world/trails/robot{i}") != mode:
             strip = [np.asarray(trail)]
             self._put(streams, f"world/trails/robot{i}", mode,
-                      lambda: rr.LineStrips2D(strip, colors=[_rgba(color, 160)], radii=[0.012]),
+                      lambda: rr.LineStrips2D(strip, colors=[_mix(color, 0.7)], radii=[0.012]),
                       rr.LineStrips2D, "strips", strip)
         self._style(streams, f"plots/mode/robot{i}", _robot_color(i), f"robot{i}")
         self._scalar(f"plots/mode/robot{i}", MODE_CODES.get(mode, -1))
@@ -515,7 +531,7 @@ class Recorder:
         if is_coordinator:
             if estimate_means is not None and estimate_covs is not None:
                 self._estimate(streams, f"world/estimates/robot{i}", estimate_means,
-                               estimate_covs, _rgba(_robot_color(i), ROBOT_ESTIMATE_ALPHA))
+                               estimate_covs, _mix(_robot_color(i), ROBOT_ESTIMATE_TINT))
             drawn = self._drawn_zones.setdefault(i, set())
             table = known_zones if isinstance(known_zones, Mapping) else None
             for name in known_zones:
@@ -574,6 +590,10 @@ class Recorder:
         self.enabled = False
         self._stop.set()
         try:
+            if self.primary and not self._blueprint_sent:
+                self._blueprint_sent = True
+                for s in self._streams():
+                    self._send_blueprint(s)
             self._batch.flush(self._streams())
         except Exception:
             if self._strict:
@@ -662,6 +682,11 @@ _LEVELS = {"sensing_attack": "WARN", "comm_attack": "WARN", "fault": "ERROR",
 
 _ROBOT_PALETTE = [(26, 188, 156), (230, 126, 34), (155, 89, 182), (52, 152, 219),
                   (241, 196, 15), (231, 76, 60), (149, 165, 166), (46, 204, 113)]
+
+
+def _mix(rgb, amount: float) -> tuple[int, int, int]:
+    """`amount` of the colour on white: an opaque pale tint."""
+    return tuple(int(round(255 - amount * (255 - c))) for c in rgb[:3])
 
 
 def _robot_color(i: int):
