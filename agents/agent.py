@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from coordinator.group_step import MemberInput
+import viz
 from tracking.methods import Method
 from tracking.scenario import Scenario
 from transport import keys
@@ -77,6 +78,7 @@ class Agent:
         self.ids = [r.id for r in self.sc.robots]
         self._verdicts: dict[tuple[str, int, int], bool] = {}
         self._stale_seen: set[tuple] = set()
+        self.viz = viz.Recorder.from_env(f"robot{self.id}", zones=viz.zone_table(self.sc))
 
     def _now(self) -> float:
         """Run time: the tick's time plus what has elapsed since it arrived."""
@@ -101,6 +103,8 @@ class Agent:
                     self._step(tick)
             except Stopped:
                 return 0
+            finally:
+                self.viz.close()
 
     def _health(self, ready: bool, step: int = 0) -> None:
         self.bus.publish(keys.robot_health(self.cfg.run, self.id),
@@ -169,9 +173,14 @@ class Agent:
         mine = self.core.sense(k, cond, self.backend.pose(), readings)
         command = self.core.alone(k) if mine is None else self._with_team(tick, mine)
         self.backend.apply(command)
+        report, pose = self.core.report(k), self.backend.pose()
         self.bus.publish(keys.report(self.cfg.run, self.id),
-                         wire.report(self.core.report(k), self.backend.pose(), command,
-                                     self.bus.rejected, tick.t))
+                         wire.report(report, pose, command, self.bus.rejected, tick.t))
+        # After the report, so the world's wait for it never includes recording.
+        self.viz.robot_step(k, tick.t, self.id, pose, report.mode, report.estimate.means,
+                            report.estimate.covs, report.solve_ms, report.plan_age_steps,
+                            viz.zone_names(self.core.knowledge), report.leader in (self.id, -1))
+        self.viz.events(k, tick.t, report.events, pose)
 
     def _condition(self, status: RobotStatus) -> Condition:
         """The world's verdict for this step; jamming closes this robot's radio."""

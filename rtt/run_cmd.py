@@ -35,6 +35,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
                    help="also connect every process to this Zenoh endpoint, e.g. "
                    "tcp/127.0.0.1:7447 (an observer); repeatable")
+    p.add_argument("--rrd", default=None, metavar="FILE",
+                   help="write the Rerun recording here (default DIR/run.rrd)")
+    p.add_argument("--viewer", action="store_true",
+                   help="also stream live to a Rerun viewer (see --rerun-connect); the run "
+                   "never waits for it")
+    p.add_argument("--rerun-connect", default=None, metavar="URL",
+                   help="viewer address for --viewer (default rerun+http://127.0.0.1:9876/proxy)")
+    p.add_argument("--no-rerun", action="store_true",
+                   help="record nothing for Rerun (also: RERUN=off)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)
 
@@ -68,12 +77,19 @@ def run(args: argparse.Namespace) -> int:
 
         run_memory(scenario, args.method, seed, args.steps, progress).write(out)
     else:
+        import viz
         from rtt.launcher import LaunchSpec, launch
 
         spec = LaunchSpec(args.scenario, len(scenario.robots), args.method, seed, out,
                           args.clock, args.steps or scenario.steps, faults, list(args.fault),
                           extra_connect=list(args.zenoh_connect), backend=args.backend)
+        mode = "off" if args.no_rerun else ("live" if args.viewer else "file")
+        spec.env = viz.launch_env(out, mode, args.rerun_connect)
         code = launch(spec, progress)
+        try:
+            viz.finish(out, args.rrd)  # a failed run's recording is the one most worth seeing
+        except viz.MergeError as exc:
+            print(f"rtt run: {exc}", file=sys.stderr)
         if code != 0:
             return code
     wall = time.perf_counter() - t0

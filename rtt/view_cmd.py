@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -57,9 +58,12 @@ def serve_web(rrd: Path, http_port: int = 0, grpc_port: int = 0, **popen) -> tup
     """Start `rerun FILE --serve-web` on loopback; return once the page answers."""
     http_port = http_port or free_port()
     grpc_port = grpc_port or free_port()
+    # `python -m rerun` runs the viewer binary as its own child: give them a process group
+    # so `stop` ends both, not just the wrapper (which left servers orphaned).
     proc = subprocess.Popen([sys.executable, "-m", "rerun", str(rrd), "--serve-web",
                              "--bind", "127.0.0.1", "--web-viewer-port", str(http_port),
-                             "--port", str(grpc_port)], stdin=subprocess.DEVNULL, **popen)
+                             "--port", str(grpc_port)], stdin=subprocess.DEVNULL,
+                            start_new_session=True, **popen)
     deadline = time.monotonic() + WEB_READY_S
     while time.monotonic() < deadline:
         if proc.poll() is not None:
@@ -69,8 +73,24 @@ def serve_web(rrd: Path, http_port: int = 0, grpc_port: int = 0, **popen) -> tup
                 return proc, web_url(http_port, grpc_port)
         except OSError:
             time.sleep(0.1)  # a port has no event to await
-    proc.kill()
+    stop(proc)
     raise RuntimeError(f"the web viewer did not come up on port {http_port}")
+
+
+def stop(proc: subprocess.Popen, grace: float = 5.0) -> None:
+    """End a viewer started by `serve_web` and everything it started."""
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+        proc.wait(grace)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    except ProcessLookupError:
+        pass
+    try:  # the binary may outlive the wrapper for a moment
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
 
 
 def run(args: argparse.Namespace) -> int:
@@ -92,9 +112,9 @@ def run(args: argparse.Namespace) -> int:
         try:
             return proc.wait()
         except KeyboardInterrupt:
-            proc.terminate()
-            proc.wait(5)
             return 0
+        finally:
+            stop(proc)
     if not has_display():
         print("rtt view: no display (DISPLAY and WAYLAND_DISPLAY are unset); use "
               f"`rtt view {args.path} --web` to serve the web viewer on loopback",

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+import viz
 from agents import wire
 from tracking.events import Event
 from tracking.methods import Method
@@ -26,7 +27,7 @@ from transport.gate import Fault
 from transport.mailbox import Mailbox
 from transport.messages import Control, Health, RobotStatus, TargetTruth, Tick, ZoneInfo
 
-from .metrics import MetricsRecorder
+from .metrics import MetricsRecorder, team_report
 from .radio import groups as radio_groups
 from .world import World, recovery_events
 
@@ -52,6 +53,7 @@ class _Step:
     positions: dict[int, np.ndarray]
     inside: int
     events: list
+    groups: list = field(default_factory=list)
 
 
 @dataclass
@@ -79,6 +81,7 @@ class WorldProcess:
         self.positions = {r.id: np.array(r.start, float) for r in self.sc.robots}
         self._pending: list[_Step] = []
         self._robot_rejected: dict[int, int] = {}
+        self.viz = viz.Recorder.from_env("world", zones=viz.zone_table(self.sc), primary=True)
 
     def _active(self, kind: str, t: float):
         return [f for f in self.cfg.faults if f.kind == kind and f.at <= t + 1e-9
@@ -115,6 +118,8 @@ class WorldProcess:
             self.watcher = bus.watcher()
             try:
                 self._barrier()
+                self.viz.static_scene(self.sc.bounds, title=f"{self.sc.name} "
+                                      f"{Method(self.cfg.method).value} seed {self.cfg.seed}")
                 self._t0 = time.monotonic()
                 for k in range(self.steps):
                     if self.cfg.clock == "wall":
@@ -124,6 +129,7 @@ class WorldProcess:
             finally:
                 self.rec.messages_rejected += bus.rejected + sum(self._robot_rejected.values())
                 self.rec.write(self.cfg.out)
+                self.viz.close()
                 for _ in range(3):
                     bus.publish(keys.world_control(run), Control("stop", "run complete"))
         return 0
@@ -168,7 +174,8 @@ class WorldProcess:
         self._pending.append(_Step(k, self.world.targets.copy(),
                                    {i: self.positions[i].copy() for i in self.ids},
                                    sum(self.world.inside_any_zone(pos[i]) for i in live_ids),
-                                   recovery_events(k, statuses) + self._fault_events(k, t)))
+                                   recovery_events(k, statuses) + self._fault_events(k, t),
+                                   [list(g) for g in groups]))
         t_step = time.perf_counter()
         self._publish_step(k, t, statuses, groups, cut)
         self._collect(k, t, statuses, groups, cut, set(live_ids))
@@ -195,6 +202,14 @@ class WorldProcess:
                 self._robot_rejected[i] = max(self._robot_rejected.get(i, 0), r.rejected)
         reports = {i: wire.step_report(r) for i, r in reports.items() if r is not None}
         self.rec.record_step(st.truth, reports, st.positions, st.inside, st.events)
+        t, est = st.step * self.sc.dt, team_report(reports).estimate if reports else None
+        self.viz.world_step(st.step, t, st.truth, st.groups,
+                            {"trace": self.rec.trace[-1], "mse": self.rec.mse[-1],
+                             "nees": self.rec.nees[-1]}, positions=st.positions,
+                            team_means=None if est is None else est.means,
+                            team_covs=None if est is None else est.covs,
+                            dead=[i for i in self.ids if i not in reports])
+        self.viz.events(st.step, t, st.events)
 
     def _finish(self) -> None:
         """Wall clock: the last steps' reports, then record what is still pending."""

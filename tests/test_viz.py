@@ -171,7 +171,8 @@ def test_live_viewer_receives_the_stream(tmp_path):
     saved = tmp_path / "viewer.rrd"
     server = subprocess.Popen([sys.executable, "-m", "rerun", "--serve-grpc", "--bind",
                                "127.0.0.1", "--port", str(port), "--save", str(saved)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV)
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=ENV,
+                              start_new_session=True)
     try:
         deadline = time.monotonic() + 20
         while server.poll() is None and time.monotonic() < deadline:
@@ -189,8 +190,8 @@ def test_live_viewer_receives_the_stream(tmp_path):
             rec.robot_step(k, 0.2 * k, 0, (0.0, 0.0), "nominal", solve_ms=1.0)
         rec.close()
     finally:
-        server.terminate()
-        server.wait(10)
+        from rtt.view_cmd import stop
+        stop(server)
     s = viz.read_summary(viz.finish(tmp_path))
     assert len(s["scalars"]["plots/solve_ms/robot0"]) == 20
     with pytest.warns(Warning):  # the server's --save file has no footer
@@ -230,5 +231,5 @@ def test_view_web_serves_on_loopback(tmp_path):
         with urllib.request.urlopen(url, timeout=10) as r:
             assert r.status == 200 and b"<html" in r.read(2000).lower()
     finally:
-        proc.terminate()
-        proc.wait(10)
+        from rtt.view_cmd import stop
+        stop(proc)
