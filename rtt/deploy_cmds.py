@@ -23,6 +23,7 @@ from pathlib import Path
 
 PROBE_TIMEOUT_S = 5.0
 EXIT_GRACE_S = 5.0
+WORLD_GONE_S = 10.0  # longer than a link outage a run should ride out
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -270,6 +271,9 @@ def _supervise(team, host, procs, stop, signalled, monitor, out: Path) -> int:
         stop.wait(0.1)  # children and signals both end this wait; a child's exit has no fd
     if signalled:
         return 128 + signalled[0]
+    if monitor is not None and monitor.world_gone and not monitor.got_stop:
+        print(f"rtt launch: the world left without a stop reaching {host.name}; stopping",
+              file=sys.stderr)
     if failed is not None:
         print(f"rtt launch: {failed} exited with {procs[failed].returncode}; see "
               f"{out / 'logs'}", file=sys.stderr)
@@ -291,12 +295,33 @@ def _supervise(team, host, procs, stop, signalled, monitor, out: Path) -> int:
 
 
 class _Monitor:
-    """A Zenoh client of the launcher's own: sets `stop` when the world's Control stop
-    arrives."""
+    """A Zenoh session of the launcher's own: sets `stop` when the world's Control stop
+    arrives, or when the world's liveliness has been gone for WORLD_GONE_S (a stop lost,
+    or a world that died: either way nobody will tick again)."""
 
     def __init__(self, team, config: Path, stop: threading.Event):
         self.team, self.config, self.stop = team, config, stop
         self.session = None
+        self.got_stop = False
+        self.world_gone = False
+        self._timer: threading.Timer | None = None
+        self._lock = threading.Lock()
+
+    def _on_world(self, sample) -> None:
+        import zenoh
+
+        with self._lock:
+            if self._timer is not None:
+                self._timer.cancel()
+                self._timer = None
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self._timer = threading.Timer(WORLD_GONE_S, self._gone)
+                self._timer.daemon = True
+                self._timer.start()
+
+    def _gone(self) -> None:
+        self.world_gone = True
+        self.stop.set()
 
     def open(self) -> None:
         import zenoh
@@ -315,12 +340,18 @@ class _Monitor:
             except Rejected:
                 return
             if getattr(msg, "command", None) == "stop":
+                self.got_stop = True
                 self.stop.set()
 
         self.session = zenoh.open(load_settings(self.config).to_zenoh_config())
         self.session.declare_subscriber(keys.world_control(self.team.run), on_control)
+        self.session.liveliness().declare_subscriber(
+            f"{keys.prefix(self.team.run)}/alive/world/*", self._on_world, history=True)
 
     def close(self) -> None:
+        with self._lock:
+            if self._timer is not None:
+                self._timer.cancel()
         if self.session is not None:
             self.session.close()
             self.session = None

@@ -188,7 +188,7 @@ class Team:
         # Low-latency transport (no TX pipeline, so no priorities): with zenoh 1.10's
         # pipelined transport, a link that goes dead without a reset (a cable pulled, a
         # radio gone) stalls the process's other links too until it comes back; measured
-        # on namespaced hosts, ~3 s of no ticks for a 3 s cut. Both ends of a link must agree.
+        # on namespaced hosts, ~3 s of no ticks for a 3 s cut.
         cfg["transport"] = {"link": {"tx": {"lease": self.lease_ms}},
                             "unicast": {"lowlatency": True, "qos": {"enabled": False}}}
         if self.security is not None:

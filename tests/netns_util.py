@@ -48,6 +48,12 @@ def clean_stale() -> list[str]:
     out = _ip("netns", "list", check=False).stdout.split("\n")
     names = [line.split()[0] for line in out if line.startswith(PREFIX)]
     for name in names:
+        # Processes of that run may still hold it (a killed pytest runs no finally).
+        for pid in _ip("netns", "pids", name, check=False).stdout.split():
+            try:
+                os.kill(int(pid), signal.SIGKILL)
+            except (ProcessLookupError, ValueError):
+                pass
         _ip("netns", "del", name, check=False)
     return names
 

@@ -14,6 +14,7 @@ import json
 import math
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -133,6 +134,9 @@ def test_coordinator_radio_down_then_back_wall_clock(lab, tmp_path):
                                                f"tcp/{GROUND}1:{WORLD_PORT}"]),
                              env=ENV, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     down = up = None
+    # A world that never ticks must fail the test, not hang it.
+    watchdog = threading.Timer(90, ticks.kill)
+    watchdog.start()
     try:
         for line in ticks.stdout:  # the world's ticks, as they happen
             step = int(line)
@@ -145,6 +149,7 @@ def test_coordinator_radio_down_then_back_wall_clock(lab, tmp_path):
                 break
         assert up is not None, "the world stopped ticking before the link came back"
     finally:
+        watchdog.cancel()
         ticks.stdin.close()
         ticks.wait(10)
     m = finish(procs, tmp_path)
