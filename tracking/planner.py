@@ -209,11 +209,13 @@ class Planner:
                 # its termination test checks stationarity and feasibility, not the signs
                 # of the multipliers (seen on `sensing` seeds 5 and 7: both robots parked
                 # in the box corners for 200 steps, "converged" after one iteration).
-                # Solve again from the same primal point without them; keep the first
-                # answer if that one does not converge.
+                # Solve again from that point without the offending multipliers; keep the
+                # first answer if that one does not converge.
                 first = [a.copy() for a in self._outputs()]
-                self._lam_x0.fill(0.0)
-                self._lam_g0.fill(0.0)
+                bad_x, bad_g = self._inconsistent()
+                self._x0[:] = self._x
+                self._lam_x0[:] = np.where(bad_x, 0.0, self._lam_x)
+                self._lam_g0[:] = np.where(bad_g, 0.0, self._lam_g)
                 self._run()
                 ok, stats2 = self._outcome()
                 if ok:
@@ -262,14 +264,21 @@ class Planner:
                          or stats.get("return_status") in _CONVERGED)
         return ok, stats
 
-    def _multipliers_consistent(self, tol: float = 1e-6) -> bool:
-        """KKT signs (CasADi: λ > 0 at an active upper bound, < 0 at an active lower one)
-        and complementarity: no multiplier on a bound or constraint that is not active."""
+    def _inconsistent(self, tol: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+        """Where the KKT signs fail (CasADi: λ > 0 at an active upper bound, < 0 at an
+        active lower one) or a multiplier sits on a bound or constraint that is not active."""
         x, lam_x, g, lam_g = self._x, self._lam_x, self._g, self._lam_g
-        scale = tol * (1.0 + np.max(np.abs(lam_x), initial=0.0) + np.max(np.abs(lam_g), initial=0.0))
+        scale = tol * (1.0 + np.max(np.abs(lam_x), initial=0.0)
+                       + np.max(np.abs(lam_g), initial=0.0))
         gap = 1e-7
-        bad_x = ((lam_x > scale) & (x < self._ubx - gap)) | ((lam_x < -scale) & (x > self._lbx + gap))
-        bad_g = ((lam_g > scale) & (g < self._ubg - gap)) | ((lam_g < -scale) & (g > self._lbg + gap))
+        bad_x = (((lam_x > scale) & (x < self._ubx - gap))
+                 | ((lam_x < -scale) & (x > self._lbx + gap)))
+        bad_g = (((lam_g > scale) & (g < self._ubg - gap))
+                 | ((lam_g < -scale) & (g > self._lbg + gap)))
+        return bad_x, bad_g
+
+    def _multipliers_consistent(self) -> bool:
+        bad_x, bad_g = self._inconsistent()
         return not (bad_x.any() or bad_g.any())
 
     def _feasible(self) -> bool:
