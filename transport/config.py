@@ -25,6 +25,10 @@ DEFAULT_LEASE_MS = 500
 LEASE_KEY = "transport/link/tx/lease"  # ms; a silent peer is declared gone after this
 MULTICAST_KEY = "scouting/multicast/enabled"
 GOSSIP_KEY = "scouting/gossip/enabled"
+# Zenoh 1.10's default transport lets one link that dies without a TCP reset stall every
+# other link of the process until it returns (measured: robots got no tick for a 3 s cut).
+# The low-latency transport does not; it gives up Zenoh's priorities, which rtt never uses.
+LOW_LATENCY = {"transport/unicast/lowlatency": True, "transport/unicast/qos/enabled": False}
 
 
 @dataclass
@@ -35,7 +39,7 @@ class SessionSettings:
     lease_ms: int = DEFAULT_LEASE_MS
     multicast_scouting: bool = False
     gossip_scouting: bool = False
-    extra: dict[str, Any] = field(default_factory=dict)  # zenoh config path → JSON value
+    extra: dict[str, Any] = field(default_factory=lambda: dict(LOW_LATENCY))  # path → value
     base_file: str | None = None  # a zenoh config file the fields above override
 
     def to_json(self) -> dict[str, Any]:
