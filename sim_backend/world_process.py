@@ -35,6 +35,8 @@ log = logging.getLogger("rtt.world")
 
 # Generous: 16 robot processes building their planners on 2 cores take over a minute.
 BARRIER_TIMEOUT_S = 300.0
+# After the last step: how long the world keeps saying stop while robots are still there.
+STOP_GRACE_S = 2.0
 # Lockstep: re-send a step's tick when no report came for this long (a message published
 # before a link was fully up), and give up on a live robot that stays silent this long.
 RESEND_S = 1.0
@@ -130,9 +132,19 @@ class WorldProcess:
                 self.rec.messages_rejected += bus.rejected + sum(self._robot_rejected.values())
                 self.rec.write(self.cfg.out)
                 self.viz.close()
-                for _ in range(3):
-                    bus.publish(keys.world_control(run), Control("stop", "run complete"))
+                self._say_stop()
         return 0
+
+    def _say_stop(self) -> None:
+        """Tell every robot the run is over, and keep the session open until they have left
+        (or a short while): closing right after publishing once lost the stop on a
+        multi-host run."""
+        run = self.cfg.run
+        deadline = time.monotonic() + STOP_GRACE_S
+        while time.monotonic() < deadline:
+            self.bus.publish(keys.world_control(run), Control("stop", "run complete"))
+            if self.watcher.wait_for(lambda alive: not any(r == "robot" for r, _ in alive), 0.2):
+                return
 
     def _barrier(self) -> None:
         deadline = time.monotonic() + BARRIER_TIMEOUT_S
