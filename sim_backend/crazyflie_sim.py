@@ -44,6 +44,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from transport.config import free_ports
+
 log = logging.getLogger("rtt.cfsim")
 
 PROTOCOL_VERSION = 12
@@ -640,16 +642,7 @@ class SimFleet:
 
 
 def free_udp_ports(n: int, host: str = "127.0.0.1") -> list[int]:
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind((host, 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
+    return free_ports(n, host, socket.SOCK_DGRAM)
 
 
 # ---------------------------------------------------------------------- `rtt cfsim`

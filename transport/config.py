@@ -80,18 +80,22 @@ def free_tcp_port(host: str = "127.0.0.1") -> int:
         return s.getsockname()[1]
 
 
-def free_tcp_ports(n: int, host: str = "127.0.0.1") -> list[int]:
-    """n distinct free ports (held open together so they differ)."""
+def free_ports(n: int, host: str = "127.0.0.1", kind: int = socket.SOCK_STREAM) -> list[int]:
+    """n distinct free ports of a socket kind (held open together so they differ)."""
     socks = []
     try:
         for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            s = socket.socket(socket.AF_INET, kind)
             s.bind((host, 0))
             socks.append(s)
         return [s.getsockname()[1] for s in socks]
     finally:
         for s in socks:
             s.close()
+
+
+def free_tcp_ports(n: int, host: str = "127.0.0.1") -> list[int]:
+    return free_ports(n, host, socket.SOCK_STREAM)
 
 
 def mesh_settings(ports: list[int], lease_ms: int = DEFAULT_LEASE_MS, **kwargs) -> list[SessionSettings]:
