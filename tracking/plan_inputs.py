@@ -7,6 +7,7 @@ problem family; they differ only in the parameters built here.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -27,9 +28,9 @@ def shape_for(scenario: Scenario, robots: int) -> PlanShape:
 
 
 def _weights(scenario: Scenario, escape: bool) -> Weights:
+    """Escaping drops the trace term: least effort out of the zone."""
     w = scenario.planner.weights
-    return Weights(control=w.control, trace=0.0 if escape else w.trace,
-                   sensing_slack=w.sensing_slack, comm_slack=w.comm_slack)
+    return replace(w, trace=0.0) if escape else w
 
 
 def plan_input(scenario: Scenario, robot_ids: Sequence[int], positions: Mapping[int, np.ndarray],

@@ -24,6 +24,7 @@ import numpy as np
 from tracking.planner_build import SolverBundle, build_solver
 from tracking.planner_model import PlanShape, info_trace
 from tracking.sensor import SensorModel
+from tracking.weights import Weights
 from tracking.zones import CommZone, SensingZone, chance_residual, margin_coefficient
 
 __all__ = ["PlanShape", "Weights", "PlanInput", "PlanResult", "Planner", "planner_for"]
@@ -37,14 +38,6 @@ _CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 _ITER_LIMIT = "Maximum_Iterations_Exceeded"
 # Margin violation (m) tolerated in an iterate returned at the iteration limit.
 FEAS_TOL = 1e-4
-
-
-@dataclass(frozen=True)
-class Weights:
-    control: float = 0.05
-    trace: float = 10.0
-    sensing_slack: float = 100.0
-    comm_slack: float = 100.0
 
 
 @dataclass

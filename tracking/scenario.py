@@ -23,6 +23,7 @@ import yaml
 
 import tracking
 from tracking.sensor import Channel, SensorModel
+from tracking.weights import Weights
 from tracking.zones import CommZone, SensingZone
 
 SCENARIO_DIR = Path(tracking.__file__).resolve().parent.parent / "scenarios"
@@ -71,12 +72,7 @@ class EstimatorSpec:
     P0: float = 0.2
 
 
-@dataclass(frozen=True)
-class PlannerWeights:
-    control: float = 0.05
-    trace: float = 10.0
-    sensing_slack: float = 100.0
-    comm_slack: float = 100.0
+PlannerWeights = Weights  # the scenario's `planner.weights`, as the planner takes them
 
 
 @dataclass(frozen=True)
