@@ -196,7 +196,7 @@ def test_low_battery_lands_and_refuses_takeoff():
 def test_a_drone_that_never_answers_does_not_hold_up_the_others():
     starts = [(-1.0, 0.0), (0.0, 0.0), (1.0, 0.0)]
     t0 = time.monotonic()
-    with flight_rig(starts, silent=(1,), connect_timeout=1.0) as rig:
+    with flight_rig(starts, silent=(1,), connect_timeout=4.0) as rig:
         ch = HwChannel(rig.client_settings(), rig.run, "robot/0")
         ch2 = HwChannel(rig.client_settings(), rig.run, "robot/2")
         with ch, ch2:
@@ -204,6 +204,9 @@ def test_a_drone_that_never_answers_does_not_hold_up_the_others():
             assert wait_until(lambda: gw.drones[0].flight == "idle" and
                               gw.drones[2].flight == "idle", 3.0)
             connected = time.monotonic() - t0
+            # Not held up: the two were ready while the silent one was still being waited
+            # for (its deadline is 4 s), whatever the machine's load.
+            assert gw.drones[1].flight != "failed"
             for robot, c in ((0, ch), (2, ch2)):
                 assert c.wait_matching(hm.cmd_key(rig.run, robot), 5)
             for _ in range(30):
@@ -212,9 +215,8 @@ def test_a_drone_that_never_answers_does_not_hold_up_the_others():
                 for robot, c in ((0, ch), (2, ch2)):
                     c.publish(hm.cmd_key(rig.run, robot), hm.DroneCommand(robot, "takeoff"))
                 time.sleep(0.1)
-            assert wait_until(lambda: gw.drones[1].flight == "failed", 3.0)
-            assert "no answer" in gw.drones[1].reason
             assert {gw.drones[0].flight, gw.drones[2].flight} <= {"flying", "hover"}
+            assert wait_until(lambda: gw.drones[1].flight == "failed", 6.0)
+            assert "no answer" in gw.drones[1].reason
             assert rig.fleet.drones[1].packets_in > 0  # it was asked, and never answered
     print(f"two drones connected after {connected:.2f} s while the third stayed silent")
-    assert connected < 1.0
