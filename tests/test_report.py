@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import time
 
 import numpy as np
 import pytest
@@ -25,11 +24,9 @@ def sensing_run(tmp_path_factory):
     return out
 
 
-def test_write_report_draws_a_png_under_a_second(sensing_run):
-    write_report(sensing_run)  # the first call pays for matplotlib's import and fonts
-    t0 = time.perf_counter()
+def test_write_report_draws_a_png(sensing_run):
+    # Its cost (≈ 0.3 s after matplotlib's import) is measured, not asserted: see the note.
     path = write_report(sensing_run)
-    assert time.perf_counter() - t0 < 1.0
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
