@@ -140,11 +140,14 @@ class Agent:
         raise TimeoutError("start-up barrier: the world or a teammate never answered")
 
     def _next_tick(self, last: int) -> Tick:
+        """Lockstep: the next tick. Wall clock: the newest one — a robot that fell behind
+        skips the steps it missed rather than acting late on each of them."""
         while True:
+            self.box.pump(0)
             got = [self.box.get("tick", None, s) for s in range(last + 1, self.box.latest_step + 1)]
             got = [t for t in got if t is not None]
             if got:
-                tick = got[0]
+                tick = got[0] if self.cfg.clock == "sim" else got[-1]
                 ok = self.box.wait(lambda: self._world_inputs(tick.step) is not None,
                                    time.monotonic() + LOCKSTEP_PATIENCE_S)
                 if ok:
