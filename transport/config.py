@@ -99,13 +99,14 @@ def free_tcp_ports(n: int, host: str = "127.0.0.1") -> list[int]:
 
 
 def mesh_settings(ports: list[int], lease_ms: int = DEFAULT_LEASE_MS, **kwargs) -> list[SessionSettings]:
-    """Full mesh over loopback: process i listens on ports[i] and connects to all the others.
+    """Full mesh over loopback: process i listens on ports[i] and dials every later one.
 
-    Both ends of a pair dial each other; zenoh keeps one transport per peer pair, and either
-    side can re-establish the link after the other restarts.
+    One dial per pair: when both ends dialed, zenoh refused the second link of each pair and
+    logged an error for it every few seconds. The dialer re-dials if the other end
+    restarts, and a restarted dialer dials again, so either restart heals the pair.
     """
     return [
-        loopback_settings(p, [q for j, q in enumerate(ports) if j != i], lease_ms, **kwargs)
+        loopback_settings(p, [q for j, q in enumerate(ports) if j > i], lease_ms, **kwargs)
         for i, p in enumerate(ports)
     ]
 
