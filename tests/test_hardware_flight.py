@@ -19,7 +19,6 @@ from hardware.channel import HwChannel
 from hardware.crazyflie_backend import CrazyflieBackend
 from hardware.testing import flight_rig, wait_until
 from tracking.scenario import load_scenario
-from transport.config import loopback_settings
 
 SC = load_scenario("sensing")
 STARTS = [tuple(r.start) for r in SC.robots]
