@@ -508,10 +508,14 @@ def test_settings_to_json_sets_lease_and_scouting():
     assert cfg.get_json("mode") == '"peer"'
 
 
-def test_mesh_connects_everyone_to_everyone_else():
-    mesh = mesh_settings([1, 2, 3])
-    assert [len(m.connect) for m in mesh] == [2, 2, 2]
-    assert "tcp/127.0.0.1:1" not in mesh[0].connect and "tcp/127.0.0.1:1" in mesh[2].connect
+def test_mesh_dials_every_pair_exactly_once():
+    ports = [1, 2, 3, 4]
+    mesh = mesh_settings(ports)
+    assert [m.listen for m in mesh] == [[f"tcp/127.0.0.1:{p}"] for p in ports]
+    dials = [(i, int(e.rsplit(":", 1)[1])) for i, m in enumerate(mesh) for e in m.connect]
+    pairs = [frozenset((ports[i], p)) for i, p in dials]
+    assert len(pairs) == len(set(pairs)) == 6  # every pair once, nobody dials itself
+    assert all(ports[i] != p for i, p in dials)
 
 
 def test_load_settings_forces_lease_only_when_absent(tmp_path):
