@@ -6,12 +6,32 @@ real cflib (`rtt gateway`), so the robots → gateway → cflib → drone path i
 
 from __future__ import annotations
 
+import socket
+import time
 from pathlib import Path
 
 from sim_backend.crazyflie_sim import free_udp_ports
 from transport.config import SessionSettings, settings_to_args
 
 SIM_TAKEOFF_S = 1.0  # a short take-off: CI time, not realism
+
+
+def _wait_bound(ports: list[int], proc, timeout: float = 60.0) -> None:
+    """Until another process holds every UDP port (our own bind then fails)."""
+    deadline = time.monotonic() + timeout
+    pending = list(ports)
+    while pending and time.monotonic() < deadline and proc.poll() is None:
+        still = []
+        for p in pending:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                try:
+                    s.bind(("127.0.0.1", p))
+                    still.append(p)  # free: the simulator has not bound it yet
+                except OSError:
+                    pass
+        pending = still
+        if pending:
+            time.sleep(0.05)  # a bind has no event to await
 
 
 def start_simulated_flight(spec, run: str, common: list[str], gateway_settings: SessionSettings,
@@ -24,6 +44,9 @@ def start_simulated_flight(spec, run: str, common: list[str], gateway_settings: 
     drones = spawn(["cfsim", *scenario, "--ports", *map(str, ports),
                     "--stats", str(logs_dir / "cfsim-stats.json")], log_file("cfsim"), spec.env)
     flight.append(drones)
+    # A gateway that dials before the drones listen gets "connection refused" from cflib's
+    # UDP link (a traceback in its log, then a retry): start it once they are bound.
+    _wait_bound(ports, drones)
     gateway = spawn(["gateway", "--radio", "0", "--uris",
                      *[f"udp://127.0.0.1:{p}" for p in ports], *scenario, "--run", run,
                      "--takeoff-s", str(SIM_TAKEOFF_S), "--toc-cache", str(logs_dir / "cf-toc"),
