@@ -72,8 +72,8 @@ def test_oracle_no_worse_than_resilient_on_mixed(cells):
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "mixed: individual is not worse than resilient (10 seeds: 0.100 ± 0.023 vs "
-    "0.104 ± 0.010). Sharing zone knowledge cuts attacks and time in zones, but it also "
+    "mixed: individual is not worse than resilient (10 seeds: 0.098 ± 0.016 vs "
+    "0.104 ± 0.011). Sharing zone knowledge cuts attacks and time in zones, but it also "
     "wedges robot 1 between C0 and S2 more often (7/10 vs 4/10 seeds), which costs trace."))
 def test_individual_tracks_worse_than_resilient_on_mixed(cells):
     diff, noise = _diff_and_noise(cells, "mixed", "individual", "resilient")
