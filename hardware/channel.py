@@ -13,9 +13,8 @@ from collections import Counter
 
 import zenoh
 
-from transport.bus import init_zenoh_logging
 from transport.config import SessionSettings
-from transport.membership import declare_alive
+from transport.session import open_session, release, wait_remote_subscriber
 
 from . import messages as hm
 
@@ -45,29 +44,14 @@ class HwChannel:
         self._last_warn = 0.0
 
     def open(self) -> "HwChannel":
-        init_zenoh_logging()
-        self._session = zenoh.open(self.settings.to_zenoh_config())
-        try:
-            if self._alive is not None:
-                self._token = declare_alive(self._session, self.run, *self._alive)
-        except BaseException:
-            self.close()
-            raise
+        self._session, self._token = open_session(self.settings, self.run, self._alive)
         return self
 
     def close(self) -> None:
         items = [self._token, *self._subs, *self._pubs.values()]
         self._token, self._subs, self._pubs = None, [], {}
-        for item in items:
-            if item is None:
-                continue
-            try:
-                item.undeclare()
-            except Exception as exc:  # keep closing the rest
-                log.debug("undeclare failed: %s", exc)
         session, self._session = self._session, None
-        if session is not None:
-            session.close()
+        release(items, session)
 
     def __enter__(self) -> "HwChannel":
         return self.open()
@@ -94,15 +78,7 @@ class HwChannel:
 
     def wait_matching(self, key: str, timeout: float) -> bool:
         """Until a subscriber in another session matches `key` (or timeout)."""
-        probe = self.session.declare_publisher(key, allowed_destination=zenoh.Locality.REMOTE)
-        seen = threading.Event()
-        listener = probe.declare_matching_listener(
-            lambda status: seen.set() if status.matching else None)
-        try:
-            return probe.matching_status.matching or seen.wait(timeout)
-        finally:
-            listener.undeclare()
-            probe.undeclare()
+        return wait_remote_subscriber(self.session, key, timeout)
 
     # ------------------------------------------------------------------ receive
     def subscribe(self, expr: str, sink: queue.Queue | None = None, tag: str = "zenoh") -> None:

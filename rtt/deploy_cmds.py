@@ -63,7 +63,7 @@ def _fail(msg: str, code: int = 2) -> int:
 # ------------------------------------------------------------------------------ router
 def router_main(args) -> int:
     from transport import keys
-    from transport.bus import init_zenoh_logging
+    from transport.session import init_zenoh_logging
     from transport.config import load_settings
 
     try:
@@ -327,7 +327,7 @@ class _Monitor:
         import zenoh
 
         from transport import keys
-        from transport.bus import init_zenoh_logging
+        from transport.session import init_zenoh_logging
         from transport.codec import Decoder, Rejected
         from transport.config import load_settings
 

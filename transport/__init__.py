@@ -3,7 +3,8 @@ validating msgpack codec, the link gate (jamming and injected faults), livelines
 membership, and `Bus`, which puts them together for one process. See docs/protocol.md."""
 
 from . import keys
-from .bus import Bus, init_zenoh_logging
+from .bus import Bus
+from .session import init_zenoh_logging
 from .codec import DEFAULT_LIMITS, REASONS, Decoder, Inbox, Limits, RejectCounter, Rejected, decode, encode, validate
 from .config import (
     DEFAULT_LEASE_MS,

@@ -27,26 +27,11 @@ from . import keys
 from .codec import DEFAULT_LIMITS, Decoder, Limits, RejectCounter, Rejected, encode
 from .config import SessionSettings
 from .gate import IN, OUT, PASS, LinkGate
-from .membership import MembershipWatcher, declare_alive
+from .membership import MembershipWatcher
+from .session import open_session, release, wait_remote_subscriber
 from .messages import Header
 
 log = logging.getLogger("transport.bus")
-
-_log_once = threading.Lock()
-_log_ready = False
-
-
-def init_zenoh_logging(level: str = "error") -> None:
-    """zenoh's Rust log, from RUST_LOG if set, else `level`; once per process."""
-    global _log_ready
-    with _log_once:
-        if not _log_ready:
-            try:
-                zenoh.init_log_from_env_or(level)
-            except Exception:  # already initialised by someone else
-                pass
-            _log_ready = True
-
 
 class Bus:
     def __init__(
@@ -97,15 +82,7 @@ class Bus:
 
     # ---------------------------------------------------------------- lifecycle
     def open(self) -> "Bus":
-        init_zenoh_logging()
-        self._session = zenoh.open(self.settings.to_zenoh_config())
-        try:
-            if self._alive_id is not None:
-                role, ident = self._alive_id
-                self._token = declare_alive(self._session, self.run, role, ident)
-        except BaseException:
-            self.close()
-            raise
+        self._session, self._token = open_session(self.settings, self.run, self._alive_id)
         return self
 
     def close(self) -> None:
@@ -113,16 +90,8 @@ class Bus:
         items = [self._watcher, self._token, *self._subscribers, *self._publishers.values()]
         self._watcher, self._token = None, None
         self._subscribers, self._publishers = [], {}
-        for item in items:
-            if item is None:
-                continue
-            try:
-                (item.close if isinstance(item, MembershipWatcher) else item.undeclare)()
-            except Exception as e:  # keep closing the rest
-                log.debug("undeclare failed: %s", e)
         session, self._session = self._session, None
-        if session is not None:
-            session.close()
+        release(items, session)
 
     def __enter__(self) -> "Bus":
         return self.open()
@@ -172,18 +141,8 @@ class Bus:
         return verdict
 
     def wait_matching(self, key: str, timeout: float) -> bool:
-        """Wait until a subscriber in another session matches `key`: a start-up barrier so
-        the first message is not published into the void."""
-        # A probe restricted to remote destinations: this session's own subscriptions (say
-        # on robot/**) would otherwise make any publisher "matching" before any link is up.
-        probe = self.session.declare_publisher(str(key), allowed_destination=zenoh.Locality.REMOTE)
-        seen = threading.Event()
-        listener = probe.declare_matching_listener(lambda status: seen.set() if status.matching else None)
-        try:
-            return probe.matching_status.matching or seen.wait(timeout)
-        finally:
-            listener.undeclare()
-            probe.undeclare()
+        """Until a subscriber in another session matches `key`."""
+        return wait_remote_subscriber(self.session, key, timeout)
 
     # ---------------------------------------------------------------- receiving
     def _on_sample(self, sample: zenoh.Sample) -> None:

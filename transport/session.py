@@ -1,0 +1,74 @@
+"""One Zenoh session's lifecycle, shared by every wrapper around a session (the team's Bus,
+the hardware channel): open with its liveliness token, wait for a remote subscriber, and
+close everything declared on it even when something fails half-way."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Any, Iterable
+
+import zenoh
+
+from .config import SessionSettings
+from .membership import declare_alive
+
+log = logging.getLogger("transport.session")
+
+_log_once = threading.Lock()
+_log_ready = False
+
+
+def init_zenoh_logging(level: str = "error") -> None:
+    """zenoh's Rust log, from RUST_LOG if set, else `level`; once per process."""
+    global _log_ready
+    with _log_once:
+        if not _log_ready:
+            try:
+                zenoh.init_log_from_env_or(level)
+            except Exception:  # already initialised by someone else
+                pass
+            _log_ready = True
+
+
+def open_session(settings: SessionSettings, run: str,
+                 alive: tuple[str, Any] | None) -> tuple[zenoh.Session, Any]:
+    """The session and its liveliness token (None without `alive`); closed again if the
+    token cannot be declared."""
+    init_zenoh_logging()
+    session = zenoh.open(settings.to_zenoh_config())
+    try:
+        token = declare_alive(session, run, *alive) if alive is not None else None
+    except BaseException:
+        session.close()
+        raise
+    return session, token
+
+
+def release(items: Iterable[Any], session: zenoh.Session | None) -> None:
+    """Undeclare (or close) every item, then close the session; one failure never stops
+    the rest."""
+    for item in items:
+        if item is None:
+            continue
+        try:
+            (item.undeclare if hasattr(item, "undeclare") else item.close)()
+        except Exception as exc:  # keep closing the rest
+            log.debug("undeclare failed: %s", exc)
+    if session is not None:
+        session.close()
+
+
+def wait_remote_subscriber(session: zenoh.Session, key: str, timeout: float) -> bool:
+    """Until a subscriber in another session matches `key` (a start-up barrier, so a first
+    message is not published into the void). The probe only counts remote destinations:
+    this session's own subscriptions would otherwise make it match before any link is up."""
+    probe = session.declare_publisher(str(key), allowed_destination=zenoh.Locality.REMOTE)
+    seen = threading.Event()
+    listener = probe.declare_matching_listener(
+        lambda status: seen.set() if status.matching else None)
+    try:
+        return probe.matching_status.matching or seen.wait(timeout)
+    finally:
+        listener.undeclare()
+        probe.undeclare()
