@@ -26,6 +26,19 @@ EXIT_GRACE_S = 5.0
 WORLD_GONE_S = 10.0  # longer than a link outage a run should ride out
 
 
+
+def _stop_on_signals() -> tuple[threading.Event, list[int]]:
+    """SIGTERM and SIGINT set the event (and are recorded) instead of raising mid-cleanup."""
+    stop, got = threading.Event(), []
+
+    def on_signal(signum, _frame):
+        got.append(signum)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    return stop, got
+
 def register(sub: argparse._SubParsersAction) -> None:
     la = sub.add_parser(
         "launch", help="start one host's processes of a team run",
@@ -78,15 +91,7 @@ def router_main(args) -> int:
         print(f"rtt router: {args.zenoh}: {str(exc).splitlines()[0]}", file=sys.stderr)
         return 2
     settings.mode = "router"
-    stop = threading.Event()
-    got: list[int] = []
-
-    def on_signal(signum, _frame):
-        got.append(signum)
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop, got = _stop_on_signals()
     init_zenoh_logging()
     import zenoh
 
@@ -227,15 +232,7 @@ def _run_host(team, host, out: Path, configs: dict[str, Path], log_level: str) -
     logs = out / "logs"
     logs.mkdir(exist_ok=True)
     opened, procs = [], {}
-    stop = threading.Event()
-    signalled: list[int] = []
-
-    def on_signal(signum, _frame):
-        signalled.append(signum)
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop, signalled = _stop_on_signals()
     monitor = None
     try:
         if not host.world:

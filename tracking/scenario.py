@@ -408,24 +408,8 @@ def parse_scenario(data: dict, source: str) -> Scenario:
     planner = _parse_planner(c, c.optional(data, "planner", {}))
 
     zones = c.mapping(data["zones"], "zones", (), ("sensing", "comm"))
-    sensing_zones = []
-    for k, z in enumerate(c.sequence(c.optional(zones, "sensing", []), "zones.sensing")):
-        p = f"zones.sensing[{k}]"
-        c.mapping(z, p, ("mean", "cov", "clearance"))
-        sensing_zones.append(SensingZone(
-            mean=c.vec2(z["mean"], f"{p}.mean"),
-            cov=c.cov(z["cov"], f"{p}.cov"),
-            clearance=c.number(z["clearance"], f"{p}.clearance", positive=True),
-        ))
-    comm_zones = []
-    for k, z in enumerate(c.sequence(c.optional(zones, "comm", []), "zones.comm")):
-        p = f"zones.comm[{k}]"
-        c.mapping(z, p, ("mean", "cov", "ratio"))
-        comm_zones.append(CommZone(
-            mean=c.vec2(z["mean"], f"{p}.mean"),
-            cov=c.cov(z["cov"], f"{p}.cov"),
-            ratio=c.number(z["ratio"], f"{p}.ratio", positive=True),
-        ))
+    sensing_zones = _parse_zones(c, zones, "sensing", "clearance", SensingZone)
+    comm_zones = _parse_zones(c, zones, "comm", "ratio", CommZone)
 
     c.mapping(data["attack"], "attack", ("period", "recover_eps"))
     attack = AttackSpec(
@@ -443,6 +427,17 @@ def parse_scenario(data: dict, source: str) -> Scenario:
         sensing_zones=tuple(sensing_zones), comm_zones=tuple(comm_zones), attack=attack,
         faults=faults, source=str(source),
     )
+
+
+def _parse_zones(c: "_Checker", zones: dict, kind: str, param: str, cls) -> list:
+    """`zones.<kind>`: each {mean, cov, <param>}, param being clearance or ratio."""
+    out = []
+    for k, z in enumerate(c.sequence(c.optional(zones, kind, []), f"zones.{kind}")):
+        p = f"zones.{kind}[{k}]"
+        c.mapping(z, p, ("mean", "cov", param))
+        out.append(cls(c.vec2(z["mean"], f"{p}.mean"), c.cov(z["cov"], f"{p}.cov"),
+                       c.number(z[param], f"{p}.{param}", positive=True)))
+    return out
 
 
 def _parse_sensor(c: _Checker, v) -> SensorModel:
