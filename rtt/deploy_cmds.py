@@ -15,16 +15,13 @@ import argparse
 import json
 import signal
 import socket
-import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
 
 PROBE_TIMEOUT_S = 5.0
-EXIT_GRACE_S = 5.0
 WORLD_GONE_S = 10.0  # longer than a link outage a run should ride out
-
 
 
 def _stop_on_signals() -> tuple[threading.Event, list[int]]:
@@ -38,6 +35,7 @@ def _stop_on_signals() -> tuple[threading.Event, list[int]]:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     return stop, got
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     la = sub.add_parser(
@@ -276,12 +274,9 @@ def _supervise(team, host, procs, stop, signalled, monitor, out: Path) -> int:
               f"{out / 'logs'}", file=sys.stderr)
         return 1
     # The run is over: the agents here leave on the world's stop; stop_all ends the rest.
-    deadline = time.monotonic() + EXIT_GRACE_S
-    for q in workers.values():
-        try:
-            q.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            pass
+    from rtt.launcher import wait_all
+
+    wait_all(workers.values())
     codes = {n: q.returncode for n, q in workers.items()}
     bad = {n: c for n, c in codes.items() if c not in (0, None)}
     if bad:

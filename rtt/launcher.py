@@ -90,6 +90,16 @@ def stop_all(procs: list[subprocess.Popen], grace: float = EXIT_GRACE_S) -> None
             p.wait()
 
 
+def wait_all(procs, grace: float = EXIT_GRACE_S) -> None:
+    """Give processes that were told to stop `grace` seconds, together, to leave."""
+    deadline = time.monotonic() + grace
+    for p in procs:
+        try:
+            p.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pass
+
+
 def launch(spec: LaunchSpec, progress=None) -> int:
     spec.out.mkdir(parents=True, exist_ok=True)
     run = f"r{os.getpid()}-{secrets.token_hex(3)}"
@@ -182,12 +192,7 @@ def _supervise(spec: LaunchSpec, bus: Bus, ch: Children, progress) -> int:
             return 1
     code = ch.world.returncode
     # The world said stop; agents leave on their own, else stop_all ends them.
-    deadline = time.monotonic() + EXIT_GRACE_S
-    for p in ch.robots.values():
-        try:
-            p.wait(max(0.0, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            pass
+    wait_all(ch.robots.values())
     if code != 0:
         print(f"rtt run: the world process exited with {code}; see {spec.out / 'logs'}",
               file=sys.stderr)
