@@ -17,14 +17,17 @@ from transport.codec import Decoder, Inbox, Limits, Rejected, decode, encode
 from transport.config import SessionSettings, load_settings, loopback_settings, mesh_settings
 from transport.gate import HOLD, IN, OUT, PASS, LinkGate, parse_duration, parse_fault
 from transport.messages import (
+    EVENT_KINDS,
     MESSAGE_TYPES,
     Control,
+    EventInfo,
     GroupEstimate,
     Health,
     Measurement,
     Plan,
     Pose,
     Rejoin,
+    Report,
     RobotStatus,
     TargetTruth,
     Tick,
@@ -81,7 +84,7 @@ def any_message(draw):
     r = draw(robot_id)
     h = {k: draw(v) for k, v in header("world" if kind in ("tick", "truth", "status", "control") else f"robot/{r}").items()}
     if kind == "tick":
-        return keys.world_tick(RUN), Tick(draw(step), **h)
+        return keys.world_tick(RUN), Tick(draw(step), [[x] for x in draw(ids)], **h)
     if kind == "truth":
         return keys.world_truth(RUN), TargetTruth(draw(step), draw(st.lists(vec2, max_size=8)), **h)
     if kind == "status":
@@ -97,7 +100,10 @@ def any_message(draw):
         ok = draw(st.booleans())
         reading = st.tuples(st.integers(0, 1023), st.floats(0, 4e4), st.floats(-math.pi, math.pi))
         readings = draw(st.lists(reading, max_size=6)) if ok else []
-        return keys.robot_meas(RUN, r), Measurement(r, draw(step), draw(vec2), ok, readings, **h)
+        return keys.robot_meas(RUN, r), Measurement(r, draw(step), draw(vec2), ok, readings,
+                                                    draw(zones), draw(step),
+                                                    draw(st.integers(-1, 10**6)),
+                                                    draw(st.booleans()), **h)
     if kind == "health":
         msg = Health(r, draw(step), draw(mode), draw(st.integers(0, 10**6)), draw(ids), draw(step), **h)
         return keys.robot_health(RUN, r), msg
@@ -109,8 +115,20 @@ def any_message(draw):
         commands = {m: draw(st.lists(speed, min_size=2, max_size=2)) for m in members if draw(st.booleans())}
         msg = Plan(draw(step), draw(step), members, commands, draw(st.floats(0, 1e6)), draw(st.booleans()), **h)
         return keys.group_plan(RUN, r), msg
+    if kind == "report":
+        means, covs = draw(estimate_arrays())
+        event = st.builds(EventInfo, st.sampled_from(EVENT_KINDS), robot_id, step,
+                          st.sampled_from(["", "sensing0", "comm1"]), st.integers(-1, 10**6))
+        msg = Report(r, draw(step), draw(mode), draw(st.integers(-1, 255)), draw(step), draw(ids),
+                     means, covs, draw(st.floats(0, 1e6)), draw(st.integers(0, 10**6)),
+                     draw(vec2), draw(st.lists(speed, min_size=2, max_size=2)),
+                     draw(st.lists(event, max_size=4)), draw(st.integers(0, 10**6)), **h)
+        return keys.report(RUN, r), msg
+    assert kind == "estimate", kind  # a new kind must get its own branch above
     means, covs = draw(estimate_arrays())
-    msg = GroupEstimate(draw(step), draw(step), draw(ids), means, covs, draw(zones), **h)
+    tag = st.tuples(st.integers(-1, 255), st.integers(0, 10**6)).map(list)
+    msg = GroupEstimate(draw(step), draw(step), draw(ids), means, covs, draw(zones), draw(tag),
+                        draw(st.lists(tag, max_size=3)), **h)
     return keys.group_estimate(RUN, r), msg
 
 
