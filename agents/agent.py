@@ -1,25 +1,30 @@
 """`rtt agent`: one robot as its own OS process, talking to its team over Zenoh.
 
-Per step it reads the world's tick (truth and its attack status in simulation), senses,
-publishes its measurement to its group, elects the coordinator with its peers, and either
-coordinates (publishing the plan and the group estimate) or applies its coordinator's plan.
-Cut off, or without a plan before the deadline, it plans alone with its own EKF.
+Per step it reads its status from the world (its attacks, the targets' truth in simulation,
+its radio group), senses, publishes its measurement, and either coordinates (publishing the
+plan and the group estimate) or applies the plan its coordinator sent it. Cut off, or
+without a plan before the deadline, it plans alone with its own EKF.
 
-Clocks: under `sim` (lockstep) the group is the one the world's simulated radio names in
-the tick and every wait is for a message that will come (or for its sender's liveliness to
-vanish); under `wall` the group is whoever was heard by the measurement deadline and the
-plan must arrive by the plan deadline, or the robot plans alone.
+Clocks: under `sim` (lockstep) the group is the one the world's simulated radio names and
+every wait is for a message that will come (or for its sender's liveliness to vanish);
+every member hears every measurement and all elect the same coordinator, as in the
+in-memory run. Under `wall` only the robots that may have to coordinate listen to
+measurements (`candidate`); the others publish theirs and take the newest-term plan that
+names them. Every delivered message costs its receiver ~0.13 ms of CPU here, so "everyone
+hears everyone" (M² deliveries a step) was most of the CPU at 16 robots and all of it at 32.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from coordinator.group_step import MemberInput
+from coordinator.view import HeardView
 import viz
 from tracking.methods import Method
 from tracking.scenario import Scenario
@@ -29,7 +34,7 @@ from transport.codec import STALE_TERM, Rejected
 from transport.config import SessionSettings
 from transport.gate import Fault, LinkGate
 from transport.mailbox import Mailbox, Stopped
-from transport.messages import Health, Measurement, Plan, Rejoin, RobotStatus, Tick
+from transport.messages import GroupEstimate, Health, Measurement, Plan, Rejoin, RobotStatus
 
 from . import wire
 from .backend import Backend
@@ -37,8 +42,8 @@ from .robot_core import LOCAL, Condition, RobotCore
 
 log = logging.getLogger("rtt.agent")
 
-# Fractions of dt after the tick: the coordinator plans with the measurements heard by the
-# first; a member without a plan by the second plans alone (wall clock).
+# Fractions of dt after the status arrived: the coordinator plans with the measurements
+# heard by the first; a member without a plan by the second plans alone (wall clock).
 MEAS_DEADLINE = 0.35
 PLAN_DEADLINE = 0.8
 # Lockstep waits are for messages that will come; this bounds a wait on a live but silent
@@ -46,6 +51,9 @@ PLAN_DEADLINE = 0.8
 LOCKSTEP_PATIENCE_S = 3.0
 # Generous: 16 robot processes building their planners on 2 cores take over a minute.
 BARRIER_TIMEOUT_S = 300.0
+# Start-up heartbeat. Every robot hears every other's: 16 robots at 10 Hz were 2 560
+# deliveries a second while the team was still starting.
+HEALTH_PERIOD_S = 0.25
 
 
 @dataclass
@@ -67,7 +75,7 @@ class Agent:
         self.id = cfg.robot
         self.backend = backend
         self.core = RobotCore(self.sc, cfg.method, self.id)
-        self._t = 0.0  # run time of the current tick
+        self._t = 0.0  # run time of the current step
         self._tick_mono = time.monotonic()
         self.gate = LinkGate(now=self._now, seed=cfg.seed * 1000 + self.id,
                              name=f"robot{self.id}", robot=self.id)
@@ -79,9 +87,19 @@ class Agent:
         self._verdicts: dict[tuple[str, int, int], bool] = {}
         self._stale_seen: set[tuple] = set()
         self.viz = viz.Recorder.from_env(f"robot{self.id}", zones=viz.zone_table(self.sc))
+        # Wall clock: teammates heard within the liveliness lease stay in the view, and a
+        # robot stays a candidate that long after its last reason to be one.
+        self.window = max(1, math.ceil(cfg.settings.lease_ms / 1e3 / self.sc.dt))
+        self.heard = HeardView(self.id, self.window)
+        self._meas_subs: list = []
+        self._candidate_until = -1  # last step it has a reason to listen to measurements
+        # (step, coordinator, members) of the last plan it applied. At the start: robot 0's
+        # team, so only the lowest ids listen to measurements (every robot listening at
+        # once is 16² deliveries a step, at the moment the planners warm up).
+        self._followed: tuple[int, int, list[int]] = (0, min(self.ids), list(self.ids))
 
     def _now(self) -> float:
-        """Run time: the tick's time plus what has elapsed since it arrived."""
+        """Run time: the step's time plus what has elapsed since its status arrived."""
         return self._t + (time.monotonic() - self._tick_mono)
 
     # ------------------------------------------------------------------------------------
@@ -90,21 +108,37 @@ class Agent:
         lockstep = self.cfg.clock == "sim"
         with Bus(self.cfg.settings, run, keys.robot_sender(self.id), gate=self.gate,
                  alive=("robot", self.id), gate_inbound=not lockstep) as bus:
-            bus.subscribe([keys.world_tick(run), keys.world_truth(run), keys.world_control(run),
-                           keys.world_status(run, self.id), *keys.team_exprs(run)])
+            prefix = keys.prefix(run)
+            bus.subscribe([keys.world_control(run), keys.world_status(run, self.id),
+                           f"{prefix}/robot/*/health", f"{prefix}/group/**"])
             self.bus, self.box = bus, Mailbox(bus)
             self.watcher = bus.watcher()
+            if lockstep:
+                self._listen(True)  # every member hears every measurement, as in memory
+            else:
+                self._candidate(0)
             try:
+                self.core.warm_up()
                 self._barrier()
                 step = -1
                 while True:
-                    tick = self._next_tick(step)
-                    step = tick.step
-                    self._step(tick)
+                    status = self._next_status(step)
+                    step = status.step
+                    self._step(status)
             except Stopped:
                 return 0
             finally:
                 self.viz.close()
+
+    def _listen(self, on: bool) -> None:
+        """Subscribe to (or leave) the team's measurements and rejoins."""
+        if on and not self._meas_subs:
+            prefix = keys.prefix(self.cfg.run)
+            self._meas_subs = self.bus.subscribe([f"{prefix}/robot/*/meas",
+                                                  f"{prefix}/robot/*/rejoin"])
+        elif not on and self._meas_subs:
+            self.bus.unsubscribe(self._meas_subs)
+            self._meas_subs = []
 
     def _health(self, ready: bool, step: int = 0) -> None:
         self.bus.publish(keys.robot_health(self.cfg.run, self.id),
@@ -120,7 +154,7 @@ class Agent:
         while time.monotonic() < deadline:
             ready = world_heard and self._heard_ids >= set(self.ids)
             self._health(ready)
-            end = time.monotonic() + 0.1
+            end = time.monotonic() + HEALTH_PERIOD_S
             while time.monotonic() < end:
                 item = self.bus.recv_keyed(max(0.0, end - time.monotonic()))
                 if item is None:
@@ -130,7 +164,7 @@ class Agent:
                     self._heard_ids.add(msg.robot)
                 elif getattr(msg, "command", None) == "hello":
                     world_heard = True
-                elif isinstance(msg, Tick):
+                elif isinstance(msg, RobotStatus):
                     self.box.store(key, msg)
                     return
                 elif getattr(msg, "command", None) == "stop":
@@ -139,51 +173,41 @@ class Agent:
                     self.box.store(key, msg)
         raise TimeoutError("start-up barrier: the world or a teammate never answered")
 
-    def _next_tick(self, last: int) -> Tick:
-        """Lockstep: the next tick. Wall clock: the newest one — a robot that fell behind
-        skips the steps it missed rather than acting late on each of them."""
+    def _next_status(self, last: int) -> RobotStatus:
+        """Lockstep: the next step's status. Wall clock: the newest one — a robot that fell
+        behind skips the steps it missed rather than acting late on each of them."""
         while True:
             self.box.pump(0)
-            got = [self.box.get("tick", None, s) for s in range(last + 1, self.box.latest_step + 1)]
+            got = [self.box.get("status", self.id, s)
+                   for s in range(last + 1, self.box.latest_step + 1)]
             got = [t for t in got if t is not None]
             if got:
-                tick = got[0] if self.cfg.clock == "sim" else got[-1]
-                ok = self.box.wait(lambda: self._world_inputs(tick.step) is not None,
-                                   time.monotonic() + LOCKSTEP_PATIENCE_S)
-                if ok:
-                    return tick
-                log.warning("robot %d: tick %d without truth/status; skipped", self.id, tick.step)
-                last = tick.step
-                continue
+                return got[0] if self.cfg.clock == "sim" else got[-1]
             self.box.pump(0.5)
             if self.box.stopped:
                 raise Stopped()
 
-    def _world_inputs(self, step: int):
-        truth = self.box.get("truth", None, step)
-        status = self.box.get("status", self.id, step)
-        return None if truth is None or status is None else (truth, status)
-
     # ------------------------------------------------------------------------------------
-    def _step(self, tick: Tick) -> None:
-        k = tick.step
-        self._t, self._tick_mono = tick.t, time.monotonic()
+    def _step(self, status: RobotStatus) -> None:
+        k = status.step
+        self._t = status.t
+        self._tick_mono = min(time.monotonic(), self.box.arrived.get(k, time.monotonic()))
         self.box.advance(k)
         self._verdicts = {key: v for key, v in self._verdicts.items() if key[2] >= k}
-        truth, status = self._world_inputs(k)
         cond = self._condition(status)
-        readings = self.backend.measurements(np.array(truth.positions, float), cond.sensing_ok)
+        readings = self.backend.measurements(np.array(status.truth, float).reshape(-1, 2),
+                                             cond.sensing_ok)
         mine = self.core.sense(k, cond, self.backend.pose(), readings)
-        command = self.core.alone(k) if mine is None else self._with_team(tick, mine)
+        command = self.core.alone(k) if mine is None else self._with_team(status, mine)
         self.backend.apply(command)
         report, pose = self.core.report(k), self.backend.pose()
         self.bus.publish(keys.report(self.cfg.run, self.id),
-                         wire.report(report, pose, command, self.bus.rejected, tick.t))
+                         wire.report(report, pose, command, self.bus.rejected, status.t))
         # After the report, so the world's wait for it never includes recording.
-        self.viz.robot_step(k, tick.t, self.id, pose, report.mode, report.estimate.means,
+        self.viz.robot_step(k, status.t, self.id, pose, report.mode, report.estimate.means,
                             report.estimate.covs, report.solve_ms, report.plan_age_steps,
                             viz.zone_names(self.core.knowledge), report.leader in (self.id, -1))
-        self.viz.events(k, tick.t, report.events, pose)
+        self.viz.events(k, status.t, report.events, pose)
 
     def _condition(self, status: RobotStatus) -> Condition:
         """The world's verdict for this step; jamming closes this robot's radio."""
@@ -192,44 +216,97 @@ class Agent:
                          tuple(z.index for z in status.revealed if z.kind == "sensing"),
                          tuple(z.index for z in status.revealed if z.kind == "comm"))
 
-    def _with_team(self, tick: Tick, mine: MemberInput) -> np.ndarray:
-        """Send this robot's input, elect with the members heard, coordinate or follow."""
-        run, k, sc = self.cfg.run, tick.step, self.sc
+    def _with_team(self, status: RobotStatus, mine: MemberInput) -> np.ndarray:
+        """Send this robot's input, then coordinate or follow."""
+        run, k, sc = self.cfg.run, status.step, self.sc
         if mine.rejoin is not None:
-            self.bus.publish(keys.robot_rejoin(run, self.id), wire.rejoin(sc, mine, k, tick.t))
-        self.bus.publish(keys.robot_meas(run, self.id), wire.measurement(sc, mine, k, tick.t))
-        members = sorted([mine] + self._gather(tick), key=lambda m: m.robot)
-        leader = self.core.elect(k, members)
+            self.bus.publish(keys.robot_rejoin(run, self.id), wire.rejoin(sc, mine, k, status.t))
+        self.bus.publish(keys.robot_meas(run, self.id), wire.measurement(sc, mine, k, status.t))
+        if self.cfg.clock == "sim":
+            expected = set(status.group) - {self.id}
+            members = sorted([mine] + self._gather(k, expected,
+                                                   time.monotonic() + LOCKSTEP_PATIENCE_S),
+                             key=lambda m: m.robot)
+            leader = self.core.elect(k, members)
+        elif self._candidate(k):
+            members, leader = self._elect_wall(k, mine)
+        else:
+            members, leader = [mine], None  # a plain member: the plan names its coordinator
         if leader == self.id:
             out = self.core.lead(k, members)
             ids = [m.robot for m in members]
+            term = self.core.term
             self.bus.publish(keys.group_plan(run, self.id),
-                             wire.plan(self.core.term, k, ids, out.commands, out.plan.solve_ms,
-                                       out.plan.ok, tick.t))
+                             wire.plan(term, k, ids, out.commands, out.plan.solve_ms,
+                                       out.plan.ok, status.t))
             self.bus.publish(keys.group_estimate(run, self.id),
-                             wire.group_estimate(sc, self.core.term, ids, out.state, tick.t))
-            return self.core.follow(out.state, out.commands[self.id])
+                             wire.group_estimate(sc, term, ids, out.state, status.t))
+            self._followed = (k, self.id, ids)
+            return self.core.follow(out.state, out.commands[self.id], term)
         got = self._await_plan(leader, k)
         if got is None:
             return self.core.alone(k, LOCAL)
         plan, est = got
-        return self.core.follow(wire.group_state(est), plan.commands[self.id])
+        coordinator = int(plan.src.split("/")[1])
+        self._followed = (k, coordinator, list(plan.members))
+        if leader is None:
+            self.core.join(coordinator, plan.members)
+        return self.core.follow(wire.group_state(est), plan.commands[self.id], plan.term)
 
-    def _expected(self, tick: Tick) -> set[int]:
-        for g in tick.groups:
-            if self.id in g:
-                return set(g) - {self.id}
-        return set()
+    # -- wall clock -------------------------------------------------------------------------
+    def _candidate(self, k: int) -> bool:
+        """Whether this robot listens to measurements (it may have to coordinate): while it
+        coordinates; as the deputy (the lowest other id of the plan it follows); while it
+        follows a coordinator of a higher id (the lowest id takes over once up to date); and
+        while no plan has reached it for two leases. It stays one for a lease after its last
+        reason, so a late plan or one missed step does not make it drop and re-subscribe."""
+        f = self._followed
+        reason = k - f[0] > 2 * self.window  # orphaned: nobody has coordinated it lately
+        if not reason:
+            _, coordinator, members = f
+            others = sorted(set(members) - {coordinator})
+            reason = (coordinator == self.id or self.id < coordinator
+                      or (others and others[0] == self.id))
+        if reason:
+            self._candidate_until = k + self.window
+        on = k <= self._candidate_until
+        self._listen(on)
+        return on and bool(self._meas_subs)
 
-    def _gather(self, tick: Tick):
-        """The other members' inputs for this step."""
-        k = tick.step
-        if self.cfg.clock == "sim":
-            expected = self._expected(tick)
-            deadline = time.monotonic() + LOCKSTEP_PATIENCE_S
-        else:
-            expected = set(self.ids) - {self.id}
+    def _elect_wall(self, k: int, mine: MemberInput):
+        """Wall clock, a candidate: the view is whoever was heard lately and is alive
+        (HeardView), so a late message changes no view, and its lowest id coordinates.
+        Lockstep's freshness rule (an up-to-date robot first) needs every robot to know
+        every other's state at this step, which wall clock cannot promise: judged from
+        late or missing measurements it named a different coordinator at every robot. A
+        coordinator whose state is stale gets the members' newer estimate back the next
+        step (they see their state's tag missing from its `includes` and send it)."""
+        self.box.pump(0)
+        self._note_heard(k)
+        alive = self.watcher.alive_ids("robot")
+        view = self.heard.view(k, alive)
+        leader = self.heard.coordinator(k, alive)
+        members = [mine]
+        if leader == self.id:
             deadline = self._tick_mono + MEAS_DEADLINE * self.sc.dt
+            members += self._gather(k, self.heard.expected(k, alive) - {self.id}, deadline,
+                                    among=set(view))
+            members.sort(key=lambda m: m.robot)
+        return members, self.core.elect(k, members, view=view, leader=leader)
+
+    def _note_heard(self, k: int) -> None:
+        for i in self.ids:
+            for s in range(k, k - self.window - 1, -1):
+                m = self.box.get("meas", i, s)
+                if m is not None:
+                    self.heard.heard(i, s)
+                    break
+
+    # -- both clocks ----------------------------------------------------------------------
+    def _gather(self, k: int, expected: set[int], deadline: float,
+                among: set[int] | None = None) -> list[MemberInput]:
+        """The other members' inputs for step k: every expected one (or its sender gone, or
+        the deadline); in wall clock also whoever else of `among` came in time."""
 
         def complete(i: int) -> bool:
             m = self._heard("meas", i, k)
@@ -240,41 +317,59 @@ class Agent:
             return all(complete(i) or i not in alive for i in expected)
 
         self.box.wait(lambda: all(complete(i) for i in expected), deadline, gone)
+        pool = expected if among is None else (expected | among) - {self.id}
         out = []
-        for i in sorted(expected):
+        for i in sorted(pool):
             if complete(i):
                 m: Measurement = self._heard("meas", i, k)
                 rj: Rejoin | None = self._heard("rejoin", i, k) if m.rejoin else None
                 out.append(wire.member_input(m, rj))
         return out
 
-    def _await_plan(self, leader: int, k: int):
+    def _await_plan(self, leader: int | None, k: int) -> tuple[Plan, GroupEstimate] | None:
+        """The plan for step k that names this robot, with its group estimate: from
+        `leader`, or (None: a wall-clock member) from whichever coordinator sends one,
+        the newest term first. None when none came in time or its term is fenced off."""
         if self.cfg.clock == "sim":
             deadline = time.monotonic() + LOCKSTEP_PATIENCE_S
         else:
             deadline = self._tick_mono + PLAN_DEADLINE * self.sc.dt
+        senders = self.ids if leader is None else [leader]
 
-        def plan_ok() -> bool:
-            p = self._heard("plan", leader, k)
-            if p is not None and p.term < self.core.term:
-                self._stale(p)
-                return False
-            return p is not None and self._heard("estimate", leader, k) is not None
+        def best():
+            plans = []
+            for c in senders:
+                p = self._heard("plan", c, k)
+                if p is None or self.id not in p.commands:
+                    continue
+                if not self.core.accepts(p.term):
+                    self._stale(p)
+                    continue
+                plans.append((p.term, c, p))
+            return max(plans, key=lambda x: x[:2]) if plans else None
 
-        self.box.wait(plan_ok, deadline, lambda: leader not in self.watcher.alive_ids("robot"))
-        p: Plan | None = self._heard("plan", leader, k)
-        if p is None or self.id not in p.commands or p.term < self.core.term:
-            # A plan of an older term, or none in time: this robot plans alone.
-            return None
-        est = self._heard("estimate", leader, k)
-        return (p, est) if est is not None else None
+        def ready() -> bool:
+            b = best()
+            return b is not None and self._heard("estimate", b[1], k) is not None
+
+        def gone() -> bool:
+            # Never past the next step's status: waiting on made a robot late for every
+            # step after (its measurement missed the next plan, so it waited again).
+            if self.cfg.clock != "sim" and self.box.get("status", self.id, k + 1) is not None:
+                return True
+            return leader is not None and leader not in self.watcher.alive_ids("robot")
+
+        self.box.wait(ready, deadline, gone)
+        b = best()
+        est = None if b is None else self._heard("estimate", b[1], k)
+        return None if est is None else (b[2], est)
 
     def _stale(self, msg) -> None:
         """A plan of an older term than this robot's view: dropped, counted, never applied."""
         key = (msg.KIND, msg.step, msg.seq)
         if key not in self._stale_seen:
             self._stale_seen.add(key)
-            self.bus.counter.add(Rejected(STALE_TERM, f"term {msg.term} < {self.core.term}"))
+            self.bus.counter.add(Rejected(STALE_TERM, f"term {msg.term} < {self.core.terms.fence}"))
             self.box.take(msg.KIND, int(msg.src.split("/")[1]), msg.step)
 
     def _heard(self, kind: str, sender: int, k: int):

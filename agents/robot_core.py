@@ -20,20 +20,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from coordinator.election import elect
+from coordinator.terms import Terms
 from coordinator.group_step import (INITIAL_TAG, GroupOutput, GroupState, GroupStep,
                                     MemberInput, Tag)
 from tracking.ekf import Estimate, Reading
 from tracking.events import Event, comm_zone, sensing_zone
 from tracking.methods import KnowledgePolicy, Method, ZoneKnowledge
+from tracking.plan_inputs import plan_input
 from tracking.scenario import Scenario
 
 from .solo_step import SoloStep
 
-# Robot ids fit in 8 bits (the wire protocol allows 256 robots).
-TERM_ID_BITS = 8
-
 NOMINAL, SENSING_ATTACKED, JAMMED, ESCAPING, LOCAL = (
     "nominal", "sensing_attacked", "jammed", "escaping", "local")
+# A robot whose plan is late (its radio up) holds its last command this many steps before it
+# solves its own plan: a coordinator a step late costs its members no CPU.
+HOLD_STEPS = 3
 
 
 @dataclass(frozen=True)
@@ -82,10 +84,11 @@ class RobotCore:
         self.group_state = GroupState(Estimate.initial(starts, scenario.estimator.P0))
         self.local: Estimate | None = None  # set while the robot plans alone
         self.local_tag: Tag = INITIAL_TAG
+        self._local_cut = False  # the radio was down at some step of the local episode
         # An estimate the group has not folded in (this robot's side of a healed
         # partition), sent with the next measurement.
         self.pending: tuple[Estimate, Tag] | None = None
-        self.term = 0
+        self.terms = Terms(robot)
         self.view: tuple[int, ...] = ()
         self.leader = -1
         self.plan_age = 0
@@ -97,6 +100,22 @@ class RobotCore:
         self._solve_ms = 0.0
         self._mode = NOMINAL
         self._rejoin_tag: Tag | None = None
+        self._command = np.zeros(2)  # the last command applied
+
+    def warm_up(self) -> None:
+        """Run each planner once on the starting positions, then reset it (see
+        Planner.warm_up): a process does this before it reports ready."""
+        sc = self.sc
+        starts = {r.id: np.array(r.start, float) for r in sc.robots}
+        prior = self.group_state.estimate
+        nz = (len(sc.sensing_zones), len(sc.comm_zones))
+        known = {i: self.policy.plans_with(self.knowledge, *nz) for i in starts}
+        ids = sorted(starts)
+        self.group_step.planner.warm_up(plan_input(
+            sc, ids, starts, ids, {i: True for i in ids}, prior, known))
+        self.solo.planner.warm_up(plan_input(
+            sc, [self.id], {self.id: starts[self.id]}, [self.id], {self.id: True}, prior,
+            {self.id: known[self.id]}, single=True))
 
     # 1 ---------------------------------------------------------------------------------
     def sense(self, step: int, cond: Condition, position: np.ndarray,
@@ -107,7 +126,14 @@ class RobotCore:
         self._rejoin_tag = None
         if not cond.comm_ok:
             return None
-        if self.local is not None:
+        if self.local is not None and not self._local_cut:
+            # It planned alone with its radio up (its plan came late): its measurements
+            # reached the group all along, so there is nothing to merge back. Merging every
+            # such estimate by CI made one late step cost the next coordinator a merge per
+            # member, which made that plan late too (seen at 16 robots, wall clock).
+            self.local = None
+            rejoin, tag = None, None
+        elif self.local is not None:
             rejoin, tag = self.local, self.local_tag
             self.local = None
         elif self.pending is not None:
@@ -117,7 +143,7 @@ class RobotCore:
         self.pending = None
         self._rejoin_tag = tag
         return MemberInput(self.id, self._position, cond.sensing_ok, self._readings,
-                           self.knowledge, rejoin, tag, self.term, self.group_state.step)
+                           self.knowledge, rejoin, tag, self.terms.heard, self.group_state.step)
 
     def _learn(self, step: int, cond: Condition) -> list[Event]:
         """An attack reveals its zone to the attacked robot; the group hears of it through
@@ -136,27 +162,37 @@ class RobotCore:
         return events
 
     # 2 ---------------------------------------------------------------------------------
-    def elect(self, step: int, members: list[MemberInput]) -> int:
-        """Term and coordinator from the members heard this step (itself included)."""
-        self._set_view(tuple(sorted(m.robot for m in members)),
-                       max(m.term for m in members))
-        leader = elect(list(self.view), {m.robot: m.state_step for m in members})
-        if leader == self.id and self.leader != self.id:
-            self._events.append(Event(step, self.id, "leader", value=self.term))
+    def elect(self, step: int, members: list[MemberInput], view: tuple[int, ...] | None = None,
+              leader: int | None = None) -> int:
+        """The coordinator of `view` (default: the members heard this step, itself
+        included): the lowest id of the freshest group state (lockstep, every member's
+        input at hand), or `leader` as the caller judged it (wall clock, HeardView)."""
+        for m in members:
+            self.terms.hear(m.term)
+        self.view = tuple(sorted(view if view is not None else (m.robot for m in members)))
+        if leader is None:
+            leader = elect(list(self.view), {m.robot: m.state_step for m in members})
+        if leader == self.id:
+            term, _ = self.terms.coordinate(self.view)
+            if self.leader != self.id:
+                self._events.append(Event(step, self.id, "leader", value=term))
         self.leader = leader
         return leader
 
-    def _set_view(self, view: tuple[int, ...], heard_term: int) -> None:
-        """The term grows on every change of view, past any term heard.
+    def join(self, leader: int, view) -> None:
+        """Wall clock, a plain member: it did not elect; the plan it got names the leader
+        and the view (its members)."""
+        self.view = tuple(sorted(view))
+        self.leader = leader
 
-        A term is (epoch, lowest id of the view) packed as epoch·256 + id: two partitions
-        that change view at the same moment get different terms, and the view after a heal
-        outranks both.
-        """
-        if view != self.view:
-            epoch = max(self.term, heard_term) >> TERM_ID_BITS
-            self.term = ((epoch + 1) << TERM_ID_BITS) | view[0]
-            self.view = view
+    @property
+    def term(self) -> int:
+        """The term it acts under: the one it opened as coordinator, else the one it follows."""
+        return self.terms.current
+
+    def accepts(self, plan_term: int) -> bool:
+        """A plan of an older term than this robot's fence is never applied."""
+        return self.terms.accepts(plan_term)
 
     # 3 ---------------------------------------------------------------------------------
     def lead(self, step: int, members: list[MemberInput]) -> GroupOutput:
@@ -166,8 +202,10 @@ class RobotCore:
         return out
 
     # 4 ---------------------------------------------------------------------------------
-    def follow(self, state: GroupState, command: np.ndarray) -> np.ndarray:
-        """Apply the coordinator's plan and keep its state (to coordinate next, if need be)."""
+    def follow(self, state: GroupState, command: np.ndarray, term: int) -> np.ndarray:
+        """Apply the coordinator's plan (of `term`) and keep its state (to coordinate next,
+        if need be)."""
+        self.terms.follow(term)
         held = self.group_state
         if held.tag not in state.includes and held.step >= 0 and self._rejoin_tag is None:
             self.pending = (held.estimate, held.tag)
@@ -175,22 +213,31 @@ class RobotCore:
         self.knowledge = self.policy.knows(state.knowledge, self.knowledge)
         self.plan_age = 0
         self._mode = mode_of(self._cond)
-        return np.asarray(command, float)
+        self._command = np.asarray(command, float)
+        return self._command
 
     def alone(self, step: int, reason: str | None = None) -> np.ndarray:
         """Plan with its own EKF: cut off (jammed), or (`reason="local"`) no plan in time."""
-        self._set_view((self.id,), self.term)
+        self.view = (self.id,)
+        self.terms.coordinate(self.view)
         self.leader = -1
         if self.local is None:
             self.local_tag = (self.id, self.term)
+            self._local_cut = False
+        self._local_cut |= not self._cond.comm_ok
         start = self.local if self.local is not None else self.group_state.estimate
-        out = self.solo.step(start, self._position, self._cond.sensing_ok, self._readings,
-                             self.knowledge)
+        if reason == LOCAL and self.plan_age < HOLD_STEPS:
+            out = self.solo.hold(start, self._position, self._cond.sensing_ok, self._readings,
+                                 self.knowledge, self._command)
+        else:
+            out = self.solo.step(start, self._position, self._cond.sensing_ok,
+                                 self._readings, self.knowledge)
         self.local = out.estimate
         self._solve_ms = out.plan.solve_ms
         if self._cond.comm_ok:
             self.plan_age += 1
         self._mode = reason or mode_of(self._cond)
+        self._command = np.asarray(out.command, float)
         return out.command
 
     def report(self, step: int) -> StepReport:

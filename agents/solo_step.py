@@ -14,7 +14,7 @@ import numpy as np
 from tracking.ekf import Estimate, Reading, predict, update
 from tracking.methods import KnowledgePolicy, Method, ZoneKnowledge
 from tracking.plan_inputs import plan_input, shape_for
-from tracking.planner import PlanResult, planner_for
+from tracking.planner import PlanResult, fallback_command, planner_for
 from tracking.scenario import Scenario
 
 
@@ -31,7 +31,8 @@ class SoloStep:
         self.sc = scenario
         self.policy = KnowledgePolicy.of(method)
         self.robot = robot
-        self.planner = planner_for(shape_for(scenario, 1), scenario.dt, scenario.sensor)
+        self.planner = planner_for(shape_for(scenario, 1), scenario.dt, scenario.sensor,
+                                   scenario.planner.max_iter)
 
     def step(self, estimate: Estimate, position: np.ndarray, sensing_ok: bool,
              readings: list[Reading], knowledge: ZoneKnowledge) -> SoloOutput:
@@ -44,3 +45,24 @@ class SoloStep:
                          {self.robot: knowledge}, single=True, escape=escaping)
         result = self.planner.solve(inp)
         return SoloOutput(result.u[0].copy(), est, result, escaping)
+
+    def hold(self, estimate: Estimate, position: np.ndarray, sensing_ok: bool,
+             readings: list[Reading], knowledge: ZoneKnowledge,
+             last_command: np.ndarray) -> SoloOutput:
+        """The cheap step of a robot whose plan is late: its own EKF, and the last command
+        held (clipped to the box, away from a known zone it is inside) instead of a solve.
+        A solve per late step made lateness feed itself on a loaded machine: the extra CPU
+        of every robot planning alone made the next plan late too."""
+        sc, pol = self.sc, self.policy
+        est = update(predict(estimate, sc.estimator.Q), readings if sensing_ok else [], sc.sensor)
+        knowledge = pol.plans_with(knowledge, len(sc.sensing_zones), len(sc.comm_zones))
+        inp = plan_input(sc, [self.robot], {self.robot: position}, [self.robot],
+                         {self.robot: sensing_ok}, predict(est, sc.estimator.Q),
+                         {self.robot: knowledge}, single=True, escape=not sensing_ok)
+        u = fallback_command(inp, np.asarray(last_command, float).reshape(1, 2), None, None,
+                             sc.dt)
+        sh = self.planner.shape
+        result = PlanResult(u, np.zeros((1, sh.sensing_slots)), np.zeros((1, sh.comm_slots)),
+                            ok=False, fallback=True, iterations=0, solve_ms=0.0,
+                            objective=float("nan"))
+        return SoloOutput(u[0].copy(), est, result, not sensing_ok)

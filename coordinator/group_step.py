@@ -73,7 +73,7 @@ class GroupStep:
         self.policy = KnowledgePolicy.of(method)
         self.ids = [r.id for r in scenario.robots]
         self.planner = planner_for(shape_for(scenario, len(self.ids)), scenario.dt,
-                                   scenario.sensor)
+                                   scenario.sensor, scenario.planner.max_iter)
 
     def step(self, state: GroupState, step: int, members: list[MemberInput],
              leader: int, term: int) -> GroupOutput:

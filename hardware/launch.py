@@ -52,5 +52,6 @@ def start_simulated_flight(spec, run: str, common: list[str], gateway_settings: 
                      "--takeoff-s", str(SIM_TAKEOFF_S), "--toc-cache", str(logs_dir / "cf-toc"),
                      *settings_to_args(gateway_settings)], log_file("gateway"), spec.env)
     flight.insert(0, gateway)
-    return {"gateway": gateway.pid, "gateway_endpoint": gateway_settings.listen[0],
+    return {"gateway": gateway.pid,
+            "gateway_endpoint": (gateway_settings.listen or gateway_settings.connect)[0],
             "cfsim": drones.pid, "drone_ports": ports}

@@ -13,19 +13,20 @@ since an operator reaching for it must not have to get the run id right.
 
 These keys sit beside the team key space of `transport.keys` and are encoded here, not by
 `transport.codec` (whose kinds are closed): the same envelope (`type, v, src, seq, t`,
-msgpack), the same rule that anything malformed is dropped and counted, never raised.
+msgpack), the same rule that anything malformed is dropped and counted, never raised. The
+schema is declared the same way (msgspec Structs, a tagged union on `type`, constraints on
+the types) and `Invalid`'s text starts with the `transport.codec` reason.
 """
 
-from __future__ import annotations
+# No `from __future__ import annotations`: msgspec reads the annotations as objects.
 
-import math
 import re
-from dataclasses import asdict, dataclass, field, fields
-from typing import ClassVar
+from typing import Annotated, Any, ClassVar, Literal, Union
 
-import msgpack
+import msgspec
+from msgspec import Meta
 
-from transport import keys
+from transport import codec, keys
 
 VERSION = 1
 COMMAND_MODES = ("fly", "hold", "takeoff", "land")
@@ -36,6 +37,7 @@ MAX_POSITION = 1e3  # m; anything farther is not a position in a flight arena
 MAX_SPEED = 10.0  # m/s on the wire; the gateway clamps far lower
 MAX_DURATION = 5.0  # s, one command's period
 TEXT = 256
+MAX_PAYLOAD = 1 << 16
 
 
 def hw_prefix(run: str) -> str:
@@ -75,72 +77,86 @@ _KEY_RE = re.compile(r"^rtt/([A-Za-z0-9_.-]{1,64})/hw/(?:(\d{1,3})/(cmd|state)|g
                      r"|(targets)|(estop))$")
 
 
-@dataclass(slots=True, kw_only=True)
-class HwHeader:
-    v: int = VERSION
-    src: str = ""
-    seq: int = 0
-    t: float = 0.0
-    KIND: ClassVar[str] = ""
+def _bounded(bound: float):
+    return Annotated[float, Meta(ge=-bound, le=bound)]  # both sides: NaN and ±inf never pass
 
 
-@dataclass(slots=True)
-class DroneCommand(HwHeader):
+def _vector(bound: float, n: int):
+    return Annotated[list[_bounded(bound)], Meta(min_length=n, max_length=n)]
+
+
+Count = Annotated[int, Meta(ge=0, le=(1 << 63) - 1)]
+Id = Annotated[int, Meta(ge=0, le=255)]
+Text = Annotated[str, Meta(max_length=TEXT)]
+Position = _vector(MAX_POSITION, 3)  # m
+
+
+class HwHeader(msgspec.Struct, kw_only=True, tag_field="type", forbid_unknown_fields=True):
+    v: Literal[VERSION] = VERSION
+    src: Text = ""
+    seq: Count = 0
+    t: _bounded(1e12) = 0.0
+    KIND: ClassVar[str] = ""  # = the struct's tag (set below)
+
+
+class DroneCommand(HwHeader, tag="cmd"):
     """`fly`: velocity (2,) m/s for `duration` s, then hold; `hold`: keep-alive, keep the
     position; `takeoff`/`land`: the sequences. Every command proves the robot alive."""
 
-    robot: int
-    mode: str
-    velocity: list[float] = field(default_factory=lambda: [0.0, 0.0])
-    duration: float = 0.0
-    KIND: ClassVar[str] = "cmd"
+    robot: Id
+    mode: Literal[COMMAND_MODES]
+    velocity: _vector(MAX_SPEED, 2) = msgspec.field(default_factory=lambda: [0.0, 0.0])
+    duration: Annotated[float, Meta(ge=0.0, le=MAX_DURATION)] = 0.0
 
 
-@dataclass(slots=True)
-class DroneState(HwHeader):
-    robot: int
-    flight: str  # one of FLIGHT
-    position: list[float]  # [3] m, stateEstimate.x/y/z
-    vbat: float  # V, pm.vbat
-    cmd_done: int = -1  # seq of the last `fly` command whose period is flown (or refused)
-    setpoint: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])  # [3] last sent
-    reason: str = ""  # why it is not flying (refused take-off, battery, watchdog, e-stop …)
-    KIND: ClassVar[str] = "state"
+class DroneState(HwHeader, tag="state"):
+    robot: Id
+    flight: Literal[FLIGHT]
+    position: Position  # [3] m, stateEstimate.x/y/z
+    vbat: _bounded(100.0)  # V, pm.vbat
+    cmd_done: Annotated[int, Meta(ge=-1, le=(1 << 63) - 1)] = -1  # seq of the last `fly`
+    # command whose period is flown (or refused)
+    setpoint: Position = msgspec.field(default_factory=lambda: [0.0, 0.0, 0.0])  # [3] last sent
+    reason: Text = ""  # why it is not flying (refused take-off, battery, watchdog, e-stop …)
 
 
-@dataclass(slots=True)
-class GatewayStatus(HwHeader):
-    radio: int
-    drones: list[dict] = field(default_factory=list)  # {robot, uri, flight, reason}
-    KIND: ClassVar[str] = "gateway"
+class GatewayStatus(HwHeader, tag="gateway"):
+    radio: Id
+    # {robot, uri, flight, reason}
+    drones: Annotated[list[dict[str, Any]], Meta(max_length=256)] = []
 
 
-@dataclass(slots=True)
-class TargetFeed(HwHeader):
+class TargetFeed(HwHeader, tag="targets"):
     """Target positions from motion capture (or any tracker), world frame, N×2 m."""
 
-    positions: list[list[float]]
-    KIND: ClassVar[str] = "targets"
+    positions: Annotated[list[_vector(MAX_POSITION, 2)], Meta(max_length=1024)]
 
 
-@dataclass(slots=True)
-class Estop(HwHeader):
-    reason: str = ""
-    KIND: ClassVar[str] = "estop"
+class Estop(HwHeader, tag="estop"):
+    reason: Text = ""
 
 
-TYPES = {c.KIND: c for c in (DroneCommand, DroneState, GatewayStatus, TargetFeed, Estop)}
+HwMessage = Union[DroneCommand, DroneState, GatewayStatus, TargetFeed, Estop]
+TYPES: dict[str, type] = {}
+for _cls in HwMessage.__args__:
+    _cls.KIND = _cls.__struct_config__.tag
+    TYPES[_cls.KIND] = _cls
+del _cls
+
+_DECODER = msgspec.msgpack.Decoder(HwMessage)
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=codec.enc_hook)
+_N_KEYS = {k: len(c.__struct_fields__) + 1 for k, c in TYPES.items()}
 
 
 class Invalid(ValueError):
-    pass
+    """Why a message was dropped: `str(exc)` starts with a `transport.codec` reason."""
 
 
 def parse_key(key: str) -> tuple[str, str, int | None]:
     """key → (run, kind, robot or radio id or None)."""
     m = _KEY_RE.match(str(key))
     if not m:
-        raise Invalid(f"not a gateway-channel key: {key!r}")
+        raise Invalid(f"{codec.BAD_KEY}: not a gateway-channel key: {key!r}")
     run, rid, kind, radio, targets, estop = m.groups()
     if kind:
         return run, kind, int(rid)
@@ -150,95 +166,32 @@ def parse_key(key: str) -> tuple[str, str, int | None]:
 
 
 def encode(msg: HwHeader) -> bytes:
-    data = {"type": msg.KIND, **{f.name: getattr(msg, f.name) for f in fields(msg)}}
-    return msgpack.packb(data, use_bin_type=True)
-
-
-def _finite(x, bound: float, what: str) -> float:
-    if isinstance(x, bool) or not isinstance(x, (int, float)):
-        raise Invalid(f"{what}: not a number")
-    x = float(x)
-    if not math.isfinite(x) or abs(x) > bound:
-        raise Invalid(f"{what}: {x} not finite or beyond {bound}")
-    return x
-
-
-def _vec(v, n: int, bound: float, what: str) -> list[float]:
-    if not isinstance(v, (list, tuple)) or len(v) != n:
-        raise Invalid(f"{what}: want {n} numbers")
-    return [_finite(x, bound, what) for x in v]
-
-
-def _int(x, what: str, lo: int = 0, hi: int = (1 << 63) - 1) -> int:
-    if isinstance(x, bool) or not isinstance(x, int) or not lo <= x <= hi:
-        raise Invalid(f"{what}: not an int in [{lo}, {hi}]")
-    return x
-
-
-def _text(x, what: str) -> str:
-    if not isinstance(x, str) or len(x) > TEXT:
-        raise Invalid(f"{what}: not a string of ≤ {TEXT} chars")
-    return x
+    return _ENCODER.encode(msg)
 
 
 def decode(key: str, payload: bytes) -> HwHeader:
     """Validated message, or Invalid. The key's kind and robot must match the payload."""
     _, kind, ident = parse_key(key)
-    if len(payload) > 1 << 16:
-        raise Invalid("oversize")
+    if len(payload) > MAX_PAYLOAD:
+        raise Invalid(f"{codec.OVERSIZE}: {len(payload)} bytes")
     try:
-        data = msgpack.unpackb(payload, raw=False, strict_map_key=False, max_array_len=4096,
-                               max_map_len=256)
-    except Exception as exc:
-        raise Invalid(f"undecodable: {exc}") from None
-    if not isinstance(data, dict) or data.get("type") != kind:
-        raise Invalid("kind mismatch")
-    if data.get("v") != VERSION:
-        raise Invalid(f"version {data.get('v')!r}")
-    cls = TYPES[kind]
-    names = {f.name for f in fields(cls)}
-    got = set(data) - {"type"}
-    if got != names:
-        raise Invalid(f"fields {sorted(got ^ names)}")
-    d = {k: data[k] for k in names}
-    _int(d["v"], "v")
-    _int(d["seq"], "seq")
-    _finite(d["t"], 1e12, "t")
-    _text(d["src"], "src")
-    if kind in ("cmd", "state"):
-        if _int(d["robot"], "robot", 0, 255) != ident:
-            raise Invalid("robot field differs from the key")
-        if kind == "cmd" and d["src"] != keys.robot_sender(ident):
-            raise Invalid("spoofed sender")
-    if kind == "cmd":
-        if d["mode"] not in COMMAND_MODES:
-            raise Invalid(f"mode {d['mode']!r}")
-        d["velocity"] = _vec(d["velocity"], 2, MAX_SPEED, "velocity")
-        d["duration"] = _finite(d["duration"], MAX_DURATION, "duration")
-        if d["duration"] < 0:
-            raise Invalid("negative duration")
-    elif kind == "state":
-        if d["flight"] not in FLIGHT:
-            raise Invalid(f"flight {d['flight']!r}")
-        d["position"] = _vec(d["position"], 3, MAX_POSITION, "position")
-        d["setpoint"] = _vec(d["setpoint"], 3, MAX_POSITION, "setpoint")
-        d["vbat"] = _finite(d["vbat"], 100.0, "vbat")
-        _int(d["cmd_done"], "cmd_done", -1)
-        _text(d["reason"], "reason")
-    elif kind == "gateway":
-        if _int(d["radio"], "radio", 0, 255) != ident:
-            raise Invalid("radio field differs from the key")
-        if not isinstance(d["drones"], list) or len(d["drones"]) > 256:
-            raise Invalid("drones")
-    elif kind == "targets":
-        pos = d["positions"]
-        if not isinstance(pos, list) or len(pos) > 1024:
-            raise Invalid("positions")
-        d["positions"] = [_vec(p, 2, MAX_POSITION, "positions") for p in pos]
-    elif kind == "estop":
-        _text(d["reason"], "reason")
-    return cls(**d)
-
-
-def as_dict(msg: HwHeader) -> dict:
-    return asdict(msg)
+        msg = _DECODER.decode(payload)
+    except msgspec.ValidationError as exc:  # (a subclass of DecodeError)
+        raise Invalid(f"{codec.rejection_reason(kind, payload, str(exc), VERSION)}: {exc}") from None
+    except msgspec.DecodeError as exc:
+        raise Invalid(f"{codec.UNDECODABLE}: {exc}") from None
+    if msg.KIND != kind:
+        raise Invalid(f"{codec.KIND_MISMATCH}: {msg.KIND!r} on a {kind!r} key")
+    if codec.map_len(payload) != _N_KEYS[kind]:  # every field is sent, defaults included
+        data = msgspec.msgpack.decode(payload)
+        missing = [f for f in type(msg).__struct_fields__ if f not in data]
+        if missing:
+            reason = codec.envelope_reason(data, kind, VERSION) or codec.MISSING_FIELD
+            raise Invalid(f"{reason}: {missing}")
+    if kind in ("cmd", "state") and msg.robot != ident:
+        raise Invalid(f"{codec.SPOOFED}: robot field differs from the key")
+    if kind == "cmd" and msg.src != keys.robot_sender(ident):
+        raise Invalid(f"{codec.SPOOFED}: src {msg.src[:40]!r}")
+    if kind == "gateway" and msg.radio != ident:
+        raise Invalid(f"{codec.SPOOFED}: radio field differs from the key")
+    return msg

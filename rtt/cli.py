@@ -11,6 +11,7 @@ _COMMANDS = [
     "rtt.run_cmd",
     "rtt.scenarios_cmd",
     "rtt.plan_bench",
+    "rtt.plan_build_cmd",  # rtt plan-build
     "rtt.process_cmds",
     "rtt.bench_cmd",  # rtt bench
     "rtt.view_cmd",  # rtt view

@@ -1,6 +1,6 @@
 """`rtt run --transport zenoh`: the world and one OS process per robot, on loopback Zenoh.
 
-The launcher picks free ports for a full peer mesh, starts the children, carries out kill
+The launcher hosts the team's Zenoh router, starts the children, carries out kill
 faults (it owns the processes), and makes sure no child outlives the run: children get
 SIGKILL if the launcher itself dies (PR_SET_PDEATHSIG), SIGTERM at the end or on Ctrl-C, and
 SIGKILL if they are still there 5 s later.
@@ -23,7 +23,7 @@ from agents import wire
 from sim_backend.metrics import team_report
 from transport import keys
 from transport.bus import Bus
-from transport.config import free_tcp_ports, mesh_settings, settings_to_args
+from transport.config import free_tcp_port, settings_to_args, star_settings
 from transport.gate import Fault
 from transport.messages import Report, Tick
 
@@ -70,6 +70,7 @@ class Children:
 
 def _spawn(args: list[str], log, extra_env: dict[str, str] | None = None) -> subprocess.Popen:
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1", **(extra_env or {}))
+    env.setdefault("RTT_LAUNCHED_AT", repr(time.time()))  # the world reports start-up time
     return subprocess.Popen([sys.executable, "-m", "rtt.cli", *args], stdin=subprocess.DEVNULL,
                             stdout=log, stderr=subprocess.STDOUT, env=env,
                             preexec_fn=_die_with_parent)
@@ -105,10 +106,12 @@ def launch(spec: LaunchSpec, progress=None) -> int:
     run = f"r{os.getpid()}-{secrets.token_hex(3)}"
     n = spec.n_robots
     flying = spec.backend == "crazyflie-sim"
-    ports = free_tcp_ports(n + 2 + int(flying))  # + the gateway's
-    mesh = mesh_settings(ports)
-    for m in mesh:
-        m.connect.extend(spec.extra_connect)
+    # The launcher's own session is the team's router; the world, the robots and the
+    # gateway are its clients (transport.config.star_settings says why not a mesh).
+    # Extra endpoints (an observer, a test's hostile peer) are dialled by the router.
+    router, clients = star_settings(free_tcp_port(), n + 2)
+    router.connect.extend(spec.extra_connect)
+    mesh = [clients[0], *clients[1:n + 1], router, *clients[n + 1:]]
     common = ["--scenario", spec.scenario_arg, "--run", run, "--method", spec.method,
               "--seed", str(spec.seed), "--clock", spec.clock, "--log-level", spec.log_level]
     for f in spec.fault_specs:
@@ -131,7 +134,11 @@ def launch(spec: LaunchSpec, progress=None) -> int:
     agent_args = ["--backend", "crazyflie"] if flying else []
     try:
         with Bus(mesh[n + 1], run, "launcher") as bus:
-            bus.subscribe([keys.world_tick(run), keys.report_expr(run)])
+            # Reports only when a fault names the leader (whom it hits is read from them):
+            # every delivered message costs this process CPU.
+            bus.subscribe([keys.world_tick(run)] + (
+                [keys.report_expr(run)] if any(f.target == "leader" for f in spec.faults)
+                else []))
             if flying:
                 from hardware.launch import start_simulated_flight
 

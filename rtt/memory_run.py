@@ -51,7 +51,7 @@ def run_memory(scenario: Scenario, method: Method | str = Method.RESILIENT, seed
             leader = leaders[group[0]]
             out = cores[leader].lead(step, members)
             for i in group:
-                commands[i] = cores[i].follow(out.state, out.commands[i])
+                commands[i] = cores[i].follow(out.state, out.commands[i], cores[leader].term)
         rec.record_step(truth, {i: cores[i].report(step) for i in ids}, positions,
                         sum(world.inside_any_zone(positions[i]) for i in ids),
                         recovery_events(step, statuses))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 from pathlib import Path
@@ -60,7 +61,7 @@ def _setup(args):
     # Zenoh's threads take the GIL to enqueue each sample; with the default 5 ms switch
     # interval the control loop waited for it at every hop (measured: step median 9.8 →
     # 7.2 ms on `sensing`).
-    sys.setswitchinterval(2e-4)
+    sys.setswitchinterval(float(os.environ.get("RTT_SWITCH_INTERVAL", "2e-4")))
     scenario = load_or_exit(args.scenario)
     faults = []
     specs = list(scenario.faults) + list(args.fault)
@@ -78,6 +79,21 @@ def _setup(args):
         settings = loopback_settings(None)
     seed = scenario.seed if args.seed is None else args.seed
     return scenario, settings, faults, seed
+
+
+def _profiled(name: str, loop) -> int:
+    """`loop()`, under cProfile when RTT_PROFILE_DIR is set (benchmarks/runtime_profile.py
+    reads DIR/<name>.pstats to say where a process's time goes)."""
+    where = os.environ.get("RTT_PROFILE_DIR")
+    if not where:
+        return loop()
+    import cProfile
+
+    prof = cProfile.Profile()
+    try:
+        return prof.runcall(loop)
+    finally:
+        prof.dump_stats(str(Path(where) / f"{name}.pstats"))
 
 
 def agent_main(args) -> int:
@@ -102,7 +118,7 @@ def agent_main(args) -> int:
     cfg = AgentConfig(scenario, args.id, args.run, settings, Method(args.method), seed,
                       args.clock, faults)
     try:
-        return Agent(cfg, backend).run()
+        return _profiled(f"robot{args.id}", Agent(cfg, backend).run)
     except KeyboardInterrupt:
         return 130
     finally:
@@ -116,6 +132,6 @@ def world_main(args) -> int:
     cfg = WorldConfig(scenario, args.run, settings, Path(args.out), Method(args.method), seed,
                       args.clock, args.steps, faults)
     try:
-        return WorldProcess(cfg).run()
+        return _profiled("world", WorldProcess(cfg).run)
     except KeyboardInterrupt:
         return 130

@@ -63,6 +63,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"rtt run: --fault: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out or f"runs/{scenario.name}-{args.method}-s{seed}")
+    from rtt.plan_build_cmd import prebuild
+
+    prebuild(scenario)  # once per machine, with progress, before any process needs it
     progress = None if args.quiet else _progress_line
     t0 = time.perf_counter()
     if args.transport == "memory":
@@ -97,8 +100,24 @@ def run(args: argparse.Namespace) -> int:
         _write_report(out)
     if not args.quiet:
         sys.stderr.write("\n")
-    print(summary_line(json.loads((out / "metrics.json").read_text()), wall, out))
+    metrics = json.loads((out / "metrics.json").read_text())
+    print(summary_line(metrics, wall, out))
+    behind = behind_line(metrics, args.clock if args.transport == "zenoh" else "memory")
+    if behind:
+        print(behind)
     return 0
+
+
+def behind_line(m: dict, clock: str) -> str | None:
+    """One line when a wall-clock run fell behind real time (metrics' deadlines_missed)."""
+    missed = {int(i): n for i, n in m.get("deadlines_missed", {}).items() if n}
+    if clock != "wall" or not missed:
+        return None
+    total, steps = sum(missed.values()), m["steps"] * len(m.get("per_robot", {})) or 1
+    worst = ", ".join(f"robot {i}: {n}" for i, n in sorted(missed.items(),
+                                                            key=lambda x: -x[1])[:4])
+    return (f"rtt run: fell behind real time: {total} of {steps} robot-steps missed their "
+            f"deadline ({worst}); see deadlines_missed in metrics.json")
 
 
 def _write_report(out: Path) -> None:

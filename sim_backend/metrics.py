@@ -69,6 +69,9 @@ class MetricsRecorder:
     messages_rejected: int = 0
     source: str = ""  # the scenario file, for reports that need its zones
     step_ms: list[float] = field(default_factory=list)  # wall time of each step (timing only)
+    # Wall clock: reports that came after the next tick (the robot overran its period).
+    late_reports: dict[int, int] = field(default_factory=dict)
+    startup_s: float | None = None  # `rtt run` to the first step (launched runs)
 
     def record_step(self, truth: np.ndarray, reports: dict[int, "StepReport"],
                     positions: dict[int, np.ndarray], inside_zones: int,
@@ -143,7 +146,15 @@ class MetricsRecorder:
             "time_in_zones_steps": self.time_in_zones_steps,
             "messages_rejected": self.messages_rejected,
             "step_ms": dict(_stats(self.step_ms), series=self.step_ms),
+            "deadlines_missed": self.deadlines_missed(),
+            **({"startup_s": self.startup_s} if self.startup_s is not None else {}),
         }
+
+    def deadlines_missed(self) -> dict[str, int]:
+        """Per robot: steps it planned alone because its coordinator's plan was not there in
+        time (`local`), plus reports that came after the next tick."""
+        return {str(i): self.per_robot_mode.get(i, []).count("local")
+                + self.late_reports.get(i, 0) for i in self.robots}
 
     def write(self, out_dir: str | Path) -> Path:
         out = Path(out_dir)

@@ -9,6 +9,7 @@ the robots' reports. World keys are physics, not team radio: no link gate touche
 from __future__ import annotations
 
 import logging
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +47,8 @@ PATIENCE_S = 10.0
 # Wall clock: a step is recorded this many ticks after it, so a report a little late is not
 # lost. The mailbox keeps more steps than this.
 WALL_RECORD_LAG = 3
+# Reports are kept this many steps, so a world that fell behind still finds them.
+WALL_KEEP_STEPS = 32
 
 
 @dataclass
@@ -56,6 +59,7 @@ class _Step:
     inside: int
     events: list
     groups: list = field(default_factory=list)
+    late: set = field(default_factory=set)  # live robots without a report by the next tick
 
 
 @dataclass
@@ -116,13 +120,16 @@ class WorldProcess:
         run = self.cfg.run
         with Bus(self.cfg.settings, run, keys.WORLD, alive=("world", 0)) as bus:
             bus.subscribe([keys.report_expr(run), f"{keys.prefix(run)}/robot/*/health"])
-            self.bus, self.box = bus, Mailbox(bus, keep_steps=WALL_RECORD_LAG + 3)
+            self.bus, self.box = bus, Mailbox(bus, keep_steps=WALL_KEEP_STEPS)
             self.watcher = bus.watcher()
             try:
                 self._barrier()
                 self.viz.static_scene(self.sc.bounds, title=f"{self.sc.name} "
                                       f"{Method(self.cfg.method).value} seed {self.cfg.seed}")
                 self._t0 = time.monotonic()
+                launched = os.environ.get("RTT_LAUNCHED_AT")
+                if launched:
+                    self.rec.startup_s = time.time() - float(launched)
                 for k in range(self.steps):
                     if self.cfg.clock == "wall":
                         self.box.wait(lambda: False, self._t0 + k * self.sc.dt)
@@ -161,14 +168,19 @@ class WorldProcess:
                     ready.add(msg.robot)
 
     def _publish_step(self, k: int, t: float, statuses, groups, cut) -> None:
+        """Each robot's status carries the step's truth and its radio group: the one world
+        message it needs. TargetTruth and Tick still go out, for observers and the launcher."""
         run, sc = self.cfg.run, self.sc
-        self.bus.publish(keys.world_truth(run), TargetTruth(k, self.world.targets.tolist(), t=t))
+        truth = self.world.targets.tolist()
+        group_of = {i: list(g) for g in groups for i in g}
+        self.bus.publish(keys.world_truth(run), TargetTruth(k, truth, t=t))
         for s in statuses:
             revealed = ([ZoneInfo.from_zone(sc.sensing_zones[l], l) for l in s.new_sensing]
                         + [ZoneInfo.from_zone(sc.comm_zones[c], c) for c in s.new_comm])
             self.bus.publish(keys.world_status(run, s.robot),
                              RobotStatus(s.robot, k, s.sensing_attacked, s.comm_jammed,
-                                         not s.comm_jammed and s.robot not in cut, revealed, t=t))
+                                         not s.comm_jammed and s.robot not in cut, revealed,
+                                         truth, group_of.get(s.robot, [s.robot]), t=t))
         self.bus.publish(keys.world_tick(run), Tick(k, groups, t=t))
 
     def _step(self, k: int) -> None:
@@ -190,12 +202,20 @@ class WorldProcess:
                                    [list(g) for g in groups]))
         t_step = time.perf_counter()
         self._publish_step(k, t, statuses, groups, cut)
-        self._collect(k, t, statuses, groups, cut, set(live_ids))
+        got = self._collect(k, t, statuses, groups, cut, set(live_ids))
+        self._pending[-1].late = set(live_ids) - set(got)
         self.rec.step_ms.append(1e3 * (time.perf_counter() - t_step))
-        # Lockstep records the step at once; wall clock lets late reports in for a few ticks.
-        lag = 0 if self.cfg.clock == "sim" else WALL_RECORD_LAG
-        while self._pending and self._pending[0].step <= k - lag:
-            self._record(self._pending.pop(0))
+        # Lockstep records the step at once; wall clock lets late reports in for a few
+        # ticks of real time. Real time, not ticks: a world that fell behind publishes its
+        # ticks back to back, and counting ticks then recorded steps before any report
+        # could arrive (every robot "dead", more recording, further behind).
+        if self.cfg.clock == "sim":
+            while self._pending:
+                self._record(self._pending.pop(0))
+        else:
+            due = (time.monotonic() - self._t0) / self.sc.dt - 1 - WALL_RECORD_LAG
+            while self._pending and self._pending[0].step <= min(due, k - WALL_RECORD_LAG):
+                self._record(self._pending.pop(0))
         self.world.advance_targets()
 
     def _latest_positions(self, k: int) -> None:
@@ -212,6 +232,8 @@ class WorldProcess:
         for i, r in reports.items():
             if r is not None:
                 self._robot_rejected[i] = max(self._robot_rejected.get(i, 0), r.rejected)
+                if i in st.late:
+                    self.rec.late_reports[i] = self.rec.late_reports.get(i, 0) + 1
         reports = {i: wire.step_report(r) for i, r in reports.items() if r is not None}
         self.rec.record_step(st.truth, reports, st.positions, st.inside, st.events)
         t, est = st.step * self.sc.dt, team_report(reports).estimate if reports else None

@@ -101,3 +101,64 @@ def test_codec_round_trip_and_rejections():
         hm.decode("rtt/r1/robot/1/meas", _cmd())
     assert hm.parse_key("rtt/x/hw/estop") == ("x", "estop", None)
     assert hm.parse_key(hm.gateway_key("x", 3)) == ("x", "gateway", 3)
+
+
+# Payloads of the previous (dataclass, hand-validated) gateway codec, byte for byte.
+OLD_HW_PAYLOADS = [
+    (hm.cmd_key("r1", 1), hm.DroneCommand(1, "fly", [0.1, 0.2], 0.1, src="robot/1", seq=3),
+     "89a474797065a3636d64a17601a3737263a7726f626f742f31a373657103a174cb0000000000000000a5726f"
+     "626f7401a46d6f6465a3666c79a876656c6f6369747992cb3fb999999999999acb3fc999999999999aa86475"
+     "726174696f6ecb3fb999999999999a"),
+    (hm.state_key("r1", 0), hm.DroneState(0, "flying", [1.0, 2.0, 0.5], 3.9, 7, src="gateway/0",
+                                          seq=4, t=2.5),
+     "8ca474797065a57374617465a17601a3737263a9676174657761792f30a373657104a174cb40040000000000"
+     "00a5726f626f7400a6666c69676874a6666c79696e67a8706f736974696f6e93cb3ff0000000000000cb4000"
+     "000000000000cb3fe0000000000000a476626174cb400f333333333333a8636d645f646f6e6507a873657470"
+     "6f696e7493cb0000000000000000cb0000000000000000cb0000000000000000a6726561736f6ea0"),
+    (hm.gateway_key("r1", 2),
+     hm.GatewayStatus(2, [{"robot": 1, "uri": "radio://0/80/2M", "flight": "idle", "reason": ""}],
+                      src="gateway/2", seq=5),
+     "87a474797065a767617465776179a17601a3737263a9676174657761792f32a373657105a174cb0000000000"
+     "000000a5726164696f02a664726f6e65739184a5726f626f7401a3757269af726164696f3a2f2f302f38302f"
+     "324da6666c69676874a469646c65a6726561736f6ea0"),
+    (hm.targets_key("r1"), hm.TargetFeed([[0.5, 1.0]], src="mocap", seq=6),
+     "86a474797065a774617267657473a17601a3737263a56d6f636170a373657106a174cb0000000000000000a9"
+     "706f736974696f6e739192cb3fe0000000000000cb3ff0000000000000"),
+    (hm.estop_key("r1"), hm.Estop("test", src="operator", seq=7),
+     "86a474797065a56573746f70a17601a3737263a86f70657261746f72a373657107a174cb0000000000000000"
+     "a6726561736f6ea474657374"),
+]
+
+
+@pytest.mark.parametrize("key,msg,old_hex", OLD_HW_PAYLOADS, ids=[m.KIND for _, m, _ in OLD_HW_PAYLOADS])
+def test_old_gateway_payloads_decode_and_new_ones_are_the_same_map(key, msg, old_hex):
+    old = bytes.fromhex(old_hex)
+    assert hm.decode(key, old) == msg
+    new = hm.encode(msg)
+    assert msgpack.unpackb(new, strict_map_key=False) == msgpack.unpackb(old, strict_map_key=False)
+
+
+def test_gateway_rejections_name_the_transport_reason():
+    key = hm.cmd_key("r1", 1)
+    cases = [
+        (_cmd(velocity=[float("nan"), 0.0]), "non_finite"),
+        (_cmd(velocity=[float("-inf"), 0.0]), "non_finite"),
+        (_cmd(duration=float("inf")), "non_finite"),
+        (_cmd(velocity=[100.0, 0.0]), "out_of_range"),
+        (_cmd(velocity=[0.1, 0.2, 0.3]), "bad_type"),
+        (_cmd(robot=True), "bad_type"),
+        (_cmd(mode="flip"), "out_of_range"),
+        (_cmd(robot=2), "spoofed_sender"),
+        (_cmd(src="robot/2"), "spoofed_sender"),
+        (_cmd(v=2), "version"),
+        (_cmd(extra=1), "unknown_field"),
+        (msgpack.packb({k: v for k, v in msgpack.unpackb(_cmd()).items() if k != "duration"}),
+         "missing_field"),
+        (_cmd(type="state"), "kind_mismatch"),
+        (b"\xc1garbage", "undecodable"),
+        (b"\x00" * (1 << 17), "oversize"),
+    ]
+    for payload, reason in cases:
+        with pytest.raises(hm.Invalid) as info:
+            hm.decode(key, payload)
+        assert str(info.value).split(":")[0] == reason, info.value

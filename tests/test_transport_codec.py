@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from transport import codec, keys
-from transport.codec import Decoder, Inbox, Limits, Rejected, decode, encode
+from transport.codec import Decoder, Limits, Rejected, decode, encode
 from transport.config import SessionSettings, load_settings, loopback_settings, mesh_settings
 from transport.gate import HOLD, IN, OUT, PASS, LinkGate, parse_duration, parse_fault
 from transport.messages import (
@@ -251,7 +251,74 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("name,key,payload,reason", CASES, ids=[c[0] for c in CASES])
+def without(msg, name):
+    return msgpack.packb({k: v for k, v in codec.to_dict(msg).items() if k != name})
+
+
+MEAS_KEY = keys.robot_meas(RUN, 0)
+MEAS = Measurement(0, 1, [0.0, 0.0], True, [(0, 1.0, 0.0)],
+                   [ZoneInfo("sensing", 0, [0.0, 0.0], [0.1, 0.1], 0.2)], src="robot/0", seq=1)
+ZONE = codec.to_dict(MEAS)["zones"][0]
+REPORT = Report(0, 5, "nominal", 0, 1, [0], [[0.0, 0.0]], [[1.0, 0.0, 1.0]], 0.0, 0,
+                events=[EventInfo("leader", 0, 1, "", 1)], src="robot/0", seq=1)
+TICK = Tick(1, [[0, 1]], src="world", seq=1)
+
+# The same reasons through the paths msgspec adds: the union's tag, defaults, nested maps,
+# dict keys and values, __post_init__ checks.
+MORE_CASES = [
+    ("type missing", POSE_KEY, without(pose(), "type"), codec.KIND_MISMATCH),
+    ("type not a kind", POSE_KEY, raw(pose(), type="flying"), codec.KIND_MISMATCH),
+    ("version is a bool", POSE_KEY, raw(pose(), v=True), codec.VERSION),
+    ("version 2 with a v2 field first", POSE_KEY,
+     msgpack.packb({"extra": 1, **codec.to_dict(pose()), "v": 2}), codec.VERSION),
+    ("defaulted field missing", MEAS_KEY, without(MEAS, "zones"), codec.MISSING_FIELD),
+    ("header field missing", POSE_KEY, without(pose(), "seq"), codec.MISSING_FIELD),
+    ("zone field missing", MEAS_KEY,
+     raw(MEAS, zones=[{k: v for k, v in ZONE.items() if k != "param"}]), codec.MISSING_FIELD),
+    ("zone field unknown", MEAS_KEY, raw(MEAS, zones=[dict(ZONE, q=1)]), codec.UNKNOWN_FIELD),
+    ("field name not a str", POSE_KEY, msgpack.packb({**codec.to_dict(pose()), 5: 1}),
+     codec.UNKNOWN_FIELD),
+    ("vector too long", POSE_KEY, raw(pose(), position=[0.0, 0.0, 0.0]), codec.BAD_TYPE),
+    ("vector too short", POSE_KEY, raw(pose(), command=[0.0]), codec.BAD_TYPE),
+    ("bool as float", POSE_KEY, raw(pose(), position=[True, 0.0]), codec.BAD_TYPE),
+    ("reading of two", MEAS_KEY, raw(MEAS, readings=[[0, 1.0]]), codec.BAD_TYPE),
+    ("zone not a map", MEAS_KEY, raw(MEAS, zones=[5]), codec.BAD_TYPE),
+    ("command key not an int", PLAN_KEY, raw(plan(), commands={"0": [0.0, 0.0]}), codec.BAD_TYPE),
+    ("NaN command value", PLAN_KEY, raw(plan(), commands={0: [math.nan, 0.0]}), codec.NON_FINITE),
+    ("inf covariance", EST_KEY, raw(estimate([[0.0, 0.0]], [[1.0, 0.0, 1.0]]),
+                                    covs=[[math.inf, 0.0, 1.0]]), codec.NON_FINITE),
+    ("-inf time", POSE_KEY, raw(pose(), t=-math.inf), codec.NON_FINITE),
+    ("negative time", POSE_KEY, raw(pose(), t=-1.0), codec.OUT_OF_RANGE),
+    ("seq beyond int64", POSE_KEY, raw(pose(), seq=2**64 - 1), codec.OUT_OF_RANGE),
+    ("zone kind", MEAS_KEY, raw(MEAS, zones=[dict(ZONE, kind="lava")]), codec.OUT_OF_RANGE),
+    ("zone index", MEAS_KEY, raw(MEAS, zones=[dict(ZONE, index=256)]), codec.OUT_OF_RANGE),
+    ("target index", MEAS_KEY, raw(MEAS, readings=[[1024, 1.0, 0.0]]), codec.OUT_OF_RANGE),
+    ("command for robot 300", PLAN_KEY, raw(plan(), commands={300: [0.0, 0.0]}), codec.OUT_OF_RANGE),
+    ("a robot in two groups", keys.world_tick(RUN), raw(TICK, groups=[[0, 1], [1]]), codec.OUT_OF_RANGE),
+    ("duplicate view", keys.robot_health(RUN, 0),
+     encode(Health(0, 1, "nominal", 0, [0, 0], 0, src="robot/0", seq=1)), codec.OUT_OF_RANGE),
+    ("tag coordinator", EST_KEY, raw(estimate([], []), tag=[300, 1]), codec.OUT_OF_RANGE),
+    ("tag term", EST_KEY, raw(estimate([], []), includes=[[0, -1]]), codec.OUT_OF_RANGE),
+    ("event zone name", keys.report(RUN, 0),
+     raw(REPORT, events=[dict(kind="leader", robot=0, step=1, zone="x" * 40, value=1)]),
+     codec.OUT_OF_RANGE),
+    ("event kind", keys.report(RUN, 0),
+     raw(REPORT, events=[dict(kind="boom", robot=0, step=1, zone="", value=1)]), codec.OUT_OF_RANGE),
+    ("leader -2", keys.report(RUN, 0), raw(REPORT, leader=-2), codec.OUT_OF_RANGE),
+    ("report cov not PD", keys.report(RUN, 0), raw(REPORT, covs=[[1.0, 2.0, 1.0]]),
+     codec.BAD_COVARIANCE),
+    ("too many zones", MEAS_KEY, raw(MEAS, zones=[ZONE] * 257), codec.OVERSIZE),
+    ("too many commands", PLAN_KEY,
+     raw(plan(), members=list(range(256)), commands={i: [0.0, 0.0] for i in range(257)}),
+     codec.OVERSIZE),
+    ("long src", POSE_KEY, raw(pose(), src="x" * 300), codec.OVERSIZE),
+    ("trailing bytes", POSE_KEY, encode(pose()) + b"\x00", codec.UNDECODABLE),
+    ("array header past the end", POSE_KEY, b"\xdd\xff\xff\xff\xff", codec.UNDECODABLE),
+]
+
+
+@pytest.mark.parametrize("name,key,payload,reason", CASES + MORE_CASES,
+                         ids=[c[0] for c in CASES + MORE_CASES])
 def test_each_rejection_is_typed_and_counted(name, key, payload, reason):
     dec = Decoder(run=RUN)
     with pytest.raises(Rejected) as info:
@@ -262,6 +329,164 @@ def test_each_rejection_is_typed_and_counted(name, key, payload, reason):
 
 def test_all_reasons_are_exercised():
     assert {c[3] for c in CASES} | {codec.REPLAY} == set(codec.REASONS)
+
+
+@pytest.mark.parametrize("reason", codec.REASONS)
+def test_each_rejection_reason_is_reachable(reason):
+    """One message per reason, decoded the way a Bus decodes: the reason comes out."""
+    dec = Decoder(run=RUN)
+    if reason == codec.REPLAY:
+        name, key, payload = "replay", POSE_KEY, encode(pose(seq=3))
+        dec.decode(key, payload)  # accepted once, then the same seq again
+    else:
+        name, key, payload, _ = next(c for c in CASES + MORE_CASES if c[3] == reason)
+    with pytest.raises(Rejected) as info:
+        dec.decode(key, payload)
+    assert info.value.reason == reason, (name, info.value)
+    assert dec.counter.counts == {reason: 1}
+
+
+# Every float field, each way a float can fail to be a number. msgspec's `ge`/`le` reject NaN
+# (and ±inf beyond the bound) in the version pinned here; the codec's own walk names them.
+FLOAT_FIELDS = [
+    ("position", POSE_KEY, lambda x: raw(pose(), position=[0.0, x])),
+    ("command", POSE_KEY, lambda x: raw(pose(), command=[x, 0.0])),
+    ("t", POSE_KEY, lambda x: raw(pose(), t=x)),
+    ("range", MEAS_KEY, lambda x: raw(MEAS, readings=[[0, x, 0.0]])),
+    ("bearing", MEAS_KEY, lambda x: raw(MEAS, readings=[[0, 1.0, x]])),
+    ("zone mean", MEAS_KEY, lambda x: raw(MEAS, zones=[dict(ZONE, mean=[x, 0.0])])),
+    ("zone cov", MEAS_KEY, lambda x: raw(MEAS, zones=[dict(ZONE, cov=[0.1, x])])),
+    ("zone param", MEAS_KEY, lambda x: raw(MEAS, zones=[dict(ZONE, param=x)])),
+    ("truth", keys.world_truth(RUN),
+     lambda x: raw(TargetTruth(1, [[0.0, 0.0]], src="world", seq=1), positions=[[x, 0.0]])),
+    ("means", EST_KEY, lambda x: raw(estimate([[0.0, 0.0]], [[1.0, 0.0, 1.0]]), means=[[0.0, x]])),
+    ("P11", EST_KEY, lambda x: raw(estimate([[0.0, 0.0]], [[1.0, 0.0, 1.0]]), covs=[[x, 0.0, 1.0]])),
+    ("P12", EST_KEY, lambda x: raw(estimate([[0.0, 0.0]], [[1.0, 0.0, 1.0]]), covs=[[1.0, x, 1.0]])),
+    ("plan command", PLAN_KEY, lambda x: raw(plan(), commands={0: [0.0, x]})),
+    ("plan solve_ms", PLAN_KEY, lambda x: raw(plan(), solve_ms=x)),
+    ("report solve_ms", keys.report(RUN, 0), lambda x: raw(REPORT, solve_ms=x)),
+    ("report position", keys.report(RUN, 0), lambda x: raw(REPORT, position=[x, 0.0])),
+]
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
+@pytest.mark.parametrize("name,key,payload", FLOAT_FIELDS, ids=[f[0] for f in FLOAT_FIELDS])
+def test_nan_and_inf_are_non_finite_everywhere(name, key, payload, value):
+    for limits in (codec.DEFAULT_LIMITS, Limits(position=1e6, speed=1e6)):
+        with pytest.raises(Rejected) as info:
+            decode(key, payload(value), limits)
+        assert info.value.reason == codec.NON_FINITE, (name, info.value)
+
+
+# ---------------------------------------------------------------- wire compatibility
+
+# Payloads written by the previous (hand-validated, dataclass) codec, byte for byte.
+OLD_PAYLOADS = {
+    keys.robot_meas(RUN, 3): bytes.fromhex(
+        "8ea474797065a46d656173a17601a3737263a7726f626f742f33a3736571cf00060a24181e4001a174cb3f"
+        "fb333333333333a5726f626f7403a47374657011a8706f736974696f6e92cb3ff8000000000000cbc0020"
+        "00000000000aa73656e73696e675f6f6bc3a872656164696e6773929300cb3ff4000000000000cb3fe000"
+        "00000000009304cb4008000000000000cbc008000000000000a57a6f6e65739185a46b696e64a773656e7"
+        "3696e67a5696e64657801a46d65616e92cb3fe0000000000000cb3fd0000000000000a3636f7692cb3fd3"
+        "333333333333cb3fc999999999999aa5706172616dcb3fd999999999999aa47465726d02aa73746174655f"
+        "737465700fa672656a6f696ec3"),
+    keys.group_plan(RUN, 0): bytes.fromhex(
+        "8ba474797065a4706c616ea17601a3737263a7726f626f742f30a37365712aa174cb3ffb333333333333a4"
+        "7465726d02a47374657011a76d656d62657273920003a8636f6d6d616e6473820092cb3fb999999999999"
+        "acbbfc999999999999a0392cb0000000000000000cb3fe0000000000000a8736f6c76655f6d73cb402900"
+        "0000000000a26f6bc3"),
+    keys.group_estimate(RUN, 0): bytes.fromhex(
+        "8da474797065a8657374696d617465a17601a3737263a7726f626f742f30a37365712ba174cb3ffb33333"
+        "3333333a47465726d02a47374657011a76d656d62657273920003a56d65616e739192cb3ff00000000000"
+        "00cb4000000000000000a4636f76739193cb3fe0000000000000cb3fb999999999999acb3fd9999999999"
+        "99aa57a6f6e65739185a46b696e64a4636f6d6da5696e64657800a46d65616e92cb4008000000000000cb"
+        "4010000000000000a3636f7692cb3fc999999999999acb3fc999999999999aa5706172616dcb3fe000000"
+        "0000000a3746167920002a8696e636c7564657391920301"),
+    keys.report(RUN, 3): bytes.fromhex(
+        "de0013a474797065a67265706f7274a17601a3737263a7726f626f742f33a373657107a174cb3ffb33333"
+        "3333333a5726f626f7403a47374657011a46d6f6465a76e6f6d696e616ca66c656164657200a47465726d"
+        "02a76d656d62657273920003a56d65616e739192cb3ff0000000000000cb4000000000000000a4636f767"
+        "39193cb3fe0000000000000cb3fb999999999999acb3fd999999999999aa8736f6c76655f6d73cb000000"
+        "0000000000ae706c616e5f6167655f737465707301a8706f736974696f6e92cb3ff8000000000000cbc00"
+        "0000000000000a7636f6d6d616e6492cb3fb999999999999acb0000000000000000a66576656e74739185"
+        "a46b696e64a66c6561646572a5726f626f7403a47374657011a47a6f6e65a0a576616c756502a872656a65"
+        "6374656400"),
+    keys.world_tick(RUN): bytes.fromhex(
+        "87a474797065a47469636ba17601a3737263a5776f726c64a373657109a174cb3fe0000000000000a4737"
+        "4657005a667726f757073929200019102"),
+}
+
+
+def test_payloads_of_the_old_codec_decode_and_re_encode_to_the_same_map():
+    want = {
+        "meas": Measurement(3, 17, [1.5, -2.25], True, [(0, 1.25, 0.5), (4, 3.0, -3.0)],
+                            [ZoneInfo("sensing", 1, [0.5, 0.25], [0.3, 0.2], 0.4)], 2, 15, True,
+                            src="robot/3", seq=1700000000000001, t=1.7),
+        "plan": Plan(2, 17, [0, 3], {0: [0.1, -0.2], 3: [0.0, 0.5]}, 12.5, True, src="robot/0",
+                     seq=42, t=1.7),
+        "estimate": GroupEstimate(2, 17, [0, 3], [[1.0, 2.0]], [[0.5, 0.1, 0.4]],
+                                  [ZoneInfo("comm", 0, [3.0, 4.0], [0.2, 0.2], 0.5)], [0, 2],
+                                  [[3, 1]], src="robot/0", seq=43, t=1.7),
+        "report": Report(3, 17, "nominal", 0, 2, [0, 3], [[1.0, 2.0]], [[0.5, 0.1, 0.4]], 0.0, 1,
+                         [1.5, -2.0], [0.1, 0.0], [EventInfo("leader", 3, 17, "", 2)], 0,
+                         src="robot/3", seq=7, t=1.7),
+        "tick": Tick(5, [[0, 1], [2]], src="world", seq=9, t=0.5),
+    }
+    for key, payload in OLD_PAYLOADS.items():
+        got = decode(key, payload)
+        assert got == want[got.KIND]
+        again = encode(got)
+        # Same map and size; only the key order differs (the header now comes last).
+        assert msgpack.unpackb(again, strict_map_key=False) == msgpack.unpackb(payload, strict_map_key=False)
+        assert len(again) == len(payload)
+
+
+def old_style(msg) -> bytes:
+    """What the old codec sent: plain msgpack of {type, v, src, seq, t, <fields in order>}."""
+    d = codec.to_dict(msg)
+    head = {k: d.pop(k) for k in ("type", "v", "src", "seq", "t")}
+    return msgpack.packb({**head, **d}, use_bin_type=True)
+
+
+@settings(max_examples=200, deadline=None)
+@given(any_message())
+def test_old_style_plain_msgpack_decodes_and_new_payloads_read_as_the_same_map(item):
+    key, msg = item
+    got = decode(key, old_style(msg))
+    assert type(got) is type(msg) and normalise(got) == normalise(msg)
+    # An old (dict-based) receiver sees exactly the map the old sender produced.
+    assert (msgpack.unpackb(encode(msg), strict_map_key=False)
+            == msgpack.unpackb(old_style(msg), strict_map_key=False))
+
+
+def test_other_limits_decode_to_the_public_types():
+    loose = Limits(position=1e6)
+    got = decode(MEAS_KEY, raw(MEAS, position=[5e4, 0.0]), loose)
+    assert type(got) is Measurement and type(got.zones[0]) is ZoneInfo
+    assert got.position == [5e4, 0.0]
+    with pytest.raises(Rejected):
+        decode(MEAS_KEY, raw(MEAS, position=[5e4, 0.0]))
+
+
+def test_building_an_invalid_message_in_python_does_not_raise():
+    # The __post_init__ checks run while decoding only; a sender checks with validate().
+    bad = Measurement(0, 1, [0.0, 0.0], False, [(0, 1.0, 0.0)], src="robot/0", seq=1)
+    with pytest.raises(Rejected) as info:
+        codec.validate(bad)
+    assert info.value.reason == codec.OUT_OF_RANGE
+    with pytest.raises(Rejected) as info:
+        codec.validate(GroupEstimate(1, 1, [0, 0], [], [], src="robot/0"))
+    assert info.value.reason == codec.OUT_OF_RANGE
+
+
+def test_positional_construction_and_kinds():
+    assert Tick(5, [[0, 1]], t=0.3).groups == [[0, 1]]
+    m = Measurement(1, 2, [0.0, 0.0], True, [], [], 3, 4, True, t=0.5)
+    assert (m.term, m.state_step, m.rejoin, m.t, m.v) == (3, 4, True, 0.5, 1)
+    assert {cls.KIND: cls for cls in MESSAGE_TYPES.values()} == MESSAGE_TYPES
+    assert codec.to_dict(Tick(1))["type"] == "tick"
+    with pytest.raises(TypeError):
+        encode(ZoneInfo("comm", 0, [0.0, 0.0], [1.0, 1.0], 0.0))
 
 
 def test_replayed_and_duplicate_seq_are_rejected_per_key():
@@ -299,18 +524,24 @@ def test_validate_normalises_and_raises_on_sender_side():
         codec.validate(Pose(0, 1, [math.nan, 0.0], [0.0, 0.0], "nominal", src="robot/0"))
 
 
-def test_inbox_drains_valid_and_counts_rejects(caplog):
+def test_try_decode_drops_invalid_and_counts_rejects(caplog):
+    # (was Inbox, removed: a queue drained through Decoder.try_decode is all it did)
     q: queue.Queue = queue.Queue()
     q.put((POSE_KEY, encode(pose(seq=1))))
     q.put((POSE_KEY, b"\xc1"))
     q.put((POSE_KEY, encode(pose(seq=1))))  # duplicate
     q.put((POSE_KEY, encode(pose(seq=2))))
-    inbox = Inbox(q, Decoder(run=RUN))
+    dec = Decoder(run=RUN)
     with caplog.at_level(logging.WARNING, logger="transport.codec"):
-        got = inbox.drain()
-    assert [m.seq for _, m in got] == [1, 2]
-    assert inbox.rejected == 2
-    assert inbox.decoder.counter.counts == {codec.UNDECODABLE: 1, codec.REPLAY: 1}
+        got = []
+        while not q.empty():
+            key, payload = q.get_nowait()
+            msg = dec.try_decode(key, payload)
+            if msg is not None:
+                got.append(msg)
+    assert [m.seq for m in got] == [1, 2]
+    assert dec.counter.total == 2
+    assert dec.counter.counts == {codec.UNDECODABLE: 1, codec.REPLAY: 1}
     assert sum("rejected" in r.message for r in caplog.records) == 2
 
 

@@ -40,6 +40,19 @@ _ITER_LIMIT = "Maximum_Iterations_Exceeded"
 FEAS_TOL = 1e-4
 
 
+# Real-time iteration budget. A warm-started SQP step usually converges in 1–3 iterations,
+# but on hard steps (a robot in a target's bearing well, a zone boundary) it ran to the
+# 25-iteration cap, twice with the multiplier re-solve: 147 ms at 16×16 (3.4 ms an
+# iteration), past dt. An iteration costs about ∝ robots × targets, so the budget keeps
+# their product × iterations within what 25 iterations cost at 8×8 — a quarter of a
+# 0.1 s step on a 2-core machine — never below 2. As in real-time-iteration MPC, an
+# unconverged iterate that keeps every margin is applied, and the next step starts from it.
+# Iterations, not milliseconds, so lockstep and the in-memory run stay identical. Up to 8×8
+# (every shipped scenario) the budget is the old cap: their results did not change.
+MAX_ITER = 25
+BUDGET_PAIR_ITERS = MAX_ITER * 64  # at dt = 0.1 s
+
+
 @dataclass
 class PlanInput:
     positions: np.ndarray  # (M, 2)
@@ -100,7 +113,7 @@ class Planner:
 
     def __init__(self, shape: PlanShape, dt: float, sensor: SensorModel, *,
                  compiled: bool | None = None, cache_dir: str | None = None,
-                 max_iter: int = 25):
+                 max_iter: int = MAX_ITER):
         t0 = time.perf_counter()
         self.shape = shape
         self.dt = float(dt)
@@ -138,6 +151,14 @@ class Planner:
         self._x0.fill(0.0)
         self._lam_x0.fill(0.0)
         self._lam_g0.fill(0.0)
+        self._last_u.fill(0.0)
+
+    def warm_up(self, inp: "PlanInput") -> None:
+        """Solve once and forget it: the first call of a loaded solver costs several
+        times a later one (allocation, page faults of the library), which is a missed
+        deadline at a robot's first real step. The planner is left as new."""
+        self.solve(inp)
+        self.reset()
 
     # parameter packing --------------------------------------------------------------------
     def _pack(self, inp: PlanInput) -> tuple[np.ndarray, np.ndarray]:
@@ -386,13 +407,23 @@ def shared_bundle(shape: PlanShape, dt: float, sensor: SensorModel, **options) -
     return bundle
 
 
-def planner_for(shape: PlanShape, dt: float, sensor: SensorModel) -> Planner:
+
+
+def iteration_budget(shape: PlanShape, dt: float) -> int:
+    pairs = max(1, shape.robots * shape.targets)
+    return int(max(2, min(MAX_ITER, (BUDGET_PAIR_ITERS * dt / 0.1) // pairs)))
+
+
+def planner_for(shape: PlanShape, dt: float, sensor: SensorModel,
+                max_iter: int | None = None) -> Planner:
     """A planner of its own for one user (its own warm start), on the shared solver.
 
     Each robot owns its planners, in one process or many, so a warm start never carries
     over from another robot's problem and every transport solves the same sequence.
+    `max_iter`: SQP iterations per solve (default: `iteration_budget`).
     """
-    return Planner(shape, dt, sensor)
+    return Planner(shape, dt, sensor,
+                   max_iter=iteration_budget(shape, dt) if max_iter is None else max_iter)
 
 
 # keep the closed form importable from here for callers that score plans

@@ -7,7 +7,9 @@ recompiles in every process; the cache key covers everything the generated code 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import fcntl
 import hashlib
 import json
 import logging
@@ -16,8 +18,11 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import casadi as ca
 
@@ -140,33 +145,47 @@ def compile_mode(compiled: bool | None, shape: PlanShape) -> str:
 def build_solver(shape: PlanShape, dt: float, sensor: SensorModel, *,
                  compiled: bool | None = None, cache_dir: str | None = None,
                  max_iter: int = 50) -> SolverBundle:
+    """The solver of one shape. A compiled library in the cache is loaded as it is (no
+    symbolic build: that took ~2 s per process at 16×16, 16 processes at once); otherwise
+    the problem is built and, by `compile_mode`, compiled first or run in CasADi's VM."""
     global BUILD_COUNT
     BUILD_COUNT += 1
     kind = solver_kind()
     name, opts = _options(kind, max_iter)
+    mode = compile_mode(compiled, shape)
+    if mode != "off":
+        libs = _cached_libs(shape, dt, sensor, kind, cache_dir)
+        if libs is not None:
+            bundle = _load(libs, name, opts, Layout(shape))
+            if bundle is not None:
+                return bundle
     prob = build_problem(shape, dt, sensor)
     hess = _hessian_for(kind, prob)
     nlp = {"x": prob.x, "p": prob.p, "f": prob.f, "g": prob.g}
-    mode = compile_mode(compiled, shape)
     libs = None
     if mode == "inline":
         libs = _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob,
                               cache_dir)
     elif mode == "background":
-        libs = _cached_libs(shape, dt, sensor, kind, cache_dir)
-        if libs is None:
-            _spawn_background_compile(shape, dt, sensor, cache_dir)
+        _spawn_background_compile(shape, dt, sensor, cache_dir)
     if libs is not None:
-        nlp_so, hess_so = libs
-        try:
-            solver = ca.nlpsol("plan", name, str(nlp_so),
-                               dict(opts, hess_lag=ca.external("nlp_hess_l", str(hess_so))))
-            traces = ca.external("traces", str(hess_so))
-            return SolverBundle(solver, traces, prob.layout, True)
-        except RuntimeError as exc:
-            _warn_once(f"loading compiled planner failed ({exc}); using the interpreter")
+        bundle = _load(libs, name, opts, prob.layout)
+        if bundle is not None:
+            return bundle
     solver = ca.nlpsol("plan", name, nlp, dict(opts, hess_lag=hess))
     return SolverBundle(solver, prob.traces, prob.layout, False)
+
+
+def _load(libs: tuple[Path, Path], name: str, opts: dict, layout: Layout) -> SolverBundle | None:
+    nlp_so, hess_so = libs
+    try:
+        solver = ca.nlpsol("plan", name, str(nlp_so),
+                           dict(opts, hess_lag=ca.external("nlp_hess_l", str(hess_so))))
+        traces = ca.external("traces", str(hess_so))
+        return SolverBundle(solver, traces, layout, True)
+    except RuntimeError as exc:
+        _warn_once(f"loading compiled planner failed ({exc}); using the interpreter")
+        return None
 
 
 def _warn_once(msg: str) -> None:
@@ -181,22 +200,52 @@ def _compiler() -> str | None:
         "clang")
 
 
+def shape_dir(shape: PlanShape, dt: float, sensor: SensorModel, kind: str | None = None,
+              cache_dir: str | None = None) -> Path:
+    """The cache directory of one shape's compiled planner."""
+    return cache_root(cache_dir) / cache_key(shape, dt, sensor, kind or solver_kind())
+
+
 def _cached_libs(shape, dt, sensor, kind, cache_dir) -> tuple[Path, Path] | None:
-    root = cache_root(cache_dir) / cache_key(shape, dt, sensor, kind)
+    root = shape_dir(shape, dt, sensor, kind, cache_dir)
     nlp_so, hess_so = root / "nlp.so", root / "hess.so"
     return (nlp_so, hess_so) if nlp_so.exists() and hess_so.exists() else None
 
 
-def _spawn_background_compile(shape, dt, sensor, cache_dir) -> None:
-    """Fills the cache from a detached process; a lock file keeps it to one per key."""
-    kind = solver_kind()
-    root = cache_root(cache_dir) / cache_key(shape, dt, sensor, kind)
+def is_compiled(shape: PlanShape, dt: float, sensor: SensorModel,
+                cache_dir: str | None = None) -> bool:
+    return _cached_libs(shape, dt, sensor, solver_kind(), cache_dir) is not None
+
+
+@contextlib.contextmanager
+def _compile_lock(root: Path, blocking: bool = True):
+    """One compile per shape per machine. flock, not a marker file: the kernel releases it
+    when its holder dies, so a crashed compile never keeps a shape uncompiled for good.
+    Yields False when `blocking` is off and another process holds it."""
+    root.mkdir(parents=True, exist_ok=True)
+    fd = os.open(root / "compile.lock", os.O_CREAT | os.O_RDWR, 0o644)
     try:
-        root.mkdir(parents=True, exist_ok=True)
-        fd = os.open(root / "compiling.lock", os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
         os.close(fd)
-    except FileExistsError:
-        return  # another process is on it (a stale lock after a crash: delete the dir)
+
+
+def _spawn_background_compile(shape, dt, sensor, cache_dir) -> None:
+    """Fills the cache from a detached process (which takes the compile lock itself)."""
+    kind = solver_kind()
+    root = shape_dir(shape, dt, sensor, kind, cache_dir)
+    try:
+        with _compile_lock(root, blocking=False) as free:
+            if not free:
+                return  # another process is compiling it
     except OSError as exc:
         _warn_once(f"cannot use the planner cache ({exc}); the planner runs uncompiled")
         return
@@ -210,9 +259,29 @@ def _spawn_background_compile(shape, dt, sensor, cache_dir) -> None:
     log.info("planner %s runs uncompiled; compiling it in the background", shape)
 
 
-def _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob, cache_dir):
+def ensure_compiled(shape: PlanShape, dt: float, sensor: SensorModel, *,
+                    cache_dir: str | None = None, max_iter: int = 50,
+                    progress: Callable[[str], None] | None = None) -> bool:
+    """Compile one shape into the cache unless it is there (waiting for another process
+    that is compiling it). True when a compiled library is there afterwards."""
+    kind = solver_kind()
+    if _cached_libs(shape, dt, sensor, kind, cache_dir) is not None:
+        return True
+    if _compiler() is None:
+        _warn_once("no C compiler found; the planner runs uncompiled")
+        return False
+    name, opts = _options(kind, max_iter)
+    prob = build_problem(shape, dt, sensor)
+    hess = _hessian_for(kind, prob)
+    nlp = {"x": prob.x, "p": prob.p, "f": prob.f, "g": prob.g}
+    return _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob, cache_dir,
+                          progress) is not None
+
+
+def _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob, cache_dir,
+                   progress=None):
     """Paths of (nlp.so, hess.so) for this problem, compiling them on a cache miss."""
-    root = cache_root(cache_dir) / cache_key(shape, dt, sensor, kind)
+    root = shape_dir(shape, dt, sensor, kind, cache_dir)
     nlp_so, hess_so = root / "nlp.so", root / "hess.so"
     if nlp_so.exists() and hess_so.exists():
         return nlp_so, hess_so
@@ -221,18 +290,49 @@ def _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob, cache_d
         _warn_once("no C compiler found; the planner runs uncompiled")
         return None
     try:
-        root.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=root) as tmp:
-            _generate(Path(tmp), name, opts, nlp, hess, prob)
-            for stem in ("nlp", "plan_hess"):
-                _compile(cc, Path(tmp) / f"{stem}.c", Path(tmp) / f"{stem}.so")
-            # rename is atomic: a concurrent process sees either nothing or a whole library
-            os.replace(Path(tmp) / "plan_hess.so", hess_so)
-            os.replace(Path(tmp) / "nlp.so", nlp_so)
+        with _compile_lock(root):
+            if nlp_so.exists() and hess_so.exists():  # compiled while we waited
+                return nlp_so, hess_so
+            with _Ticker(progress, f"compiling planner {shape.robots}x{shape.targets} "
+                         f"(zones {shape.sensing_slots}+{shape.comm_slots}) into {root}"):
+                with tempfile.TemporaryDirectory(dir=root) as tmp:
+                    _generate(Path(tmp), name, opts, nlp, hess, prob)
+                    for stem in ("nlp", "plan_hess"):
+                        _compile(cc, Path(tmp) / f"{stem}.c", Path(tmp) / f"{stem}.so")
+                    # rename is atomic: a concurrent reader sees nothing or a whole library
+                    os.replace(Path(tmp) / "plan_hess.so", hess_so)
+                    os.replace(Path(tmp) / "nlp.so", nlp_so)
     except (OSError, subprocess.SubprocessError, RuntimeError) as exc:
         _warn_once(f"compiling the planner failed ({exc}); using the interpreter")
         return None
     return nlp_so, hess_so
+
+
+class _Ticker:
+    """Calls `progress(text + elapsed)` every few seconds while a long step runs."""
+
+    def __init__(self, progress: Callable[[str], None] | None, text: str, every: float = 2.0):
+        self.progress, self.text, self.every = progress, text, every
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def __enter__(self) -> "_Ticker":
+        if self.progress is not None:
+            self.t0 = time.monotonic()
+            self.progress(f"{self.text} ...")
+            self._thread = threading.Thread(target=self._run, daemon=True)
+            self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.every):
+            self.progress(f"{self.text} ... {time.monotonic() - self.t0:.0f} s")
+
+    def __exit__(self, *exc) -> None:
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            self.progress(f"{self.text}: done in {time.monotonic() - self.t0:.0f} s")
 
 
 def _generate(tmp: Path, name: str, opts: dict, nlp, hess: ca.Function, prob) -> None:
@@ -261,17 +361,9 @@ def _main(spec_json: str) -> int:
     spec = json.loads(spec_json)
     shape = PlanShape(*spec["shape"])
     sensor = SensorModel(Channel(**spec["sensor"]["range"]), Channel(**spec["sensor"]["bearing"]))
-    root = cache_root(spec["cache_dir"]) / cache_key(shape, spec["dt"], sensor, spec["kind"])
-    try:
-        name, opts = _options(spec["kind"], 1)
-        prob = build_problem(shape, spec["dt"], sensor)
-        hess = _hessian_for(spec["kind"], prob)
-        nlp = {"x": prob.x, "p": prob.p, "f": prob.f, "g": prob.g}
-        ok = _compiled_libs(shape, spec["dt"], sensor, spec["kind"], name, opts, nlp, hess,
-                            prob, spec["cache_dir"]) is not None
-    finally:
-        (root / "compiling.lock").unlink(missing_ok=True)
-    return 0 if ok else 1
+    os.environ["RTT_PLANNER_SOLVER"] = spec["kind"]
+    return 0 if ensure_compiled(shape, spec["dt"], sensor, cache_dir=spec["cache_dir"],
+                                max_iter=1) else 1
 
 
 if __name__ == "__main__":

@@ -81,6 +81,8 @@ class PlannerSpec:
     eps_sensing: float = 0.1
     eps_comm: float = 0.2
     eps_comm_single: float = 0.05
+    # SQP iterations per control step; None: `iteration_budget` of the problem's size.
+    max_iter: int | None = None
 
 
 @dataclass(frozen=True)
@@ -455,7 +457,8 @@ def _parse_sensor(c: _Checker, v) -> SensorModel:
 
 
 def _parse_planner(c: _Checker, v) -> PlannerSpec:
-    c.mapping(v, "planner", (), ("weights", "eps_sensing", "eps_comm", "eps_comm_single"))
+    c.mapping(v, "planner", (), ("weights", "eps_sensing", "eps_comm", "eps_comm_single",
+                                 "max_iter"))
     w = c.mapping(c.optional(v, "weights", {}), "planner.weights", (),
                   ("control", "trace", "sensing_slack", "comm_slack"))
     dw = PlannerWeights()
@@ -470,7 +473,11 @@ def _parse_planner(c: _Checker, v) -> PlannerSpec:
     # more would let the planner aim for the zone.
     eps = {k: c.number(c.optional(v, k, getattr(dp, k)), f"planner.{k}", open_interval=(0.0, 0.5))
            for k in ("eps_sensing", "eps_comm", "eps_comm_single")}
-    return PlannerSpec(weights=weights, **eps)
+    max_iter = c.optional(v, "max_iter", None)
+    if max_iter is not None and (isinstance(max_iter, bool) or not isinstance(max_iter, int)
+                                 or not 1 <= max_iter <= 1000):
+        c.fail("planner.max_iter", f"must be an integer in [1, 1000], got {max_iter!r}")
+    return PlannerSpec(weights=weights, max_iter=max_iter, **eps)
 
 
 # ---------------------------------------------------------------------------------------
@@ -553,6 +560,7 @@ def scenario_to_dict(s: Scenario) -> dict:
             "eps_sensing": s.planner.eps_sensing,
             "eps_comm": s.planner.eps_comm,
             "eps_comm_single": s.planner.eps_comm_single,
+            **({"max_iter": s.planner.max_iter} if s.planner.max_iter is not None else {}),
         },
         "zones": {
             "sensing": [{"mean": pair(z.mean), "cov": pair(z.cov), "clearance": z.clearance}

@@ -5,7 +5,7 @@ membership, and `Bus`, which puts them together for one process. See docs/protoc
 from . import keys
 from .bus import Bus
 from .session import init_zenoh_logging
-from .codec import DEFAULT_LIMITS, REASONS, Decoder, Inbox, Limits, RejectCounter, Rejected, decode, encode, validate
+from .codec import DEFAULT_LIMITS, REASONS, Decoder, Limits, RejectCounter, Rejected, decode, encode, validate
 from .config import (
     DEFAULT_LEASE_MS,
     SessionSettings,
@@ -35,12 +35,11 @@ from .messages import (
     TargetTruth,
     Tick,
     ZoneInfo,
-    term_of,
 )
 
 __all__ = [
     "keys", "Bus", "init_zenoh_logging",
-    "DEFAULT_LIMITS", "REASONS", "Decoder", "Inbox", "Limits", "RejectCounter", "Rejected",
+    "DEFAULT_LIMITS", "REASONS", "Decoder", "Limits", "RejectCounter", "Rejected",
     "decode", "encode", "validate",
     "DEFAULT_LEASE_MS", "SessionSettings", "free_tcp_port", "free_tcp_ports", "load_settings",
     "loopback_settings", "mesh_member", "mesh_settings",
@@ -48,5 +47,5 @@ __all__ = [
     "MemberEvent", "MembershipWatcher", "declare_alive",
     "MESSAGE_TYPES", "MODES", "SCHEMA_VERSION", "Control", "GroupEstimate", "Header", "Health",
     "Measurement", "Message", "Plan", "Pose", "Rejoin", "RobotStatus", "TargetTruth", "Tick",
-    "ZoneInfo", "term_of",
+    "ZoneInfo",
 ]

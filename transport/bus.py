@@ -13,7 +13,6 @@ happen on the caller's thread in `recv`/`drain`.
 from __future__ import annotations
 
 import collections
-import dataclasses
 import itertools
 import logging
 import queue
@@ -21,6 +20,7 @@ import threading
 import time
 from typing import Any, Iterable
 
+import msgspec
 import zenoh
 
 from . import keys
@@ -124,7 +124,7 @@ class Bus:
             raise ValueError(f"{self.src} may not publish on {key} (a key of {sender})")
         with self._seq_lock:
             seq = next(self._seq)
-        return dataclasses.replace(msg, src=self.src, seq=seq)
+        return msgspec.structs.replace(msg, src=self.src, seq=seq)
 
     def publish(self, key: str, msg: Header) -> str:
         """Stamp, encode and send (through the gate for team keys). Returns the gate's verdict:
@@ -151,15 +151,22 @@ class Bus:
         except queue.Full:
             self.overflow += 1
 
-    def subscribe(self, key_expr: str | Iterable[str], *, local: bool = False) -> None:
+    def subscribe(self, key_expr: str | Iterable[str], *, local: bool = False) -> list:
         """Subscribe; samples go to this bus's one queue. `local=False` skips what this very
-        session publishes (a robot does not need its own radio echo)."""
+        session publishes (a robot does not need its own radio echo). Returns the
+        subscribers, for `unsubscribe`."""
         exprs = [key_expr] if isinstance(key_expr, str) else list(key_expr)
         origin = zenoh.Locality.ANY if local else zenoh.Locality.REMOTE
-        for expr in exprs:
-            self._subscribers.append(
-                self.session.declare_subscriber(expr, self._on_sample, allowed_origin=origin)
-            )
+        subs = [self.session.declare_subscriber(expr, self._on_sample, allowed_origin=origin)
+                for expr in exprs]
+        self._subscribers.extend(subs)
+        return subs
+
+    def unsubscribe(self, subs: list) -> None:
+        for sub in subs:
+            if sub in self._subscribers:
+                self._subscribers.remove(sub)
+                sub.undeclare()
 
     def _decode(self, key: str, payload: bytes) -> Header | None:
         try:

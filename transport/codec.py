@@ -2,34 +2,32 @@
 unless it is a well-formed message of the kind its key names, from the sender its key names,
 with finite, plausible numbers and a fresh sequence number.
 
-Wire form: a msgpack map `{"type": KIND, "v": 1, "src": ..., "seq": ..., "t": ..., <fields>}`;
+The schema and its constraints are declared once, on the msgspec Structs of `messages`;
+this module decodes with them (one pre-built msgspec decoder for the union of messages),
+maps msgspec's errors onto the rejection reasons below, and adds what depends on the key
+(kind, sender, robot id) and on history (replay).
+
+Wire form: a msgpack map `{"type": KIND, <fields>, "v": 1, "src": ..., "seq": ..., "t": ...}`;
 ZoneInfo is a nested map; `Plan.commands` is a map with int keys.
 """
 
 from __future__ import annotations
 
+import functools
+import importlib.util
 import logging
 import math
+import re
 import threading
 import time
 from collections import OrderedDict
-from dataclasses import dataclass, fields
-from typing import Any, Callable, Iterable
+from typing import Any
 
-import msgpack
+import msgspec
 
 from . import keys
-from .messages import (
-    COMMANDS,
-    EVENT_KINDS,
-    MESSAGE_TYPES,
-    MODES,
-    SCHEMA_VERSION,
-    ZONE_KINDS,
-    EventInfo,
-    Header,
-    ZoneInfo,
-)
+from . import messages as _messages
+from .messages import DEFAULT_LIMITS, MESSAGE_TYPES, SCHEMA_VERSION, Header, Limits
 
 log = logging.getLogger("transport.codec")
 
@@ -40,10 +38,10 @@ KIND_MISMATCH = "kind_mismatch"  # payload "type" is not the kind the key carrie
 VERSION = "version"
 MISSING_FIELD = "missing_field"
 UNKNOWN_FIELD = "unknown_field"
-BAD_TYPE = "bad_type"
-NON_FINITE = "non_finite"
-OUT_OF_RANGE = "out_of_range"
-BAD_COVARIANCE = "bad_covariance"
+BAD_TYPE = _messages.BAD_TYPE
+NON_FINITE = _messages.NON_FINITE
+OUT_OF_RANGE = _messages.OUT_OF_RANGE
+BAD_COVARIANCE = _messages.BAD_COVARIANCE
 OVERSIZE = "oversize"
 STALE_TERM = "stale_term"  # a plan or estimate of an older term than the receiver's (election)
 SPOOFED = "spoofed_sender"
@@ -52,6 +50,12 @@ REASONS = (
     UNDECODABLE, BAD_KEY, KIND_MISMATCH, VERSION, MISSING_FIELD, UNKNOWN_FIELD, BAD_TYPE,
     NON_FINITE, OUT_OF_RANGE, BAD_COVARIANCE, OVERSIZE, SPOOFED, REPLAY,
 )
+
+__all__ = [
+    "REASONS", "Rejected", "Limits", "DEFAULT_LIMITS", "encode", "to_dict", "decode", "validate",
+    "RejectCounter", "Decoder", "reason_of", "envelope_reason", "rejection_reason", "map_len",
+    "enc_hook",
+]
 
 
 class Rejected(Exception):
@@ -62,400 +66,217 @@ class Rejected(Exception):
         self.key = key
 
 
-@dataclass(frozen=True)
-class Limits:
-    position: float = 1e4  # |x|, |y| of any position or zone mean, m
-    speed: float = 1e3  # |u| component of any command, m/s
-    targets: int = 1024  # rows of positions / means / covs; target index bound
-    members: int = 256  # members/view length; robot id bound
-    readings: int = 1024
-    zones: int = 256  # zones per message; zone index bound
-    bearing_tol: float = 1e-6  # rad beyond π still accepted (float round-off of wrapping)
-    payload_bytes: int = 1 << 20
-    max_int: int = (1 << 63) - 1  # step, seq, term, plan age
-    max_time: float = 1e12  # t, s (wall-clock epochs fit)
-    text: int = 256  # characters of free text
-    solve_ms: float = 1e7
+# ---------------------------------------------------------------- msgspec errors → reasons
+
+_LENGTH = re.compile(r"Expected `(\w+)` of length (<=|>=)?\s*(\d+)")
+_BOUND = re.compile(r"Expected `(?:int|float)` [<>]=? ")
+_PATH = re.compile(r"\.(\w+)|\[(\d+)\]|\[\.\.\.\]")
 
 
-DEFAULT_LIMITS = Limits()
+def _non_finite(node: Any) -> bool:
+    if isinstance(node, float):
+        return not math.isfinite(node)
+    if isinstance(node, dict):
+        return any(map(_non_finite, node.values()))
+    if isinstance(node, list):
+        return any(map(_non_finite, node))
+    return False
 
 
-# ---------------------------------------------------------------- field checkers
-# Each checker takes (value, limits, path) and returns the normalised value or raises.
+def _at(data: Any, path: str) -> Any:
+    """The part of `data` a msgspec error path (`$.zones[0].mean[1]`) names; a dict value
+    (`[...]`, msgspec does not name the key) stands for the whole dict."""
+    node = data
+    for m in _PATH.finditer(path):
+        name, index = m.group(1), m.group(2)
+        try:
+            if name is not None:
+                node = node[name]
+            elif index is not None:
+                node = node[int(index)]
+            else:
+                return node
+        except (KeyError, IndexError, TypeError):
+            return node
+    return node
 
-def _reject(reason: str, path: str, what: str):
-    raise Rejected(reason, f"{path}: {what}")
+
+def reason_of(error: str, data: Any) -> str:
+    """The rejection reason for a msgspec ValidationError's text; `data` is the payload
+    decoded without a schema (to tell a NaN/±inf from an out-of-range number)."""
+    head, _, where = error.partition(" - at `")
+    prefix = head.split(":", 1)[0]
+    if prefix in REASONS:  # raised by a __post_init__ check
+        return prefix
+    if head.startswith("Object missing required field"):
+        return MISSING_FIELD
+    if head.startswith("Object contains unknown field"):
+        return UNKNOWN_FIELD
+    if where.startswith("key` in") and head.startswith("Expected `str`"):
+        return UNKNOWN_FIELD  # a field name that is not a string
+    if head.startswith("Invalid enum value"):
+        return OUT_OF_RANGE  # not one of the Literal choices
+    if head.startswith("Invalid value"):
+        return KIND_MISMATCH  # the union's tag
+    m = _LENGTH.match(head)
+    if m:
+        kind, op, n = m.groups()
+        # Vectors ([2], [3]) declare exact lengths; every container cap is far larger.
+        if op == ">=" or op is None or (kind == "array" and int(n) <= 3):
+            return BAD_TYPE
+        return OVERSIZE
+    if _BOUND.match(head):
+        return NON_FINITE if _non_finite(_at(data, where)) else OUT_OF_RANGE
+    if head.startswith("Expected `object`") and not where:
+        return UNDECODABLE  # the payload is not a map
+    return BAD_TYPE
 
 
-def _int(value, lim: Limits, path: str, lo: int = 0, hi: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        _reject(BAD_TYPE, path, f"expected int, got {type(value).__name__}")
-    top = lim.max_int if hi is None else hi
-    if value < lo or value > top:
-        _reject(OUT_OF_RANGE, path, f"{value} not in [{lo}, {top}]")
+def envelope_reason(data: Any, kind: str, version: int = SCHEMA_VERSION) -> str | None:
+    """What the old codec checked first: a map, of the key's kind, of our version."""
+    if not isinstance(data, dict):
+        return UNDECODABLE
+    if data.get("type") != kind:
+        return KIND_MISMATCH
+    if "v" not in data:
+        return MISSING_FIELD
+    v = data["v"]
+    if isinstance(v, bool) or not isinstance(v, int) or v != version:
+        return VERSION  # before field names: a v2 message may have fields v1 does not know
+    return None
+
+
+# ---------------------------------------------------------------- schemas
+
+class _Schema:
+    """One family of message types with its decoder: the public one (`messages`), or a
+    copy of `messages` executed with other limits."""
+
+    def __init__(self, module, limits: Limits):
+        self.module = module
+        self.limits = limits
+        self.decoder = msgspec.msgpack.Decoder(module.Message)
+        self.n_keys = {k: len(c.__struct_fields__) + 1 for k, c in module.MESSAGE_TYPES.items()}
+        self.public = module is _messages
+
+
+_DEFAULT = _Schema(_messages, DEFAULT_LIMITS)
+
+
+@functools.lru_cache(maxsize=8)
+def _schema(limits: Limits) -> _Schema:
+    """The schema for `limits`. Constraints are declared on the types, so other limits need
+    other types: `messages` executed again with `LIMITS` set (decoded messages are then
+    rebuilt as the public types, see `_public`)."""
+    if limits == DEFAULT_LIMITS:
+        return _DEFAULT
+    spec = importlib.util.find_spec(_messages.__name__)
+    module = importlib.util.module_from_spec(spec)
+    module.LIMITS = limits
+    spec.loader.exec_module(module)
+    return _Schema(module, limits)
+
+
+def _public(value: Any) -> Any:
+    """A message of a copied schema → the same message as the public types (unchecked)."""
+    if isinstance(value, msgspec.Struct):
+        cls = getattr(_messages, type(value).__name__)
+        return cls(**{f: _public(getattr(value, f)) for f in value.__struct_fields__})
+    if isinstance(value, list):
+        return [_public(v) for v in value]
     return value
 
 
-def _float(value, lim: Limits, path: str, bound: float | None = None, lo: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        _reject(BAD_TYPE, path, f"expected number, got {type(value).__name__}")
-    x = float(value)
-    if not math.isfinite(x):
-        _reject(NON_FINITE, path, repr(x))
-    if bound is not None and abs(x) > bound:
-        _reject(OUT_OF_RANGE, path, f"|{x}| > {bound}")
-    if lo is not None and x < lo:
-        _reject(OUT_OF_RANGE, path, f"{x} < {lo}")
-    return x
+def map_len(payload: bytes) -> int | None:
+    """Entries of the msgpack map `payload` starts with (None: not a map)."""
+    if not payload:
+        return None
+    b = payload[0]
+    if 0x80 <= b <= 0x8F:
+        return b & 0x0F
+    if b == 0xDE:
+        return int.from_bytes(payload[1:3], "big")
+    if b == 0xDF:
+        return int.from_bytes(payload[1:5], "big")
+    return None
 
 
-def _bool(value, lim: Limits, path: str) -> bool:
-    if not isinstance(value, bool):
-        _reject(BAD_TYPE, path, f"expected bool, got {type(value).__name__}")
-    return value
+def rejection_reason(kind: str, payload: bytes, error: str, version: int = SCHEMA_VERSION) -> str:
+    """The reason a msgspec ValidationError (text `error`) on a `kind` payload stands for,
+    the envelope (map, kind, version) first as the protocol orders it. Slow: rejects only."""
+    try:
+        data = msgspec.msgpack.decode(payload)
+    except Exception:  # noqa: BLE001 - anything msgpack cannot read is undecodable
+        return UNDECODABLE
+    return envelope_reason(data, kind, version) or reason_of(error, data)
 
 
-def _str(value, lim: Limits, path: str) -> str:
-    if not isinstance(value, str):
-        _reject(BAD_TYPE, path, f"expected str, got {type(value).__name__}")
-    if len(value) > lim.text:
-        _reject(OVERSIZE, path, f"{len(value)} chars > {lim.text}")
-    return value
-
-
-def _choice(options: tuple[str, ...]) -> Callable:
-    def check(value, lim: Limits, path: str) -> str:
-        if not isinstance(value, str):
-            _reject(BAD_TYPE, path, f"expected str, got {type(value).__name__}")
-        if value not in options:
-            _reject(OUT_OF_RANGE, path, f"{value[:40]!r} not in {options}")
-        return value
-
-    return check
-
-
-def _list(value, path: str, limit: int, exact: int | None = None) -> list:
-    if not isinstance(value, (list, tuple)):
-        _reject(BAD_TYPE, path, f"expected list, got {type(value).__name__}")
-    if exact is not None and len(value) != exact:
-        _reject(BAD_TYPE, path, f"expected {exact} entries, got {len(value)}")
-    if len(value) > limit:
-        _reject(OVERSIZE, path, f"{len(value)} entries > {limit}")
-    return list(value)
-
-
-def _vec2(bound_attr: str) -> Callable:
-    def check(value, lim: Limits, path: str) -> list[float]:
-        v = _list(value, path, 2, exact=2)
-        bound = getattr(lim, bound_attr)
-        return [_float(v[0], lim, f"{path}[0]", bound), _float(v[1], lim, f"{path}[1]", bound)]
-
-    return check
-
-
-_position = _vec2("position")
-_velocity = _vec2("speed")
-
-
-def _robot(value, lim: Limits, path: str) -> int:
-    return _int(value, lim, path, 0, lim.members - 1)
-
-
-def _step(value, lim: Limits, path: str) -> int:
-    return _int(value, lim, path)
-
-
-def _ids(value, lim: Limits, path: str) -> list[int]:
-    items = _list(value, path, lim.members)
-    out = [_robot(x, lim, f"{path}[{i}]") for i, x in enumerate(items)]
-    if len(set(out)) != len(out):
-        _reject(OUT_OF_RANGE, path, "duplicate ids")
-    return out
-
-
-def _points(value, lim: Limits, path: str) -> list[list[float]]:
-    rows = _list(value, path, lim.targets)
-    return [_position(r, lim, f"{path}[{i}]") for i, r in enumerate(rows)]
-
-
-def _covs(value, lim: Limits, path: str) -> list[list[float]]:
-    rows = _list(value, path, lim.targets)
-    out = []
-    for i, r in enumerate(rows):
-        p = _list(r, f"{path}[{i}]", 3, exact=3)
-        p11, p12, p22 = (_float(x, lim, f"{path}[{i}][{j}]") for j, x in enumerate(p))
-        # Symmetric by construction (P12 sent once); positive definite via Sylvester.
-        if not (p11 > 0.0 and p22 > 0.0 and p11 * p22 - p12 * p12 > 0.0):
-            _reject(BAD_COVARIANCE, f"{path}[{i}]", f"not positive definite: {[p11, p12, p22]}")
-        out.append([p11, p12, p22])
-    return out
-
-
-def _readings(value, lim: Limits, path: str) -> list[tuple[int, float, float]]:
-    rows = _list(value, path, lim.readings)
-    out = []
-    for i, r in enumerate(rows):
-        p = _list(r, f"{path}[{i}]", 3, exact=3)
-        target = _int(p[0], lim, f"{path}[{i}].target", 0, lim.targets - 1)
-        rng = _float(p[1], lim, f"{path}[{i}].range", 4.0 * lim.position, lo=0.0)
-        brg = _float(p[2], lim, f"{path}[{i}].bearing", math.pi + lim.bearing_tol)
-        out.append((target, rng, brg))
-    return out
-
-
-_ZONE_FIELDS = ("kind", "index", "mean", "cov", "param")
-
-
-def _zone(value, lim: Limits, path: str) -> ZoneInfo:
-    if not isinstance(value, dict):
-        _reject(BAD_TYPE, path, f"expected map, got {type(value).__name__}")
-    _check_names(value, _ZONE_FIELDS, path)
-    cov = _vec2("position")(value["cov"], lim, f"{path}.cov")
-    if cov[0] <= 0.0 or cov[1] <= 0.0:
-        _reject(BAD_COVARIANCE, f"{path}.cov", f"variances must be > 0: {cov}")
-    return ZoneInfo(
-        kind=_choice(ZONE_KINDS)(value["kind"], lim, f"{path}.kind"),
-        index=_int(value["index"], lim, f"{path}.index", 0, lim.zones - 1),
-        mean=_position(value["mean"], lim, f"{path}.mean"),
-        cov=cov,
-        param=_float(value["param"], lim, f"{path}.param", lim.position, lo=0.0),
-    )
-
-
-def _zones(value, lim: Limits, path: str) -> list[ZoneInfo]:
-    rows = _list(value, path, lim.zones)
-    return [_zone(z, lim, f"{path}[{i}]") for i, z in enumerate(rows)]
-
-
-def _groups(value, lim: Limits, path: str) -> list[list[int]]:
-    rows = _list(value, path, lim.members)
-    out = [_ids(r, lim, f"{path}[{i}]") for i, r in enumerate(rows)]
-    flat = [x for r in out for x in r]
-    if len(set(flat)) != len(flat):
-        _reject(OUT_OF_RANGE, path, "a robot in two groups")
-    return out
-
-
-def _tag(value, lim: Limits, path: str) -> list[int]:
-    p = _list(value, path, 2, exact=2)
-    return [_int(p[0], lim, f"{path}[0]", -1, lim.members - 1), _int(p[1], lim, f"{path}[1]")]
-
-
-def _tags(value, lim: Limits, path: str) -> list[list[int]]:
-    rows = _list(value, path, lim.members + 1)
-    return [_tag(r, lim, f"{path}[{i}]") for i, r in enumerate(rows)]
-
-
-def _state_step(value, lim: Limits, path: str) -> int:
-    return _int(value, lim, path, -1)
-
-
-def _leader(value, lim: Limits, path: str) -> int:
-    return _int(value, lim, path, -1, lim.members - 1)
-
-
-_EVENT_FIELDS = ("kind", "robot", "step", "zone", "value")
-
-
-def _event(value, lim: Limits, path: str) -> EventInfo:
-    if not isinstance(value, dict):
-        _reject(BAD_TYPE, path, f"expected map, got {type(value).__name__}")
-    _check_names(value, _EVENT_FIELDS, path)
-    zone = _str(value["zone"], lim, f"{path}.zone")
-    if len(zone) > 32:
-        _reject(OUT_OF_RANGE, f"{path}.zone", "longer than 32 characters")
-    return EventInfo(kind=_choice(EVENT_KINDS)(value["kind"], lim, f"{path}.kind"),
-                     robot=_robot(value["robot"], lim, f"{path}.robot"),
-                     step=_step(value["step"], lim, f"{path}.step"), zone=zone,
-                     value=_int(value["value"], lim, f"{path}.value", -1))
-
-
-def _events(value, lim: Limits, path: str) -> list[EventInfo]:
-    rows = _list(value, path, lim.zones)
-    return [_event(e, lim, f"{path}[{i}]") for i, e in enumerate(rows)]
-
-
-def _commands(value, lim: Limits, path: str) -> dict[int, list[float]]:
-    if not isinstance(value, dict):
-        _reject(BAD_TYPE, path, f"expected map, got {type(value).__name__}")
-    if len(value) > lim.members:
-        _reject(OVERSIZE, path, f"{len(value)} entries > {lim.members}")
-    return {_robot(k, lim, f"{path} key"): _velocity(v, lim, f"{path}[{k}]") for k, v in value.items()}
-
-
-def _time(value, lim: Limits, path: str) -> float:
-    return _float(value, lim, path, lim.max_time, lo=0.0)
-
-
-def _nonneg_float(bound_attr: str) -> Callable:
-    def check(value, lim: Limits, path: str) -> float:
-        return _float(value, lim, path, getattr(lim, bound_attr), lo=0.0)
-
-    return check
-
-
-_HEADER = {"v": None, "src": _str, "seq": _step, "t": _time}
-
-_SCHEMAS: dict[str, dict[str, Callable]] = {
-    "tick": {"step": _step, "groups": _groups},
-    "truth": {"step": _step, "positions": _points},
-    "status": {
-        "robot": _robot, "step": _step, "sensing_attacked": _bool, "comm_jammed": _bool,
-        "link_up": _bool, "revealed": _zones,
-    },
-    "control": {"command": _choice(COMMANDS), "reason": _str},
-    "pose": {
-        "robot": _robot, "step": _step, "position": _position, "command": _velocity,
-        "mode": _choice(MODES),
-    },
-    "meas": {
-        "robot": _robot, "step": _step, "position": _position, "sensing_ok": _bool,
-        "readings": _readings, "zones": _zones, "term": _step, "state_step": _state_step,
-        "rejoin": _bool,
-    },
-    "health": {
-        "robot": _robot, "step": _step, "mode": _choice(MODES), "plan_age_steps": _step,
-        "view": _ids, "term": _step, "ready": _bool,
-    },
-    "rejoin": {
-        "robot": _robot, "step": _step, "means": _points, "covs": _covs, "zones": _zones,
-        "term": _step, "tag": _tag,
-    },
-    "plan": {
-        "term": _step, "step": _step, "members": _ids, "commands": _commands,
-        "solve_ms": _nonneg_float("solve_ms"), "ok": _bool,
-    },
-    "estimate": {
-        "term": _step, "step": _step, "members": _ids, "means": _points, "covs": _covs,
-        "zones": _zones, "tag": _tag, "includes": _tags,
-    },
-    "report": {
-        "robot": _robot, "step": _step, "mode": _choice(MODES), "leader": _leader,
-        "term": _step, "members": _ids, "means": _points, "covs": _covs,
-        "solve_ms": _nonneg_float("solve_ms"), "plan_age_steps": _step,
-        "position": _position, "command": _velocity, "events": _events, "rejected": _step,
-    },
-}
-
-# The dataclasses and the schemas must name the same fields; fail at import if they drift.
-for _kind, _cls in MESSAGE_TYPES.items():
-    _names = {f.name for f in fields(_cls)}
-    assert _names == set(_HEADER) | set(_SCHEMAS[_kind]), (_kind, _names)
-
-
-def _check_names(data: dict, expected: Iterable[str], path: str, extra: Iterable[str] = ()) -> None:
-    names = set(expected)
-    allowed = names | set(extra)
-    for k in data:
-        if k not in allowed:
-            _reject(UNKNOWN_FIELD, path, f"{str(k)[:40]!r}")
-    for k in names:
-        if k not in data:
-            _reject(MISSING_FIELD, path, repr(k))
-
-
-def _cross_checks(kind: str, out: dict, path: str) -> None:
-    if kind == "meas" and not out["sensing_ok"] and out["readings"]:
-        _reject(OUT_OF_RANGE, f"{path}.readings", "readings while sensing_ok is false")
-    if kind == "plan":
-        stray = set(out["commands"]) - set(out["members"])
-        if stray:
-            _reject(OUT_OF_RANGE, f"{path}.commands", f"commands for non-members {sorted(stray)}")
-    if kind in ("estimate", "rejoin", "report") and len(out["means"]) != len(out["covs"]):
-        _reject(BAD_TYPE, path, f"{len(out['means'])} means but {len(out['covs'])} covs")
+def _decode(kind: str, payload: bytes, limits: Limits) -> Header:
+    """Payload of a `kind` key → message; raise Rejected (without the key)."""
+    if len(payload) > limits.payload_bytes:
+        raise Rejected(OVERSIZE, f"{len(payload)} bytes > {limits.payload_bytes}")
+    schema = _DEFAULT if limits is DEFAULT_LIMITS else _schema(limits)
+    try:
+        msg = schema.module.decode_strict(schema.decoder, payload)
+    except msgspec.ValidationError as e:  # (a subclass of DecodeError)
+        raise Rejected(rejection_reason(kind, payload, str(e)), f"{kind}: {str(e)[:200]}") from None
+    except msgspec.DecodeError as e:
+        raise Rejected(UNDECODABLE, str(e)[:120]) from None
+    if msg.KIND != kind:
+        raise Rejected(KIND_MISMATCH, f"payload type {msg.KIND!r} on a {kind!r} key")
+    if map_len(payload) != schema.n_keys[kind]:
+        # Fields with a default decode without being sent; the old codec required every
+        # field (and `v` before anything else). Only a short (or duplicated) map gets here.
+        data = msgspec.msgpack.decode(payload)
+        reason = envelope_reason(data, kind)
+        if reason is not None:
+            raise Rejected(reason, f"{kind}: bad envelope")
+        missing = [f for f in type(msg).__struct_fields__ if f not in data]
+        if missing:
+            raise Rejected(MISSING_FIELD, f"{kind}: {missing}")
+    return msg if schema.public else _public(msg)
 
 
 # ---------------------------------------------------------------- encode / decode
 
-def _plain(value: Any) -> Any:
-    """Numpy arrays and scalars, tuples and ZoneInfo → msgpack-native values."""
-    if isinstance(value, ZoneInfo):
-        return {name: _plain(getattr(value, name)) for name in _ZONE_FIELDS}
-    if isinstance(value, EventInfo):
-        return {name: _plain(getattr(value, name)) for name in _EVENT_FIELDS}
-    if isinstance(value, dict):
-        return {int(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, (bool, int, float, str)) or value is None:
-        return value
+def enc_hook(value: Any) -> Any:
     tolist = getattr(value, "tolist", None)  # numpy arrays and numpy scalars
     if tolist is not None:
-        return _plain(tolist())
-    raise TypeError(f"cannot encode {type(value).__name__}")
+        return tolist()
+    raise NotImplementedError(f"cannot encode {type(value).__name__}")
+
+
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=enc_hook)
+_MESSAGE_CLASSES = frozenset(MESSAGE_TYPES.values())
 
 
 def to_dict(msg: Header) -> dict:
-    data = {"type": msg.KIND}
-    for f in fields(msg):
-        data[f.name] = _plain(getattr(msg, f.name))
-    return data
+    """The message as the map it travels as (`type` included), plain Python values."""
+    return msgspec.to_builtins(msg, enc_hook=enc_hook)
 
 
 def encode(msg: Header) -> bytes:
     """Message → msgpack bytes. Does not validate: a sender checks with `validate(msg)`."""
-    if type(msg).KIND not in MESSAGE_TYPES:
+    if type(msg) not in _MESSAGE_CLASSES:
         raise TypeError(f"not a message: {type(msg).__name__}")
-    return msgpack.packb(to_dict(msg), use_bin_type=True)
+    return _ENCODER.encode(msg)
 
 
-def from_dict(kind: str, data: Any, limits: Limits = DEFAULT_LIMITS, path: str = "") -> Header:
-    """Validate a decoded map as a message of `kind`; raise Rejected."""
-    path = path or kind
-    if not isinstance(data, dict):
-        _reject(UNDECODABLE, path, f"payload is {type(data).__name__}, not a map")
-    got = data.get("type")
-    if got != kind:
-        _reject(KIND_MISMATCH, path, f"payload type {str(got)[:40]!r} on a {kind!r} key")
-    # Version first: a v2 message may legitimately have fields v1 does not know.
-    if "v" not in data:
-        _reject(MISSING_FIELD, path, "'v'")
-    v = data["v"]
-    if isinstance(v, bool) or not isinstance(v, int) or v != SCHEMA_VERSION:
-        _reject(VERSION, path, f"v={str(v)[:20]} (this build speaks {SCHEMA_VERSION})")
-    schema = _SCHEMAS[kind]
-    _check_names(data, list(_HEADER) + list(schema), path, extra=("type",))
-    out: dict[str, Any] = {"v": v}
-    for name, check in _HEADER.items():
-        if check is not None:
-            out[name] = check(data[name], limits, f"{path}.{name}")
-    for name, check in schema.items():
-        out[name] = check(data[name], limits, f"{path}.{name}")
-    _cross_checks(kind, out, path)
-    return MESSAGE_TYPES[kind](**out)
-
-
-def _unpack(payload: bytes, limits: Limits) -> Any:
-    if len(payload) > limits.payload_bytes:
-        raise Rejected(OVERSIZE, f"{len(payload)} bytes > {limits.payload_bytes}")
-    # Container caps stop a hostile payload from allocating before the field checks run.
-    cap = max(limits.targets, limits.readings, limits.members, limits.zones) + 1
-    try:
-        return msgpack.unpackb(
-            payload, raw=False, strict_map_key=False, use_list=True,
-            max_array_len=cap, max_map_len=max(cap, 64), max_str_len=4 * limits.text,
-            max_bin_len=0, max_ext_len=0,
-        )
-    except ValueError as e:
-        if "exceeds max" in str(e):
-            raise Rejected(OVERSIZE, str(e)[:120]) from None
-        raise Rejected(UNDECODABLE, f"{type(e).__name__}: {str(e)[:120]}") from None
-    except Exception as e:  # msgpack raises several unrelated types on garbage
-        raise Rejected(UNDECODABLE, f"{type(e).__name__}: {str(e)[:120]}") from None
+# A run uses a few hundred keys; parsing one is a regex match, a fair share of a decode.
+_parse_key = functools.lru_cache(maxsize=4096)(keys.parse)
 
 
 def decode(key: str, payload: bytes, limits: Limits = DEFAULT_LIMITS, run: str | None = None) -> Header:
     """Bytes from `key` → message, checking everything but freshness (see `Decoder`)."""
     key = str(key)
     try:
-        info = keys.parse(key)
+        info = _parse_key(key)
     except ValueError as e:
         raise Rejected(BAD_KEY, str(e), key) from None
     if run is not None and info.run != run:
         raise Rejected(BAD_KEY, f"run {info.run!r}, expected {run!r}", key)
     try:
-        msg = from_dict(info.kind, _unpack(bytes(payload), limits), limits)
+        msg = _decode(info.kind, bytes(payload), limits)
     except Rejected as r:
         raise Rejected(r.reason, r.detail, key) from None
     if msg.src != info.sender:
@@ -468,7 +289,7 @@ def decode(key: str, payload: bytes, limits: Limits = DEFAULT_LIMITS, run: str |
 
 def validate(msg: Header, limits: Limits = DEFAULT_LIMITS) -> Header:
     """Run a message through the receiver's checks (sender side); returns the normalised copy."""
-    return from_dict(msg.KIND, msgpack.unpackb(encode(msg), raw=False, strict_map_key=False), limits)
+    return _decode(msg.KIND, encode(msg), limits)
 
 
 # ---------------------------------------------------------------- counting and freshness
@@ -519,7 +340,7 @@ class Decoder:
 
     def __init__(self, limits: Limits = DEFAULT_LIMITS, run: str | None = None,
                  counter: RejectCounter | None = None):
-        self.limits = limits
+        self.limits = DEFAULT_LIMITS if limits == DEFAULT_LIMITS else limits
         self.run = run
         self.counter = counter if counter is not None else RejectCounter()
         self._last_seq: OrderedDict[str, int] = OrderedDict()
@@ -546,43 +367,3 @@ class Decoder:
             return self.decode(key, payload)
         except Rejected:
             return None
-
-    def forget(self, sender_prefix: str) -> None:
-        """Drop freshness state of keys containing `sender_prefix` (e.g. after a restart)."""
-        for k in [k for k in self._last_seq if sender_prefix in k]:
-            del self._last_seq[k]
-
-
-class Inbox:
-    """Drains a queue of raw `(key, payload)` pairs into valid messages."""
-
-    def __init__(self, source, decoder: Decoder | None = None):
-        self.source = source  # queue.Queue or collections.deque of (key, bytes)
-        self.decoder = decoder if decoder is not None else Decoder()
-
-    @property
-    def rejected(self) -> int:
-        return self.decoder.counter.total
-
-    def _pop(self):
-        src = self.source
-        if hasattr(src, "get_nowait"):
-            import queue
-
-            try:
-                return src.get_nowait()
-            except queue.Empty:
-                return None
-        try:
-            return src.popleft()
-        except IndexError:
-            return None
-
-    def drain(self) -> list[tuple[str, Header]]:
-        out = []
-        while (item := self._pop()) is not None:
-            key, payload = item
-            msg = self.decoder.try_decode(key, payload)
-            if msg is not None:
-                out.append((str(key), msg))
-        return out

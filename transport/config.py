@@ -111,6 +111,23 @@ def mesh_settings(ports: list[int], lease_ms: int = DEFAULT_LEASE_MS, **kwargs) 
     ]
 
 
+def star_settings(router_port: int, clients: int, lease_ms: int = DEFAULT_LEASE_MS,
+                  **kwargs) -> tuple[SessionSettings, list[SessionSettings]]:
+    """One router on 127.0.0.1:`router_port` and `clients` client sessions dialling it.
+
+    One host's team is a star, not a mesh: every link is kept alive by keep-alives every
+    lease/4, and an idle full mesh of 17 peers cost each process 3.5 % of a core (0.6 of
+    this 2-core machine's cores for the whole team, before a single message); 16 clients
+    of one router cost 0.4 % each and the router 3.3 % (measured, zenoh 1.10). The router
+    forwards in Zenoh's own threads, so the process that hosts it need not be idle.
+    """
+    router = SessionSettings(mode="router", listen=[f"tcp/127.0.0.1:{int(router_port)}"],
+                             lease_ms=lease_ms, **kwargs)
+    dial = [f"tcp/127.0.0.1:{int(router_port)}"]
+    return router, [SessionSettings(mode="client", connect=list(dial), lease_ms=lease_ms,
+                                    **kwargs) for _ in range(clients)]
+
+
 def mesh_member(index: int, ports: list[int], lease_ms: int = DEFAULT_LEASE_MS, **kwargs) -> SessionSettings:
     return mesh_settings(ports, lease_ms, **kwargs)[index]
 
@@ -178,5 +195,6 @@ def load_settings(path: str | Path, lease_ms: int = DEFAULT_LEASE_MS) -> Session
 __all__ = [
     "DEFAULT_LEASE_MS", "LEASE_KEY", "MULTICAST_KEY", "GOSSIP_KEY", "SessionSettings",
     "loopback_settings", "free_tcp_port", "free_tcp_ports", "mesh_settings", "mesh_member",
+    "star_settings",
     "load_settings", "settings_to_args", "settings_as_dict", "settings_from_dict",
 ]

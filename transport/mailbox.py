@@ -33,12 +33,17 @@ class Mailbox:
         self.controls: list[Control] = []
         self.current = 0  # the owner's step; set with `advance`
         self.latest_step = -1  # newest step kept
+        # When each world status arrived (monotonic s): wall-clock deadlines count from
+        # there, not from when a busy robot got round to the step.
+        self.arrived: dict[int, float] = {}
 
     def advance(self, step: int) -> None:
         """The owner is at `step`: forget what is older than the kept window."""
         self.current = step
         for k in [k for k in self._box if 0 <= k[2] < step - self.keep]:
             del self._box[k]
+        for k in [k for k in self.arrived if k < step - self.keep]:
+            del self.arrived[k]
 
     def store(self, key: str, msg: Header) -> None:
         if isinstance(msg, Control):
@@ -57,6 +62,8 @@ class Mailbox:
             return
         self._box[slot] = msg
         self.latest_step = max(self.latest_step, step)
+        if info.kind == "status":
+            self.arrived.setdefault(step, time.monotonic())
 
     def pump(self, timeout: float) -> None:
         item = self.bus.recv_keyed(timeout)

@@ -1,14 +1,34 @@
-"""Typed messages. Every message carries the header `v, src, seq, t`; units are SI (m, m/s, s,
-rad). Arrays travel as nested float lists; `encode` also accepts numpy arrays.
+"""Typed messages: the one declared wire schema (msgspec Structs). Every message carries the
+header `v, src, seq, t`; units are SI (m, m/s, s, rad). Arrays travel as nested float lists;
+`codec.encode` also accepts numpy arrays and scalars.
 
 The header is keyword-only so payload fields stay positional: `Tick(5, src="world", seq=1)`.
 `Bus.publish` fills `src` and `seq` for the caller.
+
+What a receiver accepts is declared here: field types (bools are not ints, ints are accepted
+as floats), `Meta` ranges and lengths built from `LIMITS`, closed choices as `Literal`, no
+unknown fields; `__post_init__` adds what a constraint cannot say (positive-definite
+covariances, duplicate ids, cross-field rules). Those checks run only while `decode_strict`
+decodes: a message built in Python is never refused at construction (a sender may check it
+with `codec.validate`). Every float is bounded on both sides, so NaN and ±inf never pass a
+constraint; `codec` maps msgspec's errors onto its rejection reasons.
+
+Wire form (tagged union, `tag_field="type"`): a msgpack map
+`{"type": KIND, <fields>, "v": 1, "src": ..., "seq": ..., "t": ...}`; ZoneInfo and EventInfo
+are nested maps, `Plan.commands` a map with int keys.
 """
 
-from __future__ import annotations
+# No `from __future__ import annotations`: msgspec reads the annotations as objects, and the
+# codec executes this module a second time with other `LIMITS` (see `codec._schema`).
 
-from dataclasses import dataclass, field
-from typing import ClassVar
+import math
+import sys
+import threading
+from dataclasses import dataclass
+from typing import Annotated, ClassVar, Literal, Union
+
+import msgspec
+from msgspec import Meta
 
 SCHEMA_VERSION = 1
 
@@ -19,27 +39,155 @@ COMMANDS = ("hello", "stop")  # hello: the world is up (start-up barrier); stop:
 EVENT_KINDS = ("sensing_attack", "comm_attack", "sensing_recover", "comm_recover", "zone_known",
                "leader", "merge", "fault")
 
-
-@dataclass(slots=True, kw_only=True)
-class Header:
-    v: int = SCHEMA_VERSION
-    src: str = ""  # "world" or "robot/<id>"; must equal the sender the key names
-    seq: int = 0  # strictly increasing per sender and key
-    t: float = 0.0  # sim time (s) of the step the message belongs to
-
-    KIND: ClassVar[str] = ""
+# Rejection reasons raised from __post_init__ (the full list is codec.REASONS).
+BAD_TYPE = "bad_type"
+NON_FINITE = "non_finite"
+OUT_OF_RANGE = "out_of_range"
+BAD_COVARIANCE = "bad_covariance"
 
 
-@dataclass(slots=True)
-class ZoneInfo:
+@dataclass(frozen=True)
+class Limits:
+    position: float = 1e4  # |x|, |y| of any position or zone mean, m
+    speed: float = 1e3  # |u| component of any command, m/s
+    targets: int = 1024  # rows of positions / means / covs; target index bound
+    members: int = 256  # members/view length; robot id bound
+    readings: int = 1024
+    zones: int = 256  # zones per message; zone index bound
+    bearing_tol: float = 1e-6  # rad beyond π still accepted (float round-off of wrapping)
+    payload_bytes: int = 1 << 20
+    max_int: int = (1 << 63) - 1  # step, seq, term, plan age
+    max_time: float = 1e12  # t, s (wall-clock epochs fit)
+    text: int = 256  # characters of free text
+    solve_ms: float = 1e7
+
+
+DEFAULT_LIMITS = Limits()
+# The limits the constraints below are built from; the codec's copy of this module for a
+# decoder with other limits sets it before executing.
+LIMITS = globals().get("LIMITS", DEFAULT_LIMITS)
+_L = LIMITS
+
+
+# ---------------------------------------------------------------- decode-time checks
+
+class _Decoding(threading.local):
+    on = False
+
+
+_DECODING = _Decoding()
+
+
+def decode_strict(decoder: msgspec.msgpack.Decoder, payload: bytes):
+    """`decoder.decode(payload)` with the __post_init__ checks on (this thread only)."""
+    _DECODING.on = True
+    try:
+        return decoder.decode(payload)
+    finally:
+        _DECODING.on = False
+
+
+def _fail(reason: str, what: str):
+    raise ValueError(f"{reason}: {what}")  # msgspec turns it into a ValidationError with a path
+
+
+def _unique(ids, name: str) -> None:
+    if len(set(ids)) != len(ids):
+        _fail(OUT_OF_RANGE, f"{name}: duplicate ids")
+
+
+def _check_covs(covs, name: str) -> None:
+    # Symmetric by construction (P12 sent once); positive definite via Sylvester.
+    for i, (p11, p12, p22) in enumerate(covs):
+        if not (p11 > 0.0 and p22 > 0.0 and p11 * p22 - p12 * p12 > 0.0):
+            if not all(map(math.isfinite, (p11, p12, p22))):
+                _fail(NON_FINITE, f"{name}[{i}]")
+            _fail(BAD_COVARIANCE, f"{name}[{i}] not positive definite: {[p11, p12, p22]}")
+
+
+def _check_estimate(means, covs) -> None:
+    _check_covs(covs, "covs")
+    if len(means) != len(covs):
+        _fail(BAD_TYPE, f"{len(means)} means but {len(covs)} covs")
+
+
+def _check_tag(tag, name: str) -> None:
+    if tag[0] > _L.members - 1 or tag[1] < 0:
+        _fail(OUT_OF_RANGE, f"{name}: {list(tag)} not a [coordinator, term]")
+
+
+# ---------------------------------------------------------------- field types
+
+_FMAX = sys.float_info.max
+
+
+def _ints(lo: int, hi: int = _L.max_int):
+    return Annotated[int, Meta(ge=lo, le=hi)]
+
+
+def _floats(lo: float, hi: float):
+    # Both bounds always: a one-sided float constraint lets +inf (or -inf) through.
+    return Annotated[float, Meta(ge=lo, le=hi)]
+
+
+def _vector(item, n: int):
+    return Annotated[list[item], Meta(min_length=n, max_length=n)]
+
+
+def _upto(item, n: int):
+    return Annotated[list[item], Meta(max_length=n)]
+
+
+Count = _ints(0)  # step, seq, term, plan age, rejected
+StateStep = _ints(-1)
+RobotId = _ints(0, _L.members - 1)
+Leader = _ints(-1, _L.members - 1)  # −1: none (alone)
+Coord = _floats(-_L.position, _L.position)
+Speed = _floats(-_L.speed, _L.speed)
+Finite = _floats(-_FMAX, _FMAX)
+Time = _floats(0.0, _L.max_time)
+SolveMs = _floats(0.0, _L.solve_ms)
+Text = Annotated[str, Meta(max_length=_L.text)]
+
+Position = _vector(Coord, 2)  # m
+Velocity = _vector(Speed, 2)  # m/s
+Points = _upto(Position, _L.targets)  # N×2, m
+Covs = _upto(_vector(Finite, 3), _L.targets)  # N×3 (P11, P12, P22), m²; PD in __post_init__
+Ids = _upto(RobotId, _L.members)  # duplicates refused in __post_init__
+Tag = _vector(_ints(-1), 2)  # [coordinator or lone robot, term]; ranges in _check_tag
+Tags = _upto(Tag, _L.members + 1)
+Reading = tuple[_ints(0, _L.targets - 1),  # target
+                _floats(0.0, 4.0 * _L.position),  # range, m
+                _floats(-(math.pi + _L.bearing_tol), math.pi + _L.bearing_tol)]  # bearing, rad
+Readings = _upto(Reading, _L.readings)
+Commands = Annotated[dict[RobotId, Velocity], Meta(max_length=_L.members)]
+Mode = Literal[MODES]
+
+
+# ---------------------------------------------------------------- messages
+
+class Header(msgspec.Struct, kw_only=True, tag_field="type", forbid_unknown_fields=True):
+    v: Literal[SCHEMA_VERSION] = SCHEMA_VERSION
+    src: Text = ""  # "world" or "robot/<id>"; must equal the sender the key names
+    seq: Count = 0  # strictly increasing per sender and key
+    t: Time = 0.0  # sim time (s) of the step the message belongs to
+
+    KIND: ClassVar[str] = ""  # = the struct's tag (set below)
+
+
+class ZoneInfo(msgspec.Struct, forbid_unknown_fields=True):
     """A revealed danger zone: centre mean/diagonal covariance and its parameter
     (`param` = clearance r_l for a sensing zone, ratio δ_k for a comm zone)."""
 
-    kind: str  # "sensing" | "comm"
-    index: int  # the zone's index in the scenario, per kind
-    mean: list[float]  # [2], m
-    cov: list[float]  # [2], diagonal of Σ, m²
-    param: float
+    kind: Literal[ZONE_KINDS]
+    index: _ints(0, _L.zones - 1)  # the zone's index in the scenario, per kind
+    mean: Position  # [2], m
+    cov: Position  # [2], diagonal of Σ, m² (> 0)
+    param: _floats(0.0, _L.position)
+
+    def __post_init__(self):
+        if _DECODING.on and not (self.cov[0] > 0.0 and self.cov[1] > 0.0):
+            _fail(BAD_COVARIANCE, f"zone variances must be > 0: {self.cov}")
 
     @classmethod
     def from_zone(cls, zone, index: int) -> "ZoneInfo":
@@ -59,176 +207,205 @@ class ZoneInfo:
         return CommZone(mean, cov, float(self.param))
 
 
+Zones = _upto(ZoneInfo, _L.zones)
+
+
 # ---- world → robots (physics, not team radio) ----
 
 
-@dataclass(slots=True)
-class Tick(Header):
+class Tick(Header, tag="tick"):
     """Lockstep: the world has published everything for `step`; robots may act on it."""
 
-    step: int
+    step: Count
     # The simulated radio: which robots can reach each other this step (jamming and
     # injected cuts). Lockstep robots take their group from here; wall-clock robots from
     # whom they actually hear.
-    groups: list[list[int]] = field(default_factory=list)
-    KIND: ClassVar[str] = "tick"
+    groups: _upto(Ids, _L.members) = []
+
+    def __post_init__(self):
+        if _DECODING.on:
+            for g in self.groups:
+                _unique(g, "groups")
+            flat = [x for g in self.groups for x in g]
+            if len(set(flat)) != len(flat):
+                _fail(OUT_OF_RANGE, "groups: a robot in two groups")
 
 
-@dataclass(slots=True)
-class TargetTruth(Header):
-    step: int
-    positions: list[list[float]]  # N×2, m
-    KIND: ClassVar[str] = "truth"
+class TargetTruth(Header, tag="truth"):
+    step: Count
+    positions: Points  # N×2, m
 
 
-@dataclass(slots=True)
-class RobotStatus(Header):
+class RobotStatus(Header, tag="status"):
     """The world's verdict on one robot for `step`: attacks, jamming and the zones that
     the attacks revealed to it this step."""
 
-    robot: int
-    step: int
+    robot: RobotId
+    step: Count
     sensing_attacked: bool
     comm_jammed: bool
     link_up: bool  # false while jammed or cut: the robot's gate is closed
-    revealed: list[ZoneInfo] = field(default_factory=list)
-    KIND: ClassVar[str] = "status"
+    revealed: Zones = []
+    # The step's inputs in one message, so a robot receives one world message a step (every
+    # delivered message costs ~0.13 ms of CPU on the receiving side, whatever its size):
+    truth: Points = []  # N×2, m: the targets' true positions (what TargetTruth says)
+    group: Ids = []  # the robot's group in the simulated radio (its Tick.groups entry)
+
+    def __post_init__(self):
+        if _DECODING.on:
+            _unique(self.group, "group")
 
 
-@dataclass(slots=True)
-class Control(Header):
-    command: str  # "stop"
-    reason: str = ""  # free text for logs (≤ 256 chars)
-    KIND: ClassVar[str] = "control"
+class Control(Header, tag="control"):
+    command: Literal[COMMANDS]
+    reason: Text = ""  # free text for logs (≤ 256 chars)
 
 
 # ---- robot → team ----
 
 
-@dataclass(slots=True)
-class Pose(Header):
-    robot: int
-    step: int
-    position: list[float]  # [2], m
-    command: list[float]  # [2], m/s, the velocity applied at this step
-    mode: str  # one of MODES
-    KIND: ClassVar[str] = "pose"
+class Pose(Header, tag="pose"):
+    robot: RobotId
+    step: Count
+    position: Position  # [2], m
+    command: Velocity  # [2], m/s, the velocity applied at this step
+    mode: Mode
 
 
-@dataclass(slots=True)
-class Measurement(Header):
-    robot: int
-    step: int
-    position: list[float]  # [2], m: where the robot measured from
+class Measurement(Header, tag="meas"):
+    robot: RobotId
+    step: Count
+    position: Position  # [2], m: where the robot measured from
     sensing_ok: bool  # false under a sensing attack; then readings is empty
-    readings: list[tuple[int, float, float]] = field(default_factory=list)  # (target, m, rad)
-    zones: list[ZoneInfo] = field(default_factory=list)  # every zone this robot knows
-    term: int = 0  # the highest term it has seen
-    state_step: int = -1  # step of the group state it holds (−1: the initial one)
+    readings: Readings = []  # (target, m, rad)
+    zones: Zones = []  # every zone this robot knows
+    term: Count = 0  # the highest term it has seen
+    state_step: StateStep = -1  # step of the group state it holds (−1: the initial one)
     rejoin: bool = False  # a Rejoin with its local estimate goes with this measurement
-    KIND: ClassVar[str] = "meas"
+
+    def __post_init__(self):
+        if _DECODING.on and not self.sensing_ok and self.readings:
+            _fail(OUT_OF_RANGE, "readings while sensing_ok is false")
 
 
-@dataclass(slots=True)
-class Health(Header):
+class Health(Header, tag="health"):
     """Heartbeat: what this robot hears and which term it follows."""
 
-    robot: int
-    step: int
-    mode: str
-    plan_age_steps: int  # steps since the last plan it applied
-    view: list[int]  # robot ids it has heard from recently (itself included)
-    term: int  # the highest term it has seen
+    robot: RobotId
+    step: Count
+    mode: Mode
+    plan_age_steps: Count  # steps since the last plan it applied
+    view: Ids  # robot ids it has heard from recently (itself included)
+    term: Count  # the highest term it has seen
     ready: bool = False  # start-up barrier: it hears the world and every robot it expects
-    KIND: ClassVar[str] = "health"
+
+    def __post_init__(self):
+        if _DECODING.on:
+            _unique(self.view, "view")
 
 
-@dataclass(slots=True)
-class Rejoin(Header):
+class Rejoin(Header, tag="rejoin"):
     """Sent on reconnect: the robot's own estimate (all N targets) and the zones it learned
     while cut off, for the coordinator's covariance-intersection merge."""
 
-    robot: int
-    step: int
-    means: list[list[float]]  # N×2, m
-    covs: list[list[float]]  # N×3 (P11, P12, P22), m²
-    zones: list[ZoneInfo] = field(default_factory=list)
-    term: int = 0  # the last term the robot followed before it was cut off
+    robot: RobotId
+    step: Count
+    means: Points  # N×2, m
+    covs: Covs  # N×3 (P11, P12, P22), m²
+    zones: Zones = []
+    term: Count = 0  # the last term the robot followed before it was cut off
     # Names the estimate ([coordinator or lone robot, term]): members of a healed partition
     # send the same one, and the coordinator merges it once.
-    tag: list[int] = field(default_factory=lambda: [-1, 0])
-    KIND: ClassVar[str] = "rejoin"
+    tag: Tag = msgspec.field(default_factory=lambda: [-1, 0])
+
+    def __post_init__(self):
+        if _DECODING.on:
+            _check_estimate(self.means, self.covs)
+            _check_tag(self.tag, "tag")
 
 
 # ---- coordinator → group ----
 
 
-@dataclass(slots=True)
-class Plan(Header):
-    term: int
-    step: int
-    members: list[int]
-    commands: dict[int, list[float]]  # robot id → [2] velocity, m/s; keys ⊆ members
-    solve_ms: float
+class Plan(Header, tag="plan"):
+    term: Count
+    step: Count
+    members: Ids
+    commands: Commands  # robot id → [2] velocity, m/s; keys ⊆ members
+    solve_ms: SolveMs
     ok: bool  # false: solver failed, commands are the fallback
-    KIND: ClassVar[str] = "plan"
+
+    def __post_init__(self):
+        if _DECODING.on:
+            _unique(self.members, "members")
+            stray = set(self.commands).difference(self.members)
+            if stray:
+                _fail(OUT_OF_RANGE, f"commands for non-members {sorted(stray)}")
 
 
-@dataclass(slots=True)
-class GroupEstimate(Header):
-    term: int
-    step: int
-    members: list[int]
-    means: list[list[float]]  # N×2, m
-    covs: list[list[float]]  # N×3 (P11, P12, P22), m²
-    zones: list[ZoneInfo] = field(default_factory=list)  # every zone the group knows
-    tag: list[int] = field(default_factory=lambda: [-1, 0])  # [coordinator, term]
-    includes: list[list[int]] = field(default_factory=list)  # tags folded in this step
-    KIND: ClassVar[str] = "estimate"
+class GroupEstimate(Header, tag="estimate"):
+    term: Count
+    step: Count
+    members: Ids
+    means: Points  # N×2, m
+    covs: Covs  # N×3 (P11, P12, P22), m²
+    zones: Zones = []  # every zone the group knows
+    tag: Tag = msgspec.field(default_factory=lambda: [-1, 0])  # [coordinator, term]
+    includes: Tags = []  # tags folded in this step
+
+    def __post_init__(self):
+        if _DECODING.on:
+            _unique(self.members, "members")
+            _check_estimate(self.means, self.covs)
+            _check_tag(self.tag, "tag")
+            for i, tag in enumerate(self.includes):
+                _check_tag(tag, f"includes[{i}]")
 
 
 # ---- robot → referee (the world's metrics; an observer channel, never gated) ----
 
 
-@dataclass(slots=True)
-class EventInfo:
-    kind: str  # one of tracking.events.KINDS
-    robot: int
-    step: int
-    zone: str = ""  # "sensing0", "comm1", … or ""
-    value: int = -1  # the term of a `leader` event, the coordinator of a `merge`, else −1
+class EventInfo(msgspec.Struct, forbid_unknown_fields=True):
+    kind: Literal[EVENT_KINDS]  # one of tracking.events.KINDS
+    robot: RobotId
+    step: Count
+    zone: Text = ""  # "sensing0", "comm1", … or "" (≤ 32 chars)
+    value: _ints(-1) = -1  # the term of a `leader` event, the coordinator of a `merge`, else −1
+
+    def __post_init__(self):
+        if _DECODING.on and len(self.zone) > 32:
+            _fail(OUT_OF_RANGE, "zone: longer than 32 characters")
 
 
-@dataclass(slots=True)
-class Report(Header):
+class Report(Header, tag="report"):
     """After acting on `step`: what the robot holds and did, for ground-truth metrics."""
 
-    robot: int
-    step: int
-    mode: str
-    leader: int  # the coordinator whose plan it applied, −1 when it planned alone
-    term: int
-    members: list[int]  # its group this step (itself alone when cut off)
-    means: list[list[float]]  # N×2, the estimate it holds after the step
-    covs: list[list[float]]  # N×3
-    solve_ms: float  # its own planner solve this step (0 when it did not plan)
-    plan_age_steps: int
-    position: list[float] = field(default_factory=lambda: [0.0, 0.0])  # [2], after the move
-    command: list[float] = field(default_factory=lambda: [0.0, 0.0])  # [2], m/s applied
-    events: list[EventInfo] = field(default_factory=list)
-    rejected: int = 0  # messages this process has dropped as invalid, so far
-    KIND: ClassVar[str] = "report"
+    robot: RobotId
+    step: Count
+    mode: Mode
+    leader: Leader  # the coordinator whose plan it applied, −1 when it planned alone
+    term: Count
+    members: Ids  # its group this step (itself alone when cut off)
+    means: Points  # N×2, the estimate it holds after the step
+    covs: Covs  # N×3
+    solve_ms: SolveMs  # its own planner solve this step (0 when it did not plan)
+    plan_age_steps: Count
+    position: Position = msgspec.field(default_factory=lambda: [0.0, 0.0])  # [2], after the move
+    command: Velocity = msgspec.field(default_factory=lambda: [0.0, 0.0])  # [2], m/s applied
+    events: _upto(EventInfo, _L.zones) = []
+    rejected: Count = 0  # messages this process has dropped as invalid, so far
+
+    def __post_init__(self):
+        if _DECODING.on:
+            _unique(self.members, "members")
+            _check_estimate(self.means, self.covs)
 
 
-Message = Tick | TargetTruth | RobotStatus | Control | Pose | Measurement | Health | Rejoin | Plan | GroupEstimate | Report
+Message = Union[Tick, TargetTruth, RobotStatus, Control, Pose, Measurement, Health, Rejoin, Plan,
+                GroupEstimate, Report]
 
-MESSAGE_TYPES: dict[str, type] = {
-    cls.KIND: cls
-    for cls in (Tick, TargetTruth, RobotStatus, Control, Pose, Measurement, Health, Rejoin, Plan,
-                GroupEstimate, Report)
-}
-
-
-def term_of(msg) -> int | None:
-    """The election term a message carries (Plan, GroupEstimate, Health, Rejoin), else None."""
-    return getattr(msg, "term", None)
+MESSAGE_TYPES: dict[str, type] = {}
+for _cls in Message.__args__:
+    _cls.KIND = _cls.__struct_config__.tag
+    MESSAGE_TYPES[_cls.KIND] = _cls
+del _cls

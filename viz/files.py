@@ -8,7 +8,7 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-import rerun as rr
+from ._lazy import rr
 
 from .recording import SPOOL_DIRNAME
 

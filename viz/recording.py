@@ -74,7 +74,7 @@ from pathlib import Path
 from urllib.parse import urlsplit
 
 import numpy as np
-import rerun as rr
+from ._lazy import rr
 
 from tracking.events import Event, comm_zone, sensing_zone
 
@@ -240,6 +240,7 @@ class Recorder:
         self._statics: list[tuple[str, tuple]] = []
         self._stop = threading.Event()
         self._live_thread: threading.Thread | None = None
+        self._shown_dead: set[int] = set()  # robots the world last drew as dead
         self.path: Path | None = None
         self.recording_id = recording_id or f"rtt-{uuid.uuid4()}"
         self.app_id = app_id
@@ -452,20 +453,27 @@ class Recorder:
         if team_means is not None and team_covs is not None:
             self._estimate(streams, "world/team_estimate", team_means, team_covs,
                            _rgba(TEAM_ESTIMATE_COLOR, 255))
+        dead = {int(i) for i in dead}
         if positions is not None:
             pos = {int(i): np.asarray(p, float) for i, p in positions.items()}
-            strips = [np.stack([pos[a], pos[b]]) for g in groups for a in g for b in g
-                      if a < b and a in pos and b in pos]
+            # Every pair of a group, as one (pairs, 2, 2) array: 120 np.stack calls a step
+            # at 16 robots made the world fall behind real time.
+            pairs = [(a, b) for g in groups for a in g for b in g
+                     if a < b and a in pos and b in pos]
+            ends = np.array([(pos[a], pos[b]) for a, b in pairs], float).reshape(-1, 2, 2)
+            strips = list(ends)
             self._put(streams, "world/links", 0,
                       lambda: rr.LineStrips2D(strips, colors=[LINK_COLOR], radii=[0.012]),
                       rr.LineStrips2D, "strips", strips)
-            for i in dead:
-                if int(i) in pos:
-                    # Every step, since the robot's own process may have logged it last.
-                    self._log(streams, f"world/robots/robot{int(i)}",
-                              rr.Points2D([pos[int(i)]], radii=[ROBOT_RADIUS],
+            for i in sorted(dead - self._shown_dead):
+                if i in pos:
+                    # Once, when it stops reporting: its own process logged it last and
+                    # will again if it comes back (re-logging every step cost ~1 ms a robot).
+                    self._log(streams, f"world/robots/robot{i}",
+                              rr.Points2D([pos[i]], radii=[ROBOT_RADIUS],
                                           colors=[MODE_COLORS["dead"]],
-                                          labels=[f"r{int(i)} dead"], draw_order=6.0))
+                                          labels=[f"r{i} dead"], draw_order=6.0))
+        self._shown_dead = dead
         for i in dead:
             self._scalar(f"plots/mode/robot{int(i)}", MODE_CODES["dead"])
         for key, v in (metrics_row or {}).items():

@@ -1,0 +1,75 @@
+"""Terms: which coordinator's word counts, without I/O.
+
+A term names one coordinator's reign over one view: `term = epoch·256 + coordinator id`,
+so two coordinators that take over at the same moment (the two sides of a partition) never
+share a term, and every term a robot has heard can be outranked by a newer epoch.
+
+Rules (Raft's, with the coordinator as the leader):
+- Every robot keeps the highest term it has heard (`heard`), from its teammates' inputs and
+  from the plans it follows, and sends it with every measurement.
+- Only a coordinator opens a term: when it starts coordinating, when its view changes, or
+  when a member reports a term at or above its own. The last rule is what heals: a robot
+  that comes back from a freeze, a partition or local planning with a term from elsewhere
+  is outranked by its coordinator within the step the coordinator hears it, instead of
+  rejecting that coordinator's plans for good. A lone robot coordinates a view of itself.
+- A member applies a plan only when its term is not older than the newest plan term it has
+  applied or opened itself (`fence`): a deposed coordinator that thaws cannot steer it.
+  Members never raise the fence from what teammates merely claim, so a member that hears a
+  measurement its coordinator has not yet heard is not fenced off for it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+# Robot ids fit in 8 bits (the wire protocol allows 256 robots).
+TERM_ID_BITS = 8
+
+
+def epoch_of(term: int) -> int:
+    return term >> TERM_ID_BITS
+
+
+def next_term(above: int, coordinator: int) -> int:
+    """The first term of `coordinator` that outranks `above`."""
+    return ((epoch_of(above) + 1) << TERM_ID_BITS) | coordinator
+
+
+@dataclass
+class Terms:
+    """One robot's terms."""
+
+    robot: int
+    heard: int = 0  # highest term heard anywhere (sent with this robot's measurements)
+    fence: int = 0  # newest term of a plan it applied or opened; older plans are refused
+    opened: int = -1  # the term this robot opened as coordinator of `view`, −1 when none
+    view: tuple[int, ...] = ()  # the view it coordinates under `opened`
+
+    def hear(self, term: int) -> None:
+        self.heard = max(self.heard, int(term))
+
+    def coordinate(self, view: tuple[int, ...]) -> tuple[int, bool]:
+        """This robot coordinates `view` this step: its term, and whether it is new."""
+        if self.opened < 0 or view != self.view or self.heard > self.opened:
+            self.opened = next_term(max(self.heard, self.fence), self.robot)
+            self.view = view
+            self.hear(self.opened)
+            self.fence = max(self.fence, self.opened)
+            return self.opened, True
+        return self.opened, False
+
+    def follow(self, term: int) -> None:
+        """It applies a plan of `term` (the caller checked `accepts`); a coordinator applying
+        its own plan keeps coordinating."""
+        if int(term) != self.opened:
+            self.opened, self.view = -1, ()
+        self.hear(term)
+        self.fence = max(self.fence, int(term))
+
+    def accepts(self, term: int) -> bool:
+        return int(term) >= self.fence
+
+    @property
+    def current(self) -> int:
+        """The term this robot acts under: the one it opened, else the one it follows."""
+        return self.opened if self.opened >= 0 else self.fence

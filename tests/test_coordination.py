@@ -1,0 +1,151 @@
+"""The pure coordination rules: terms (who may steer whom), the wall-clock view, and the
+robot core's late-plan path. No processes, no Zenoh."""
+
+import numpy as np
+import pytest
+
+from agents.robot_core import HOLD_STEPS, LOCAL, Condition, RobotCore
+from coordinator.terms import TERM_ID_BITS, Terms, epoch_of, next_term
+from coordinator.view import HeardView
+from tracking.scenario import load_scenario
+
+
+# ---- terms -----------------------------------------------------------------------------
+
+def test_next_term_outranks_and_names_its_coordinator():
+    t = next_term(0, 3)
+    assert t > 0 and t & ((1 << TERM_ID_BITS) - 1) == 3
+    assert next_term(t, 1) > t and epoch_of(next_term(t, 1)) == epoch_of(t) + 1
+
+
+def test_two_sides_of_a_partition_never_share_a_term():
+    a, b = Terms(0), Terms(2)
+    for t in (a, b):
+        t.hear(256)
+    assert a.coordinate((0, 1))[0] != b.coordinate((2, 3))[0]
+
+
+def test_coordinator_keeps_its_term_while_its_view_holds():
+    c = Terms(0)
+    first, new = c.coordinate((0, 1, 2))
+    assert new
+    assert c.coordinate((0, 1, 2)) == (first, False)
+    second, new = c.coordinate((0, 1))
+    assert new and second > first
+
+
+def test_a_member_back_with_a_higher_term_is_outranked_in_the_same_step():
+    """The split that never healed: robot 1 came back from planning alone with a term
+    above its coordinator's and refused every plan after. The coordinator now opens a term
+    above anything its members report."""
+    coord, member = Terms(0), Terms(1)
+    t0, _ = coord.coordinate((0, 1))
+    member.follow(t0)
+    member.coordinate((1,))  # alone for a while: a term of its own, above t0
+    assert member.heard > t0 and not member.accepts(t0)
+    coord.hear(member.heard)  # its measurement carries that term
+    t1, new = coord.coordinate((0, 1))
+    assert new and t1 > member.heard and member.accepts(t1)
+    member.follow(t1)
+    assert member.current == t1
+
+
+def test_a_deposed_coordinator_cannot_steer_a_member():
+    old, new, member = Terms(0), Terms(1), Terms(2)
+    t_old, _ = old.coordinate((0, 1, 2))
+    member.follow(t_old)
+    new.hear(t_old)
+    t_new, _ = new.coordinate((1, 2))
+    member.follow(t_new)
+    assert not member.accepts(t_old)  # the thawed old coordinator's plan is refused
+
+
+def test_members_are_not_fenced_by_what_teammates_merely_claim():
+    member = Terms(2)
+    member.follow(512)
+    member.hear(5000)  # another robot's measurement says so; no plan of it was applied
+    assert member.accepts(512)
+
+
+def test_a_coordinator_applying_its_own_plan_keeps_coordinating():
+    c = Terms(0)
+    t, _ = c.coordinate((0, 1))
+    c.follow(t)
+    assert c.coordinate((0, 1)) == (t, False)
+
+
+# ---- the wall-clock view ------------------------------------------------------------------
+
+def test_a_late_measurement_does_not_change_the_view():
+    v = HeardView(0, window=5)
+    for s in range(10):
+        v.heard(1, s)
+        v.heard(2, s)
+    v.heard(1, 10)  # robot 2 is late this step
+    assert v.view(10, alive={1, 2}) == (0, 1, 2)
+
+
+def test_a_silent_teammate_leaves_the_view_after_the_window_and_a_dead_one_at_once():
+    v = HeardView(0, window=3)
+    v.heard(1, 0)
+    v.heard(2, 0)
+    assert v.view(3, alive={1, 2}) == (0, 1, 2)
+    assert v.view(4, alive={1, 2}) == (0,)
+    assert v.view(1, alive={2}) == (0, 2)
+
+
+def test_a_jammed_coordinator_is_passed_over_after_one_step():
+    v = HeardView(1, window=5)
+    for s in range(5):
+        v.heard(0, s)
+    assert v.coordinator(5, alive={0, 1}) == 0  # silent this step only: still it
+    assert v.coordinator(6, alive={0, 1}) == 1  # silent for two: the next lowest id
+    assert 0 in v.view(6, alive={0, 1})  # but still a member of the view
+
+
+def test_the_coordinator_waits_only_for_those_heard_last_step():
+    v = HeardView(0, window=5)
+    v.heard(1, 4)
+    v.heard(2, 2)
+    assert v.expected(5, alive={1, 2}) == {1}
+
+
+# ---- the robot core when a plan is late --------------------------------------------------
+
+@pytest.fixture
+def core():
+    sc = load_scenario("sensing")
+    c = RobotCore(sc, "resilient", 1)
+    c.sense(0, Condition(True, True), np.array(sc.robots[1].start, float), [])
+    return c
+
+
+def test_a_late_plan_holds_the_last_command_without_solving(core, monkeypatch):
+    solves = []
+    monkeypatch.setattr(core.solo.planner, "solve", lambda inp: solves.append(inp))
+    core._command = np.array([0.1, -0.2])
+    u = core.alone(0, LOCAL)
+    assert not solves and np.allclose(u, [0.1, -0.2]) and core.report(0).mode == LOCAL
+
+
+def test_a_plan_late_for_longer_than_the_hold_is_solved_alone(core):
+    core.plan_age = HOLD_STEPS
+    core.alone(0, LOCAL)
+    assert core.report(0).solve_ms > 0
+
+
+def test_back_from_a_late_plan_nothing_is_merged(core):
+    """A late plan with the radio up is no information lost: no CI merge on return
+    (every such merge made the next coordinator late at 16 robots)."""
+    pos = np.array(core.sc.robots[1].start, float)
+    core.alone(0, LOCAL)
+    back = core.sense(1, Condition(True, True), pos, [])
+    assert back.rejoin is None
+
+
+def test_back_from_a_cut_the_local_estimate_is_merged(core):
+    pos = np.array(core.sc.robots[1].start, float)
+    core.sense(0, Condition(True, False), pos, [])
+    core.alone(0)
+    back = core.sense(1, Condition(True, True), pos, [])
+    assert back.rejoin is not None and back.rejoin_tag[0] == 1
