@@ -38,6 +38,7 @@ from transport.messages import GroupEstimate, Health, Measurement, Plan, Rejoin,
 
 from . import wire
 from .backend import Backend
+from .runtime import quiet_gc
 from .robot_core import LOCAL, Condition, RobotCore
 
 log = logging.getLogger("rtt.agent")
@@ -91,6 +92,8 @@ class Agent:
         # robot stays a candidate that long after its last reason to be one.
         self.window = max(1, math.ceil(cfg.settings.lease_ms / 1e3 / self.sc.dt))
         self.heard = HeardView(self.id, self.window)
+        for i in self.ids:  # all passed the start-up barrier together: heard "before step 0"
+            self.heard.heard(i, -1)
         self._meas_subs: list = []
         self._candidate_until = -1  # last step it has a reason to listen to measurements
         # (step, coordinator, members) of the last plan it applied. At the start: robot 0's
@@ -119,6 +122,7 @@ class Agent:
                 self._candidate(0)
             try:
                 self.core.warm_up()
+                quiet_gc()
                 self._barrier()
                 step = -1
                 while True:
@@ -245,13 +249,27 @@ class Agent:
             return self.core.follow(out.state, out.commands[self.id], term)
         got = self._await_plan(leader, k)
         if got is None:
-            return self.core.alone(k, LOCAL)
+            return self.core.alone(k, LOCAL, self._late_command(k))
         plan, est = got
         coordinator = int(plan.src.split("/")[1])
         self._followed = (k, coordinator, list(plan.members))
         if leader is None:
             self.core.join(coordinator, plan.members)
         return self.core.follow(wire.group_state(est), plan.commands[self.id], plan.term)
+
+    def _late_command(self, k: int):
+        """Its command in the newest plan of the last two steps that named it but came too
+        late to apply, if any (wall clock). Such a plan also counts as a coordinator that
+        is still there: no reason to listen to measurements or to solve alone."""
+        if self.cfg.clock == "sim":
+            return None
+        for s in (k, k - 1, k - 2):
+            for c in self.ids:
+                p = self.box.get("plan", c, s)
+                if p is not None and self.id in p.commands and self.core.accepts(p.term):
+                    self._followed = (max(self._followed[0], s), c, list(p.members))
+                    return p.commands[self.id]
+        return None
 
     # -- wall clock -------------------------------------------------------------------------
     def _candidate(self, k: int) -> bool:

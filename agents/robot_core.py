@@ -216,17 +216,28 @@ class RobotCore:
         self._command = np.asarray(command, float)
         return self._command
 
-    def alone(self, step: int, reason: str | None = None) -> np.ndarray:
-        """Plan with its own EKF: cut off (jammed), or (`reason="local"`) no plan in time."""
+    def alone(self, step: int, reason: str | None = None,
+              late_command: np.ndarray | None = None) -> np.ndarray:
+        """Plan with its own EKF: cut off (jammed), or (`reason="local"`) no plan in time.
+        `late_command`: this robot's command in its coordinator's newest plan, which came
+        after its deadline; it is held instead of the last applied one, and the robot does
+        not solve alone while such plans keep coming."""
+        if late_command is not None:
+            self._command = np.asarray(late_command, float)
         self.view = (self.id,)
-        self.terms.coordinate(self.view)
+        if reason != LOCAL:
+            # Cut off, it coordinates a group of itself: a term of its own names its local
+            # estimate. A robot whose plan is merely late opens none: that made every late
+            # member force a new term on its coordinator, and each new term made the
+            # members' held states look like another group's, to be merged back.
+            self.terms.coordinate(self.view)
         self.leader = -1
         if self.local is None:
             self.local_tag = (self.id, self.term)
             self._local_cut = False
         self._local_cut |= not self._cond.comm_ok
         start = self.local if self.local is not None else self.group_state.estimate
-        if reason == LOCAL and self.plan_age < HOLD_STEPS:
+        if reason == LOCAL and (self.plan_age < HOLD_STEPS or late_command is not None):
             out = self.solo.hold(start, self._position, self._cond.sensing_ok, self._readings,
                                  self.knowledge, self._command)
         else:

@@ -11,8 +11,9 @@ child process with psutil:
             (no report) are not on time
   changes   leader changes; dead: robots ever `dead`; age: plan_age_max_steps
   step p95  the world's per-step wall time, ms; missed: wall-clock deadlines missed (sum)
-  cpu       CPU seconds per run second of one agent process (median over robots) and of
-            the coordinator process (robot 0) and the world; rss (MB) median per agent
+  cpu       CPU seconds per second of the step loop (start-up left out) of one agent
+            process (median over robots), the coordinator (robot 0), the world, and all
+            of them; rss (MB) median per agent; threads: most threads of an agent
   trace     mean trace against the in-memory run of the same scenario and seed
   start     seconds from `rtt run` to the first step (the shape already compiled)
 `--busy N` runs N CPU-bound processes beside the team. It writes DIR/scale.json and
@@ -52,13 +53,15 @@ def _spin(stop) -> None:
         sum(i * i for i in range(10_000))
 
 
-def _sample(pids: dict[str, int], cpu: dict[str, float], rss: dict[str, float]) -> None:
+def _sample(pids: dict[str, int], cpu: dict[str, float], rss: dict[str, float],
+            threads: dict[str, int]) -> None:
     for name, pid in pids.items():
         try:
             p = psutil.Process(pid)
             t = p.cpu_times()
             cpu[name] = t.user + t.system
             rss[name] = max(rss.get(name, 0.0), p.memory_info().rss / 2**20)
+            threads[name] = max(threads.get(name, 0), p.num_threads())
         except psutil.Error:
             pass
 
@@ -84,7 +87,9 @@ def run_team(size: int, steps: int, seed: int, out: Path) -> dict:
     pids: dict[str, int] = {}
     cpu: dict[str, float] = {}
     rss: dict[str, float] = {}
+    threads: dict[str, int] = {}
     first_sample = None
+    history: list[tuple[float, dict[str, float]]] = []
     while proc.poll() is None:
         if not pids and pids_file.exists():
             try:
@@ -94,7 +99,8 @@ def run_team(size: int, steps: int, seed: int, out: Path) -> dict:
             except (json.JSONDecodeError, KeyError):
                 pids = {}
         if pids:
-            _sample(pids, cpu, rss)
+            _sample(pids, cpu, rss, threads)
+            history.append((time.monotonic(), dict(cpu)))
             first_sample = first_sample or time.monotonic()
         time.sleep(0.25)
     log = proc.stdout.read()
@@ -105,7 +111,17 @@ def run_team(size: int, steps: int, seed: int, out: Path) -> dict:
     mm = json.loads((mem / "metrics.json").read_text())
     modes = [x for r in m["per_robot"].values() for x in r["mode"]]
     on_time = sum(x in ON_TIME_MODES for x in modes) / max(1, len(modes))
-    run_s = max(1e-9, m["steps"] * m["dt"])
+    # CPU over the steps only (start-up, imports and planner loading, left out): between
+    # the samples 1 s after the first step and 1 s before the last.
+    first = t0 + (m.get("startup_s") or 0.0) + 1.0
+    last = first + m["steps"] * m["dt"] - 2.0
+    window = [h for h in history if first <= h[0] <= last]
+    if len(window) >= 2:
+        (ta, ca), (tb, cb) = window[0], window[-1]
+        run_s = tb - ta
+        cpu = {k: cb.get(k, 0.0) - ca.get(k, 0.0) for k in cb}
+    else:
+        run_s = max(1e-9, m["steps"] * m["dt"])
     agents = [cpu[k] / run_s for k in cpu if k.startswith("robot")]
     mean = lambda xs: float(np.mean([x for x in xs if x is not None]))  # noqa: E731
     return {
@@ -124,6 +140,8 @@ def run_team(size: int, steps: int, seed: int, out: Path) -> dict:
         "trace_wall": mean(m["trace"]), "trace_memory": mean(mm["trace"]),
         "solve_p95_ms": m["solve_ms"]["p95"], "whole_run_s": wall,
         "startup_s": m.get("startup_s"),
+        "threads_agent_max": max((v for k, v in threads.items() if k.startswith("robot")),
+                                 default=None),
     }
 
 
@@ -166,7 +184,8 @@ def main() -> int:
     try:
         print(f"{'M':>3} {'on-time':>8} {'changes':>7} {'dead':>4} {'age':>3} {'step p95':>8} "
               f"{'missed':>6} {'cpu/agent':>9} {'cpu coord':>9} {'cpu world':>9} "
-              f"{'cpu all':>7} {'rss MB':>6} {'trace wall':>10} {'memory':>7} {'start':>6}", flush=True)
+              f"{'cpu all':>7} {'rss MB':>6} {'trace wall':>10} {'memory':>7} {'start':>6} "
+              f"{'thr':>4}", flush=True)
         for size in [int(x) for x in a.sizes.split(",")]:
             r = run_team(size, a.steps, a.seed, out / f"m{size}")
             rows.append(r)
@@ -175,7 +194,8 @@ def main() -> int:
                   f"{r['deadlines_missed']:>6} {r['cpu_agent_median']:>9.3f} "
                   f"{r['cpu_coordinator']:>9.3f} {r['cpu_world']:>9.3f} {r['cpu_total']:>7.2f} "
                   f"{r['rss_agent_median_mb']:>6.0f} {r['trace_wall']:>10.3f} "
-                  f"{r['trace_memory']:>7.3f} {r['startup_s'] or float('nan'):>6.1f}", flush=True)
+                  f"{r['trace_memory']:>7.3f} {r['startup_s'] or float('nan'):>6.1f} "
+                  f"{r['threads_agent_max'] or 0:>4}", flush=True)
     finally:
         stop.set()
         for s in spinners:

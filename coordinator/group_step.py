@@ -22,6 +22,13 @@ from tracking.scenario import Scenario
 
 
 Tag = tuple[int, int]
+# Tags a group state remembers (the newest terms): a member's held state is older than
+# this many changes of term only after a long absence, and then it is merged once more.
+LINEAGE_TAGS = 32
+
+
+def _recent(tags: set) -> frozenset:
+    return frozenset(sorted(tags, key=lambda t: (t[1], t[0]))[-LINEAGE_TAGS:])
 # Every robot starts from the same prior; its tag names that common origin.
 INITIAL_TAG: Tag = (-1, 0)
 
@@ -80,7 +87,10 @@ class GroupStep:
         sc, pol = self.sc, self.policy
         events: list[Event] = []
         est = predict(state.estimate, sc.estimator.Q)
-        includes = {state.tag}
+        # The lineage: every tag already folded into the state it continues, so a member
+        # holding an older state of this same lineage (a step late, or from before a term
+        # change) is not taken for the other side of a partition and merged back again.
+        includes = {state.tag, *state.includes}
         for m in members:
             # Several members of a healed partition bring the same estimate: merge it once.
             if m.rejoin is not None and m.rejoin_tag not in includes:
@@ -108,5 +118,5 @@ class GroupStep:
         result = self.planner.solve(plan_input(sc, self.ids, positions, member_ids, can_sense,
                                                prior, plan_k))
         commands = {i: result.u[self.ids.index(i)].copy() for i in member_ids}
-        new_state = GroupState(est, group_k, step, (leader, term), frozenset(includes))
+        new_state = GroupState(est, group_k, step, (leader, term), _recent(includes))
         return GroupOutput(commands, new_state, knowledge, result, events)

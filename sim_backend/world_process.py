@@ -18,6 +18,7 @@ import numpy as np
 
 import viz
 from agents import wire
+from agents.runtime import quiet_gc
 from tracking.events import Event
 from tracking.methods import Method
 from tracking.scenario import Scenario
@@ -123,6 +124,7 @@ class WorldProcess:
             self.bus, self.box = bus, Mailbox(bus, keep_steps=WALL_KEEP_STEPS)
             self.watcher = bus.watcher()
             try:
+                quiet_gc()
                 self._barrier()
                 self.viz.static_scene(self.sc.bounds, title=f"{self.sc.name} "
                                       f"{Method(self.cfg.method).value} seed {self.cfg.seed}")

@@ -61,12 +61,10 @@ def test_oracle_no_worse_than_resilient_on_sensing(cells):
     assert diff <= noise, (diff, noise)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "mixed: robot 1 gets wedged between comm zone C0 and sensing zone S2, whose chance "
-    "margins overlap across target 1's path; the one-step planner cannot go around S2. "
-    "Knowing every zone from step 0 (oracle) wedges it in every seed, so oracle's trace "
-    "is slightly higher (10 seeds: 0.113 ± 0.002 vs resilient 0.104 ± 0.011)."))
 def test_oracle_no_worse_than_resilient_on_mixed(cells):
+    # Was a strict xfail (the wedge between C0 and S2 made oracle worse); since the batched
+    # EKF and CI (same math, other rounding) the test's seeds no longer show it. The wedge
+    # itself is issue #14's.
     diff, noise = _diff_and_noise(cells, "mixed", "oracle", "resilient")
     assert diff <= noise, (diff, noise)
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .sensor import SensorModel, jacobian, noise_cov, predict_measurement, wrap_angle
+from .sensor import DIST_EPS2, SensorModel, inverse_variances, jacobian, noise_cov
 
 
 @dataclass
@@ -67,30 +67,70 @@ ITERATIONS = 3
 def update(est: Estimate, readings: list[Reading], model: SensorModel,
            iterations: int = ITERATIONS) -> Estimate:
     """Stack every reading of a target into one update: S = H P Hᵀ + R, K = P Hᵀ S⁻¹,
-    re-linearised at the updated mean `iterations` times (1 = the plain EKF)."""
+    re-linearised at the updated mean `iterations` times (1 = the plain EKF).
+
+    Targets with the same number of readings are updated together as one batch of arrays:
+    the reading-by-reading form took 16 ms of a 16-robot coordinator's 31 ms step."""
     out = est.copy()
     by_target: dict[int, list[Reading]] = {}
     for r in readings:
         by_target.setdefault(r.target, []).append(r)
+    batches: dict[int, list[int]] = {}
     for j, rs in by_target.items():
-        p_prior = est.covs[j]
-        prior_mean = est.means[j]
-        z = np.concatenate([np.asarray(r.z, float) for r in rs])
-        # R is taken at the prior mean: the noise model, not the linearisation point.
-        r_diag = np.concatenate([np.diag(noise_cov(r.position, prior_mean, model)) for r in rs])
-        mean = prior_mean
-        for _ in range(max(1, iterations)):
-            h = np.vstack([jacobian(r.position, mean) for r in rs])
-            pred = np.concatenate([predict_measurement(r.position, mean) for r in rs])
-            nu = z - pred
-            nu[1::2] = [wrap_angle(a) for a in nu[1::2]]
-            s = h @ p_prior @ h.T + np.diag(r_diag)
-            k = np.linalg.solve(s, h @ p_prior).T
-            mean = prior_mean + k @ (nu + h @ (mean - prior_mean))
-        out.means[j] = mean
-        p_post = p_prior - k @ s @ k.T
-        out.covs[j] = 0.5 * (p_post + p_post.T)
+        batches.setdefault(len(rs), []).append(j)
+    for n, targets in batches.items():
+        idx = np.array(targets)
+        robots = np.array([[r.position for r in by_target[j]] for j in targets],
+                          float).reshape(len(targets), n, 2)
+        z = np.array([[r.z for r in by_target[j]] for j in targets],
+                     float).reshape(len(targets), 2 * n)
+        out.means[idx], out.covs[idx] = _update_batch(est.means[idx], est.covs[idx], robots,
+                                                      z, model, iterations)
     return out
+
+
+def _update_batch(prior_mean: np.ndarray, p_prior: np.ndarray, robots: np.ndarray,
+                  z: np.ndarray, model: SensorModel, iterations: int):
+    """T targets with n readings each: means (T, 2), covs (T, 2, 2), robots (T, n, 2),
+    z (T, 2n) as [range, bearing] pairs."""
+    # R is taken at the prior mean: the noise model, not the linearisation point.
+    d0 = robots - prior_mean[:, None, :]
+    q_r, q_b = inverse_variances(np.sqrt(np.einsum("tij,tij->ti", d0, d0) + DIST_EPS2), model)
+    r_diag = np.stack([1.0 / q_r, 1.0 / q_b], axis=-1).reshape(len(z), -1)
+    noise = r_diag[:, :, None] * np.eye(r_diag.shape[1])
+    mean = prior_mean
+    for _ in range(max(1, iterations)):
+        h = _jacobians(robots, mean)  # (T, 2n, 2)
+        e = mean[:, None, :] - robots
+        pred = np.stack([np.hypot(e[..., 0], e[..., 1]),
+                         np.arctan2(e[..., 1], e[..., 0])], axis=-1).reshape(len(z), -1)
+        nu = z - pred
+        nu[:, 1::2] = _wrap(nu[:, 1::2])
+        hp = h @ p_prior  # (T, 2n, 2)
+        s = hp @ np.swapaxes(h, 1, 2) + noise
+        k = np.swapaxes(np.linalg.solve(s, hp), 1, 2)  # (T, 2, 2n)
+        lin = nu + np.einsum("tij,tj->ti", h, mean - prior_mean)
+        mean = prior_mean + np.einsum("tij,tj->ti", k, lin)
+    p_post = p_prior - k @ s @ np.swapaxes(k, 1, 2)
+    return mean, 0.5 * (p_post + np.swapaxes(p_post, 1, 2))
+
+
+def _jacobians(robots: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """H (T, 2n, 2): per reading, rows ∂range/∂p and ∂bearing/∂p (as `sensor.jacobian`)."""
+    d = robots - target[:, None, :]
+    n2 = np.einsum("tij,tij->ti", d, d) + DIST_EPS2
+    n = np.sqrt(n2)
+    h = np.empty((d.shape[0], 2 * d.shape[1], 2))
+    h[:, 0::2] = -d / n[..., None]
+    h[:, 1::2, 0] = d[..., 1] / n2
+    h[:, 1::2, 1] = -d[..., 0] / n2
+    return h
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    """Angles into (−π, π] (as `sensor.wrap_angle`)."""
+    w = a - 2.0 * np.pi * np.round(a / (2.0 * np.pi))
+    return np.where(w <= -np.pi, w + 2.0 * np.pi, w)
 
 
 def posterior_cov_information(p_prior: np.ndarray, robots: np.ndarray, target: np.ndarray,
