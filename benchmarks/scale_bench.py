@@ -145,6 +145,18 @@ def run_team(size: int, steps: int, seed: int, out: Path) -> dict:
     }
 
 
+def row_line(r: dict) -> str:
+    def f(key, spec):
+        v = r.get(key)
+        return format(v, spec) if v is not None else format("-", ">" + spec.lstrip(">").split(".")[0].rstrip("fd%"))
+    return (f"{r['size']:>3} {100 * r['on_time']:>7.2f}% {r['leader_changes']:>7} "
+            f"{r['dead_robots']:>4} {r['plan_age_max']:>3} {f('step_p95_ms', '>8.1f')} "
+            f"{r['deadlines_missed']:>6} {f('cpu_agent_median', '>9.3f')} "
+            f"{f('cpu_coordinator', '>9.3f')} {f('cpu_world', '>9.3f')} {f('cpu_total', '>7.2f')} "
+            f"{f('rss_agent_median_mb', '>6.0f')} {f('trace_wall', '>10.3f')} "
+            f"{f('trace_memory', '>7.3f')} {f('startup_s', '>6.1f')} {f('threads_agent_max', '>4d')}")
+
+
 def figure(rows: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -189,13 +201,7 @@ def main() -> int:
         for size in [int(x) for x in a.sizes.split(",")]:
             r = run_team(size, a.steps, a.seed, out / f"m{size}")
             rows.append(r)
-            print(f"{size:>3} {100 * r['on_time']:>7.2f}% {r['leader_changes']:>7} "
-                  f"{r['dead_robots']:>4} {r['plan_age_max']:>3} {r['step_p95_ms']:>8.1f} "
-                  f"{r['deadlines_missed']:>6} {r['cpu_agent_median']:>9.3f} "
-                  f"{r['cpu_coordinator']:>9.3f} {r['cpu_world']:>9.3f} {r['cpu_total']:>7.2f} "
-                  f"{r['rss_agent_median_mb']:>6.0f} {r['trace_wall']:>10.3f} "
-                  f"{r['trace_memory']:>7.3f} {r['startup_s'] or float('nan'):>6.1f} "
-                  f"{r['threads_agent_max'] or 0:>4}", flush=True)
+            print(row_line(r), flush=True)
     finally:
         stop.set()
         for s in spinners:
