@@ -27,6 +27,7 @@ import argparse
 import json
 import multiprocessing as mp
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -77,6 +78,8 @@ def run_team(size: int, steps: int, seed: int, out: Path) -> dict:
     rtt("run", str(scen), "--transport", "memory", "--steps", str(steps), "--out", str(mem),
         "--quiet", "--no-report", "--seed", str(seed))
     run_dir = out / f"wall{size}"
+    # A repeat of a size reuses the directory: an old pids.json would be sampled instead.
+    shutil.rmtree(run_dir, ignore_errors=True)
     t0 = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "rtt.cli", "run", str(scen), "--clock",
                              "wall", "--steps", str(steps), "--out", str(run_dir), "--quiet",
