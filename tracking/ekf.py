@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .sensor import DIST_EPS2, SensorModel, inverse_variances, jacobian, noise_cov
+from .sensor import (DIST_EPS2, SensorModel, inverse_variances, jacobian, noise_cov,
+                     predict_measurement, wrap_angle)
 
 
 @dataclass
@@ -100,12 +101,10 @@ def _update_batch(prior_mean: np.ndarray, p_prior: np.ndarray, robots: np.ndarra
     noise = r_diag[:, :, None] * np.eye(r_diag.shape[1])
     mean = prior_mean
     for _ in range(max(1, iterations)):
-        h = _jacobians(robots, mean)  # (T, 2n, 2)
-        e = mean[:, None, :] - robots
-        pred = np.stack([np.hypot(e[..., 0], e[..., 1]),
-                         np.arctan2(e[..., 1], e[..., 0])], axis=-1).reshape(len(z), -1)
-        nu = z - pred
-        nu[:, 1::2] = _wrap(nu[:, 1::2])
+        at = mean[:, None, :]
+        h = jacobian(robots, at).reshape(len(z), -1, 2)  # (T, 2n, 2)
+        nu = z - predict_measurement(robots, at).reshape(len(z), -1)
+        nu[:, 1::2] = wrap_angle(nu[:, 1::2])
         hp = h @ p_prior  # (T, 2n, 2)
         s = hp @ np.swapaxes(h, 1, 2) + noise
         k = np.swapaxes(np.linalg.solve(s, hp), 1, 2)  # (T, 2, 2n)
@@ -113,24 +112,6 @@ def _update_batch(prior_mean: np.ndarray, p_prior: np.ndarray, robots: np.ndarra
         mean = prior_mean + np.einsum("tij,tj->ti", k, lin)
     p_post = p_prior - k @ s @ np.swapaxes(k, 1, 2)
     return mean, 0.5 * (p_post + np.swapaxes(p_post, 1, 2))
-
-
-def _jacobians(robots: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """H (T, 2n, 2): per reading, rows ∂range/∂p and ∂bearing/∂p (as `sensor.jacobian`)."""
-    d = robots - target[:, None, :]
-    n2 = np.einsum("tij,tij->ti", d, d) + DIST_EPS2
-    n = np.sqrt(n2)
-    h = np.empty((d.shape[0], 2 * d.shape[1], 2))
-    h[:, 0::2] = -d / n[..., None]
-    h[:, 1::2, 0] = d[..., 1] / n2
-    h[:, 1::2, 1] = -d[..., 0] / n2
-    return h
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    """Angles into (−π, π] (as `sensor.wrap_angle`)."""
-    w = a - 2.0 * np.pi * np.round(a / (2.0 * np.pi))
-    return np.where(w <= -np.pi, w + 2.0 * np.pi, w)
 
 
 def posterior_cov_information(p_prior: np.ndarray, robots: np.ndarray, target: np.ndarray,

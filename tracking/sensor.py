@@ -58,11 +58,13 @@ def information_entries(dx, dy, model: SensorModel, xp=np):
 
 
 def jacobian(robot: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """H (2×2): rows ∂range/∂p and ∂bearing/∂p at target position p."""
+    """H (…, 2, 2): rows ∂range/∂p and ∂bearing/∂p at target position p; any leading axes
+    of `robot` − `target` are kept (the EKF evaluates all readings of a batch at once)."""
     d = np.asarray(robot, float) - np.asarray(target, float)
-    n2 = float(d @ d) + DIST_EPS2
-    n = math.sqrt(n2)
-    return np.array([-d / n, np.array([d[1], -d[0]]) / n2])
+    n2 = np.sum(d * d, axis=-1) + DIST_EPS2
+    rng_row = -d / np.sqrt(n2)[..., None]
+    brg_row = np.stack([d[..., 1], -d[..., 0]], axis=-1) / n2[..., None]
+    return np.stack([rng_row, brg_row], axis=-2)
 
 
 def noise_cov(robot: np.ndarray, target: np.ndarray, model: SensorModel) -> np.ndarray:
@@ -73,9 +75,13 @@ def noise_cov(robot: np.ndarray, target: np.ndarray, model: SensorModel) -> np.n
 
 
 def predict_measurement(robot: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """h(p) = [range, bearing], bearing = atan2 of the target seen from the robot."""
+    """h(p) = [range, bearing] (…, 2), bearing = atan2 of the target seen from the robot."""
     e = np.asarray(target, float) - np.asarray(robot, float)
-    return np.array([math.hypot(e[0], e[1]), math.atan2(e[1], e[0])])
+    if e.ndim == 1:
+        # One reading (the world's sensor): math.hypot, which the recorded results used
+        # (it can differ from numpy's in the last bit).
+        return np.array([math.hypot(e[0], e[1]), math.atan2(e[1], e[0])])
+    return np.stack([np.hypot(e[..., 0], e[..., 1]), np.arctan2(e[..., 1], e[..., 0])], axis=-1)
 
 
 def measure(robot: np.ndarray, target: np.ndarray, model: SensorModel,
@@ -92,7 +98,11 @@ def measure(robot: np.ndarray, target: np.ndarray, model: SensorModel,
     return z
 
 
-def wrap_angle(a: float) -> float:
-    """Angle in (−π, π]."""
-    w = math.remainder(a, 2.0 * math.pi)
-    return math.pi if w == -math.pi else w
+def wrap_angle(a):
+    """Angle(s) in (−π, π]."""
+    if np.ndim(a) == 0:
+        w = math.remainder(a, 2.0 * math.pi)
+        return math.pi if w == -math.pi else w
+    a = np.asarray(a, float)
+    w = a - 2.0 * np.pi * np.round(a / (2.0 * np.pi))
+    return np.where(w <= -np.pi, w + 2.0 * np.pi, w)
