@@ -195,7 +195,7 @@ class Agent:
     def _step(self, status: RobotStatus) -> None:
         k = status.step
         self._t = status.t
-        self._tick_mono = min(time.monotonic(), self.box.arrived.get(k, time.monotonic()))
+        self._tick_mono = self.box.arrived.get(k, time.monotonic())
         self.box.advance(k)
         self._verdicts = {key: v for key, v in self._verdicts.items() if key[2] >= k}
         cond = self._condition(status)
@@ -250,8 +250,7 @@ class Agent:
         got = self._await_plan(leader, k)
         if got is None:
             return self.core.alone(k, LOCAL, self._late_command(k))
-        plan, est = got
-        coordinator = int(plan.src.split("/")[1])
+        coordinator, plan, est = got
         self._followed = (k, coordinator, list(plan.members))
         if leader is None:
             self.core.join(coordinator, plan.members)
@@ -289,7 +288,7 @@ class Agent:
             self._candidate_until = k + self.window
         on = k <= self._candidate_until
         self._listen(on)
-        return on and bool(self._meas_subs)
+        return on
 
     def _elect_wall(self, k: int, mine: MemberInput):
         """Wall clock, a candidate: the view is whoever was heard lately and is alive
@@ -344,8 +343,9 @@ class Agent:
                 out.append(wire.member_input(m, rj))
         return out
 
-    def _await_plan(self, leader: int | None, k: int) -> tuple[Plan, GroupEstimate] | None:
-        """The plan for step k that names this robot, with its group estimate: from
+    def _await_plan(self, leader: int | None,
+                    k: int) -> tuple[int, Plan, GroupEstimate] | None:
+        """(coordinator, plan, group estimate) for step k, the plan naming this robot: from
         `leader`, or (None: a wall-clock member) from whichever coordinator sends one,
         the newest term first. None when none came in time or its term is fenced off."""
         if self.cfg.clock == "sim":
@@ -361,7 +361,7 @@ class Agent:
                 if p is None or self.id not in p.commands:
                     continue
                 if not self.core.accepts(p.term):
-                    self._stale(p)
+                    self._stale(p, c)
                     continue
                 plans.append((p.term, c, p))
             return max(plans, key=lambda x: x[:2]) if plans else None
@@ -380,15 +380,15 @@ class Agent:
         self.box.wait(ready, deadline, gone)
         b = best()
         est = None if b is None else self._heard("estimate", b[1], k)
-        return None if est is None else (b[2], est)
+        return None if est is None else (b[1], b[2], est)
 
-    def _stale(self, msg) -> None:
+    def _stale(self, msg, sender: int) -> None:
         """A plan of an older term than this robot's view: dropped, counted, never applied."""
         key = (msg.KIND, msg.step, msg.seq)
         if key not in self._stale_seen:
             self._stale_seen.add(key)
             self.bus.counter.add(Rejected(STALE_TERM, f"term {msg.term} < {self.core.terms.fence}"))
-            self.box.take(msg.KIND, int(msg.src.split("/")[1]), msg.step)
+            self.box.take(msg.KIND, sender, msg.step)
 
     def _heard(self, kind: str, sender: int, k: int):
         """A team message of step k from `sender`, if it came through this robot's radio.

@@ -34,17 +34,22 @@ class SoloStep:
         self.planner = planner_for(shape_for(scenario, 1), scenario.dt, scenario.sensor,
                                    scenario.planner.max_iter)
 
-    def step(self, estimate: Estimate, position: np.ndarray, sensing_ok: bool,
-             readings: list[Reading], knowledge: ZoneKnowledge) -> SoloOutput:
+    def _prepare(self, estimate: Estimate, position: np.ndarray, sensing_ok: bool,
+                 readings: list[Reading], knowledge: ZoneKnowledge):
+        """Its own EKF on its own readings, and the single-robot plan's parameters."""
         sc, pol = self.sc, self.policy
         est = update(predict(estimate, sc.estimator.Q), readings if sensing_ok else [], sc.sensor)
         knowledge = pol.plans_with(knowledge, len(sc.sensing_zones), len(sc.comm_zones))
-        escaping = not sensing_ok
         inp = plan_input(sc, [self.robot], {self.robot: position}, [self.robot],
                          {self.robot: sensing_ok}, predict(est, sc.estimator.Q),
-                         {self.robot: knowledge}, single=True, escape=escaping)
+                         {self.robot: knowledge}, single=True, escape=not sensing_ok)
+        return est, inp
+
+    def step(self, estimate: Estimate, position: np.ndarray, sensing_ok: bool,
+             readings: list[Reading], knowledge: ZoneKnowledge) -> SoloOutput:
+        est, inp = self._prepare(estimate, position, sensing_ok, readings, knowledge)
         result = self.planner.solve(inp)
-        return SoloOutput(result.u[0].copy(), est, result, escaping)
+        return SoloOutput(result.u[0].copy(), est, result, not sensing_ok)
 
     def hold(self, estimate: Estimate, position: np.ndarray, sensing_ok: bool,
              readings: list[Reading], knowledge: ZoneKnowledge,
@@ -53,14 +58,9 @@ class SoloStep:
         held (clipped to the box, away from a known zone it is inside) instead of a solve.
         A solve per late step made lateness feed itself on a loaded machine: the extra CPU
         of every robot planning alone made the next plan late too."""
-        sc, pol = self.sc, self.policy
-        est = update(predict(estimate, sc.estimator.Q), readings if sensing_ok else [], sc.sensor)
-        knowledge = pol.plans_with(knowledge, len(sc.sensing_zones), len(sc.comm_zones))
-        inp = plan_input(sc, [self.robot], {self.robot: position}, [self.robot],
-                         {self.robot: sensing_ok}, predict(est, sc.estimator.Q),
-                         {self.robot: knowledge}, single=True, escape=not sensing_ok)
+        est, inp = self._prepare(estimate, position, sensing_ok, readings, knowledge)
         u = fallback_command(inp, np.asarray(last_command, float).reshape(1, 2), None, None,
-                             sc.dt)
+                             self.sc.dt)
         sh = self.planner.shape
         result = PlanResult(u, np.zeros((1, sh.sensing_slots)), np.zeros((1, sh.comm_slots)),
                             ok=False, fallback=True, iterations=0, solve_ms=0.0,

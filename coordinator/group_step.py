@@ -22,6 +22,8 @@ from tracking.scenario import Scenario
 
 
 Tag = tuple[int, int]
+# Every robot starts from the same prior; its tag names that common origin.
+INITIAL_TAG: Tag = (-1, 0)
 # Tags a group state remembers (the newest terms): a member's held state is older than
 # this many changes of term only after a long absence, and then it is merged once more.
 LINEAGE_TAGS = 32
@@ -29,8 +31,6 @@ LINEAGE_TAGS = 32
 
 def _recent(tags: set) -> frozenset:
     return frozenset(sorted(tags, key=lambda t: (t[1], t[0]))[-LINEAGE_TAGS:])
-# Every robot starts from the same prior; its tag names that common origin.
-INITIAL_TAG: Tag = (-1, 0)
 
 
 @dataclass

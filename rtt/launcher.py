@@ -112,7 +112,7 @@ def launch(spec: LaunchSpec, progress=None) -> int:
     # (A mesh measured no faster in lockstep at 2 robots: 8.2 against 9.2 ms a step.)
     router, clients = star_settings(free_tcp_port(), n + 2)
     router.connect.extend(spec.extra_connect)
-    mesh = [clients[0], *clients[1:n + 1], router, *clients[n + 1:]]
+    world_zenoh, robot_zenoh, gateway_zenoh = clients[0], clients[1:n + 1], clients[n + 1]
     common = ["--scenario", spec.scenario_arg, "--run", run, "--method", spec.method,
               "--seed", str(spec.seed), "--clock", spec.clock, "--log-level", spec.log_level]
     for f in spec.fault_specs:
@@ -126,7 +126,7 @@ def launch(spec: LaunchSpec, progress=None) -> int:
         opened.append(f)
         return f
 
-    world_args = ["world", *common, "--out", str(spec.out), *settings_to_args(mesh[0])]
+    world_args = ["world", *common, "--out", str(spec.out), *settings_to_args(world_zenoh)]
     if spec.steps:
         world_args += ["--steps", str(spec.steps)]
     children: Children | None = None
@@ -134,7 +134,7 @@ def launch(spec: LaunchSpec, progress=None) -> int:
     pids: dict = {"run": run}
     agent_args = ["--backend", "crazyflie"] if flying else []
     try:
-        with Bus(mesh[n + 1], run, "launcher") as bus:
+        with Bus(router, run, "launcher") as bus:
             # Reports only when a fault names the leader (whom it hits is read from them):
             # every delivered message costs this process CPU.
             bus.subscribe([keys.world_tick(run)] + (
@@ -143,11 +143,11 @@ def launch(spec: LaunchSpec, progress=None) -> int:
             if flying:
                 from hardware.launch import start_simulated_flight
 
-                pids.update(start_simulated_flight(spec, run, common, mesh[n + 2], logs_dir,
+                pids.update(start_simulated_flight(spec, run, common, gateway_zenoh, logs_dir,
                                                    log_file, flight, _spawn))
             world = _spawn(world_args, log_file("world"), spec.env)
             robots = {i: _spawn(["agent", *common, "--id", str(i), *agent_args,
-                                 *settings_to_args(mesh[i + 1])],
+                                 *settings_to_args(robot_zenoh[i])],
                                 log_file(f"robot{i}"), spec.env) for i in range(n)}
             children = Children(world, robots, flight)
             (spec.out / "pids.json").write_text(json.dumps(

@@ -61,7 +61,7 @@ def _setup(args):
     # Zenoh's threads take the GIL to enqueue each sample; with the default 5 ms switch
     # interval the control loop waited for it at every hop (measured: step median 9.8 →
     # 7.2 ms on `sensing`).
-    sys.setswitchinterval(float(os.environ.get("RTT_SWITCH_INTERVAL", "2e-4")))
+    sys.setswitchinterval(2e-4)
     scenario = load_or_exit(args.scenario)
     faults = []
     specs = list(scenario.faults) + list(args.fault)
@@ -82,8 +82,8 @@ def _setup(args):
 
 
 def _profiled(name: str, loop) -> int:
-    """`loop()`, under cProfile when RTT_PROFILE_DIR is set (benchmarks/runtime_profile.py
-    reads DIR/<name>.pstats to say where a process's time goes)."""
+    """`loop()`, under cProfile when RTT_PROFILE_DIR is set: each process writes
+    DIR/<name>.pstats (read with `python -m pstats`), to see where its time goes."""
     where = os.environ.get("RTT_PROFILE_DIR")
     if not where:
         return loop()

@@ -159,9 +159,7 @@ def build_solver(shape: PlanShape, dt: float, sensor: SensorModel, *,
             bundle = _load(libs, name, opts, Layout(shape))
             if bundle is not None:
                 return bundle
-    prob = build_problem(shape, dt, sensor)
-    hess = _hessian_for(kind, prob)
-    nlp = {"x": prob.x, "p": prob.p, "f": prob.f, "g": prob.g}
+    prob, hess, nlp = _problem(shape, dt, sensor, kind)
     libs = None
     if mode == "inline":
         libs = _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob,
@@ -174,6 +172,12 @@ def build_solver(shape: PlanShape, dt: float, sensor: SensorModel, *,
             return bundle
     solver = ca.nlpsol("plan", name, nlp, dict(opts, hess_lag=hess))
     return SolverBundle(solver, prob.traces, prob.layout, False)
+
+
+def _problem(shape: PlanShape, dt: float, sensor: SensorModel, kind: str):
+    """The symbolic problem, its Hessian for `kind`, and the NLP dict CasADi takes."""
+    prob = build_problem(shape, dt, sensor)
+    return prob, _hessian_for(kind, prob), {"x": prob.x, "p": prob.p, "f": prob.f, "g": prob.g}
 
 
 def _load(libs: tuple[Path, Path], name: str, opts: dict, layout: Layout) -> SolverBundle | None:
@@ -210,11 +214,6 @@ def _cached_libs(shape, dt, sensor, kind, cache_dir) -> tuple[Path, Path] | None
     root = shape_dir(shape, dt, sensor, kind, cache_dir)
     nlp_so, hess_so = root / "nlp.so", root / "hess.so"
     return (nlp_so, hess_so) if nlp_so.exists() and hess_so.exists() else None
-
-
-def is_compiled(shape: PlanShape, dt: float, sensor: SensorModel,
-                cache_dir: str | None = None) -> bool:
-    return _cached_libs(shape, dt, sensor, solver_kind(), cache_dir) is not None
 
 
 @contextlib.contextmanager
@@ -271,9 +270,7 @@ def ensure_compiled(shape: PlanShape, dt: float, sensor: SensorModel, *,
         _warn_once("no C compiler found; the planner runs uncompiled")
         return False
     name, opts = _options(kind, max_iter)
-    prob = build_problem(shape, dt, sensor)
-    hess = _hessian_for(kind, prob)
-    nlp = {"x": prob.x, "p": prob.p, "f": prob.f, "g": prob.g}
+    prob, hess, nlp = _problem(shape, dt, sensor, kind)
     return _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob, cache_dir,
                           progress) is not None
 
@@ -361,7 +358,6 @@ def _main(spec_json: str) -> int:
     spec = json.loads(spec_json)
     shape = PlanShape(*spec["shape"])
     sensor = SensorModel(Channel(**spec["sensor"]["range"]), Channel(**spec["sensor"]["bearing"]))
-    os.environ["RTT_PLANNER_SOLVER"] = spec["kind"]
     return 0 if ensure_compiled(shape, spec["dt"], sensor, cache_dir=spec["cache_dir"],
                                 max_iter=1) else 1
 
