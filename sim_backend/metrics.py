@@ -69,7 +69,7 @@ class MetricsRecorder:
     messages_rejected: int = 0
     source: str = ""  # the scenario file, for reports that need its zones
     step_ms: list[float] = field(default_factory=list)  # wall time of each step (timing only)
-    # Wall clock: reports that came after the next tick (the robot overran its period).
+    # Wall clock: reports of live robots that came after the next tick, or never.
     late_reports: dict[int, int] = field(default_factory=dict)
     startup_s: float | None = None  # `rtt run` to the first step (launched runs)
 
@@ -152,7 +152,8 @@ class MetricsRecorder:
 
     def deadlines_missed(self) -> dict[str, int]:
         """Per robot: steps it planned alone because its coordinator's plan was not there in
-        time (`local`), plus reports that came after the next tick."""
+        time (`local`), plus steps whose report came after the next tick or never came
+        while the robot was alive (a robot that fell behind skips steps)."""
         return {str(i): self.per_robot_mode.get(i, []).count("local")
                 + self.late_reports.get(i, 0) for i in self.robots}
 

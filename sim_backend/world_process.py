@@ -236,6 +236,8 @@ class WorldProcess:
                 self._robot_rejected[i] = max(self._robot_rejected.get(i, 0), r.rejected)
                 if i in st.late:
                     self.rec.late_reports[i] = self.rec.late_reports.get(i, 0) + 1
+            elif i in st.late:  # alive at the step, and its report never came
+                self.rec.late_reports[i] = self.rec.late_reports.get(i, 0) + 1
         reports = {i: wire.step_report(r) for i, r in reports.items() if r is not None}
         self.rec.record_step(st.truth, reports, st.positions, st.inside, st.events)
         t, est = st.step * self.sc.dt, team_report(reports).estimate if reports else None

@@ -308,7 +308,7 @@ def _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob, cache_d
 class _Ticker:
     """Calls `progress(text + elapsed)` every few seconds while a long step runs."""
 
-    def __init__(self, progress: Callable[[str], None] | None, text: str, every: float = 2.0):
+    def __init__(self, progress: Callable[[str], None] | None, text: str, every: float = 10.0):
         self.progress, self.text, self.every = progress, text, every
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
