@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/rtt run sensing --out runs/sensing
+	$(VENV)/bin/rtt run sensing --out runs/sensing --force
 
 test: $(STAMP)
 	$(PY) -m pytest -q

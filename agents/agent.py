@@ -44,14 +44,19 @@ from .robot_core import LOCAL, Condition, RobotCore
 log = logging.getLogger("rtt.agent")
 
 # Fractions of dt after the status arrived: the coordinator plans with the measurements
-# heard by the first; a member without a plan by the second plans alone (wall clock).
+# heard by the first; a member without a plan by the second holds its command (wall
+# clock). The second leaves the member ~10 ms to act and report before the next tick; at
+# 0.8 a tenth of the steps of a 16-robot team missed a plan that came 70–80 ms in.
 MEAS_DEADLINE = 0.35
-PLAN_DEADLINE = 0.8
+PLAN_DEADLINE = 0.9
 # Lockstep waits are for messages that will come; this bounds a wait on a live but silent
 # peer (e.g. under an injected drop) so the run degrades instead of hanging.
 LOCKSTEP_PATIENCE_S = 3.0
 # Generous: 16 robot processes building their planners on 2 cores take over a minute.
 BARRIER_TIMEOUT_S = 300.0
+# Wall clock: a coordinator whose plans (late or not) stopped for this many steps is taken
+# over by the next lowest id (a jammed or frozen one; a dead one goes at once).
+TAKEOVER_STEPS = 3
 # Start-up heartbeat. Every robot hears every other's: 16 robots at 10 Hz were 2 560
 # deliveries a second while the team was still starting.
 HEALTH_PERIOD_S = 0.25
@@ -122,6 +127,7 @@ class Agent:
                 self._candidate(0)
             try:
                 self.core.warm_up()
+                self.viz.warm_up(self.id)
                 quiet_gc()
                 self._barrier()
                 step = -1
@@ -249,7 +255,11 @@ class Agent:
             return self.core.follow(out.state, out.commands[self.id], term)
         got = self._await_plan(leader, k)
         if got is None:
-            return self.core.alone(k, LOCAL, self._late_command(k))
+            late = self._late_command(k)
+            if self.cfg.clock == "wall" and (late is not None
+                                             or k - self._followed[0] <= self.window):
+                return self.core.late(k, late)  # its coordinator is there, only late
+            return self.core.alone(k, LOCAL, late)
         coordinator, plan, est = got
         self._followed = (k, coordinator, list(plan.members))
         if leader is None:
@@ -273,17 +283,15 @@ class Agent:
     # -- wall clock -------------------------------------------------------------------------
     def _candidate(self, k: int) -> bool:
         """Whether this robot listens to measurements (it may have to coordinate): while it
-        coordinates; as the deputy (the lowest other id of the plan it follows); while it
-        follows a coordinator of a higher id (the lowest id takes over once up to date); and
-        while no plan has reached it for two leases. It stays one for a lease after its last
+        coordinates; as the deputy (the lowest other id of the plan it follows); and while
+        no plan has reached it for two leases. It stays one for a lease after its last
         reason, so a late plan or one missed step does not make it drop and re-subscribe."""
         f = self._followed
         reason = k - f[0] > 2 * self.window  # orphaned: nobody has coordinated it lately
         if not reason:
             _, coordinator, members = f
             others = sorted(set(members) - {coordinator})
-            reason = (coordinator == self.id or self.id < coordinator
-                      or (others and others[0] == self.id))
+            reason = coordinator == self.id or (others and others[0] == self.id)
         if reason:
             self._candidate_until = k + self.window
         on = k <= self._candidate_until
@@ -303,6 +311,13 @@ class Agent:
         alive = self.watcher.alive_ids("robot")
         view = self.heard.view(k, alive)
         leader = self.heard.coordinator(k, alive)
+        current = self._followed[1]
+        if (leader != current != self.id and current in alive
+                and self._plans_from(current, k)):
+            # Its coordinator is late, not gone: its plans still come. A deputy that took
+            # over whenever the coordinator's measurement was a step late opened a second
+            # coordinator on a busy machine, and the two split the team.
+            leader = current
         members = [mine]
         if leader == self.id:
             deadline = self._tick_mono + MEAS_DEADLINE * self.sc.dt
@@ -310,6 +325,12 @@ class Agent:
                                     among=set(view))
             members.sort(key=lambda m: m.robot)
         return members, self.core.elect(k, members, view=view, leader=leader)
+
+    def _plans_from(self, coordinator: int, k: int) -> bool:
+        """Whether a plan of `coordinator` naming this robot came for one of the last
+        TAKEOVER_STEPS steps, in time or not."""
+        return any((p := self.box.get("plan", coordinator, s)) is not None
+                   and self.id in p.commands for s in range(k, k - TAKEOVER_STEPS - 1, -1))
 
     def _note_heard(self, k: int) -> None:
         for i in self.ids:

@@ -251,6 +251,24 @@ class RobotCore:
         self._command = np.asarray(out.command, float)
         return out.command
 
+    def late(self, step: int, late_command: np.ndarray | None = None) -> np.ndarray:
+        """Wall clock: its coordinator is there (a plan named it within the lease) but no
+        plan for this step came in time. It keeps the group's state, term and leader and
+        holds the late plan's command (else its last), clipped: no EKF, no solve, nothing
+        to merge back, since its readings went to the coordinator in its measurement.
+        Planning alone here made every late member cost a solve and, later, a merge at the
+        coordinator, and that made the next plan late too. (It has no estimate of its own
+        here: `sense` handed any to the group as a rejoin.)"""
+        if late_command is not None:
+            self._command = np.asarray(late_command, float)
+        self._command = self.solo.coast(self.group_state.estimate, self._position,
+                                        self._cond.sensing_ok, self.knowledge, self._command)
+        self._solve_ms = 0.0
+        if self._cond.comm_ok:
+            self.plan_age += 1
+        self._mode = LOCAL
+        return self._command
+
     def report(self, step: int) -> StepReport:
         members = list(self.view) if self.leader >= 0 else [self.id]
         return StepReport(self.id, step, self._mode, self.leader, self.term, members,

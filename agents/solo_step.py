@@ -37,13 +37,17 @@ class SoloStep:
     def _prepare(self, estimate: Estimate, position: np.ndarray, sensing_ok: bool,
                  readings: list[Reading], knowledge: ZoneKnowledge):
         """Its own EKF on its own readings, and the single-robot plan's parameters."""
-        sc, pol = self.sc, self.policy
+        sc = self.sc
         est = update(predict(estimate, sc.estimator.Q), readings if sensing_ok else [], sc.sensor)
-        knowledge = pol.plans_with(knowledge, len(sc.sensing_zones), len(sc.comm_zones))
-        inp = plan_input(sc, [self.robot], {self.robot: position}, [self.robot],
-                         {self.robot: sensing_ok}, predict(est, sc.estimator.Q),
-                         {self.robot: knowledge}, single=True, escape=not sensing_ok)
-        return est, inp
+        return est, self._plan_input(est, position, sensing_ok, knowledge)
+
+    def _plan_input(self, est: Estimate, position: np.ndarray, sensing_ok: bool,
+                    knowledge: ZoneKnowledge):
+        sc = self.sc
+        knowledge = self.policy.plans_with(knowledge, len(sc.sensing_zones), len(sc.comm_zones))
+        return plan_input(sc, [self.robot], {self.robot: position}, [self.robot],
+                          {self.robot: sensing_ok}, predict(est, sc.estimator.Q),
+                          {self.robot: knowledge}, single=True, escape=not sensing_ok)
 
     def step(self, estimate: Estimate, position: np.ndarray, sensing_ok: bool,
              readings: list[Reading], knowledge: ZoneKnowledge) -> SoloOutput:
@@ -66,3 +70,12 @@ class SoloStep:
                             ok=False, fallback=True, iterations=0, solve_ms=0.0,
                             objective=float("nan"))
         return SoloOutput(u[0].copy(), est, result, not sensing_ok)
+
+    def coast(self, estimate: Estimate, position: np.ndarray, sensing_ok: bool,
+              knowledge: ZoneKnowledge, last_command: np.ndarray) -> np.ndarray:
+        """The last command, clipped to the box and away from a known zone it is inside,
+        with no EKF: for a member whose coordinator is there but late (its readings went
+        to the coordinator, so the group's estimate is the one to keep)."""
+        inp = self._plan_input(estimate, position, sensing_ok, knowledge)
+        return fallback_command(inp, np.asarray(last_command, float).reshape(1, 2), None, None,
+                                self.sc.dt)[0].copy()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,6 +123,14 @@ _HEADER = ("shape    zones   build_s    med_ms    p95_ms    max_ms  med_it max_i
 
 def handler(args: argparse.Namespace) -> int:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    for flag, value, least in (("--robots", args.robots, 1), ("--targets", args.targets, 1),
+                               ("--solves", args.solves, 1), ("--seed", args.seed, 0),
+                               ("--sensing-zones", args.sensing_zones, 0),
+                               ("--comm-zones", args.comm_zones, 0)):
+        if value < least:  # --robots 0 segfaulted inside CasADi
+            print(f"rtt plan-bench: {flag}: must be at least {least}, got {value}",
+                  file=sys.stderr)
+            return 2
     compiled = False if args.no_compile else True
     if args.all:
         shapes = [(m, n, 3, 2) for m, n in SHAPES_ALL]
@@ -131,7 +140,11 @@ def handler(args: argparse.Namespace) -> int:
     if not args.json:
         print(_HEADER, flush=True)
     for m, n, s, c in shapes:
-        r = run_bench(m, n, s, c, args.solves, args.seed, compiled)
+        try:
+            r = run_bench(m, n, s, c, args.solves, args.seed, compiled)
+        except KeyboardInterrupt:
+            print("rtt plan-bench: interrupted", file=sys.stderr)
+            return 130
         rows.append(r)
         if not args.json:
             print(_row(r), flush=True)

@@ -19,7 +19,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", choices=[m.value for m in Method], default=Method.RESILIENT.value)
     p.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
     p.add_argument("--steps", type=int, default=None, help="default: the scenario's steps")
-    p.add_argument("--out", default=None, help="output directory (default runs/NAME-METHOD-sSEED)")
+    p.add_argument("--out", default=None,
+                   help="output directory; one that holds a run is refused without --force "
+                   "(default runs/NAME-METHOD-sSEED[-memory|-wall][-faulted], numbered when "
+                   "taken)")
     p.add_argument("--transport", choices=["zenoh", "memory"], default="zenoh",
                    help="zenoh: the world and one OS process per robot on loopback Zenoh; "
                    "memory: the reference run, everything in this one process")
@@ -45,24 +48,39 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-rerun", action="store_true",
                    help="record nothing for Rerun (also: RERUN=off)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--force", action="store_true",
+                   help="run into a directory that holds an earlier run (it is cleared first)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from rtt.scenarios_cmd import load_or_exit
-    from transport.gate import parse_fault
+    from transport.gate import cannot_fire, parse_fault
 
     scenario = load_or_exit(args.scenario)
     seed = scenario.seed if args.seed is None else args.seed
     if args.steps is not None and args.steps <= 0:
         print(f"rtt run: --steps: must be positive, got {args.steps}", file=sys.stderr)
         return 2
+    if not 0 <= seed < 2**32:  # numpy's seed range; -1 failed inside every robot process
+        print(f"rtt run: --seed: must be 0 .. 2**32-1, got {seed}", file=sys.stderr)
+        return 2
     try:
         faults = [parse_fault(f) for f in [*scenario.faults, *args.fault]]
     except ValueError as exc:
         print(f"rtt run: --fault: {exc}", file=sys.stderr)
         return 2
-    out = Path(args.out or f"runs/{scenario.name}-{args.method}-s{seed}")
+    run_s = (args.steps or scenario.steps) * scenario.dt
+    for f in faults:
+        problem = cannot_fire(f, [r.id for r in scenario.robots], run_s)
+        if problem:
+            print(f"rtt run: --fault {problem}", file=sys.stderr)
+            return 2
+    out = Path(args.out) if args.out else default_out(scenario.name, args, seed, faults)
+    problem = prepare_out(out, args.force)
+    if problem:
+        print(f"rtt run: --out {out}: {problem}", file=sys.stderr)
+        return 2
     from rtt.plan_build_cmd import prebuild
 
     prebuild(scenario)  # once per machine, with progress, before any process needs it
@@ -101,11 +119,93 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         sys.stderr.write("\n")
     metrics = json.loads((out / "metrics.json").read_text())
+    metrics["run"] = {"transport": args.transport, "clock": args.clock if args.transport ==
+                      "zenoh" else "memory", "backend": args.backend,
+                      "faults": [f.spec for f in faults], "rtt_version": _version()}
+    (out / "metrics.json").write_text(json.dumps(metrics))
     print(summary_line(metrics, wall, out))
     behind = behind_line(metrics, args.clock if args.transport == "zenoh" else "memory")
     if behind:
         print(behind)
+    if stopped_early(metrics):
+        # e.g. a Control stop part-way: the run is not the experiment asked for, and a
+        # script must be able to tell. (A wall-clock step nobody reported in time is not
+        # this: the run went on.)
+        print(f"rtt run: the run stopped early: the last report is of step "
+              f"{last_reported(metrics)} of {metrics['steps']} (partial results in {out})",
+              file=sys.stderr)
+        return 1
     return 0
+
+
+def last_reported(m: dict) -> int:
+    return max((k for k, x in enumerate(m["trace"]) if x is not None), default=-1)
+
+
+# A run whose last few steps have no report (say, its last robot killed near the end) ran.
+END_SLACK_STEPS = 3
+
+
+def stopped_early(m: dict) -> bool:
+    """The world ran fewer steps than asked, or no robot reported the last ones."""
+    return (len(m["trace"]) < m["steps"]
+            or last_reported(m) < m["steps"] - 1 - END_SLACK_STEPS)
+
+
+def default_out(name: str, args: argparse.Namespace, seed: int, faults) -> Path:
+    """runs/NAME-METHOD-sSEED[-memory][-wall][-faulted], with -2, -3, … when that holds a
+    run already: a plain second `rtt run` never overwrites the first (or refuses)."""
+    parts = [name, args.method, f"s{seed}"]
+    if args.transport == "memory":
+        parts.append("memory")
+    elif args.clock == "wall":
+        parts.append("wall")
+    if faults:
+        parts.append("faulted")
+    base = Path("runs") / "-".join(parts)
+    out, n = base, 1
+    while any((out / f).exists() for f in RUN_FILES):
+        n += 1
+        out = base.with_name(f"{base.name}-{n}")
+    return out
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("rtt")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+# What a run writes into its directory: a directory holding any of these holds a run.
+RUN_FILES = ("metrics.json", "report.png", "run.rrd", "pids.json", "logs", ".rerun-spool")
+
+
+def prepare_out(out: Path, force: bool) -> str | None:
+    """Make `out` ready for one run; the reason it cannot be, or None. A directory holding
+    an earlier run is refused unless `force`, which clears that run's files (a second run
+    into one directory left the first run's report.png and run.rrd beside the new
+    metrics.json)."""
+    import shutil
+
+    if out.exists() and not out.is_dir():
+        return "is a file, not a directory"
+    held = [n for n in RUN_FILES if (out / n).exists()]
+    if held and not force:
+        return f"holds an earlier run ({', '.join(held)}); pass --force to replace it"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        for n in held:
+            p = out / n
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+        probe = out / ".rtt-write-probe"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        return f"cannot write there ({exc.strerror or exc})"
+    return None
 
 
 def behind_line(m: dict, clock: str) -> str | None:

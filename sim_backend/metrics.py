@@ -72,6 +72,9 @@ class MetricsRecorder:
     # Wall clock: reports of live robots that came after the next tick, or never.
     late_reports: dict[int, int] = field(default_factory=dict)
     startup_s: float | None = None  # `rtt run` to the first step (launched runs)
+    # Wall clock: how far the world's ticks were behind real time at the end and at most.
+    clock_slip_s: float = 0.0
+    clock_slip_max_s: float = 0.0
 
     def record_step(self, truth: np.ndarray, reports: dict[int, "StepReport"],
                     positions: dict[int, np.ndarray], inside_zones: int,
@@ -147,6 +150,8 @@ class MetricsRecorder:
             "messages_rejected": self.messages_rejected,
             "step_ms": dict(_stats(self.step_ms), series=self.step_ms),
             "deadlines_missed": self.deadlines_missed(),
+            "clock_slip_s": {"end": round(self.clock_slip_s, 4),
+                             "max": round(self.clock_slip_max_s, 4)},
             **({"startup_s": self.startup_s} if self.startup_s is not None else {}),
         }
 

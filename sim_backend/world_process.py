@@ -50,6 +50,20 @@ PATIENCE_S = 10.0
 WALL_RECORD_LAG = 3
 # Reports are kept this many steps, so a world that fell behind still finds them.
 WALL_KEEP_STEPS = 32
+# Wall clock: ticks are never closer than this fraction of dt. A world that stalled (a
+# busy machine) used to publish the ticks it owed back to back; every robot then had a
+# fraction of its step to plan in, all planned alone, and the extra CPU kept the team
+# behind for the rest of the run. Now the world's clock slips instead (as a simulator's
+# real-time factor drops below 1) and catches up by at most 1 − MIN_TICK_GAP a step;
+# metrics.json says how far it slipped.
+MIN_TICK_GAP = 0.9
+
+
+def tick_time(k: int, t0: float, dt: float, last_tick: float) -> float:
+    """When tick k is due: on time (t0 + k·dt), or MIN_TICK_GAP·dt after the last tick went
+    out (`last_tick`) if that is later."""
+    on_time = t0 + k * dt
+    return on_time if k == 0 else max(on_time, last_tick + MIN_TICK_GAP * dt)
 
 
 @dataclass
@@ -124,17 +138,19 @@ class WorldProcess:
             self.bus, self.box = bus, Mailbox(bus, keep_steps=WALL_KEEP_STEPS)
             self.watcher = bus.watcher()
             try:
+                self.viz.warm_up()
                 quiet_gc()
                 self._barrier()
                 self.viz.static_scene(self.sc.bounds, title=f"{self.sc.name} "
                                       f"{Method(self.cfg.method).value} seed {self.cfg.seed}")
-                self._t0 = time.monotonic()
+                self._t0 = self._tick_at = time.monotonic()
                 launched = os.environ.get("RTT_LAUNCHED_AT")
                 if launched:
                     self.rec.startup_s = time.time() - float(launched)
                 for k in range(self.steps):
                     if self.cfg.clock == "wall":
-                        self.box.wait(lambda: False, self._t0 + k * self.sc.dt)
+                        self.box.wait(lambda: False, self._schedule(k))
+                        self._tick_at = time.monotonic()
                     self._step(k)
                 self._finish()
             finally:
@@ -143,6 +159,13 @@ class WorldProcess:
                 self.viz.close()
                 self._say_stop()
         return 0
+
+    def _schedule(self, k: int) -> float:
+        """When tick k goes out (wall clock); the slip is recorded."""
+        at = tick_time(k, self._t0, self.sc.dt, self._tick_at)
+        self.rec.clock_slip_s = max(0.0, max(at, time.monotonic()) - (self._t0 + k * self.sc.dt))
+        self.rec.clock_slip_max_s = max(self.rec.clock_slip_max_s, self.rec.clock_slip_s)
+        return at
 
     def _say_stop(self) -> None:
         """Tell every robot the run is over, and keep the session open until they have left
@@ -208,16 +231,10 @@ class WorldProcess:
         self._pending[-1].late = set(live_ids) - set(got)
         self.rec.step_ms.append(1e3 * (time.perf_counter() - t_step))
         # Lockstep records the step at once; wall clock lets late reports in for a few
-        # ticks of real time. Real time, not ticks: a world that fell behind publishes its
-        # ticks back to back, and counting ticks then recorded steps before any report
-        # could arrive (every robot "dead", more recording, further behind).
-        if self.cfg.clock == "sim":
-            while self._pending:
-                self._record(self._pending.pop(0))
-        else:
-            due = (time.monotonic() - self._t0) / self.sc.dt - 1 - WALL_RECORD_LAG
-            while self._pending and self._pending[0].step <= min(due, k - WALL_RECORD_LAG):
-                self._record(self._pending.pop(0))
+        # ticks (never closer than MIN_TICK_GAP·dt, so a few ticks are real time too).
+        done = k if self.cfg.clock == "sim" else k - WALL_RECORD_LAG
+        while self._pending and self._pending[0].step <= done:
+            self._record(self._pending.pop(0))
         self.world.advance_targets()
 
     def _latest_positions(self, k: int) -> None:
@@ -252,7 +269,7 @@ class WorldProcess:
     def _finish(self) -> None:
         """Wall clock: the last steps' reports, then record what is still pending."""
         if self._pending and self.cfg.clock == "wall":
-            self.box.wait(lambda: False, self._t0 + (self.steps + WALL_RECORD_LAG) * self.sc.dt)
+            self.box.wait(lambda: False, self._tick_at + (WALL_RECORD_LAG + 1) * self.sc.dt)
         while self._pending:
             self._record(self._pending.pop(0))
 
@@ -261,7 +278,8 @@ class WorldProcess:
         box = self.box
         if self.cfg.clock == "wall":
             box.wait(lambda: all(box.get("report", i, k) for i in live),
-                     self._t0 + (k + 1) * self.sc.dt)
+                     max(self._t0 + (k + 1) * self.sc.dt,
+                         self._tick_at + MIN_TICK_GAP * self.sc.dt))
         else:
             start = last_send = time.monotonic()
             while True:

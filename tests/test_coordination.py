@@ -149,3 +149,32 @@ def test_back_from_a_cut_the_local_estimate_is_merged(core):
     core.alone(0)
     back = core.sense(1, Condition(True, True), pos, [])
     assert back.rejoin is not None and back.rejoin_tag[0] == 1
+
+
+def test_a_late_member_keeps_its_groups_estimate_and_runs_no_filter(core, monkeypatch):
+    """Wall clock, its coordinator late: no EKF, no solve, no estimate of its own (each
+    was CPU on a loaded machine and a merge at the coordinator later); the group's
+    estimate, term and leader are kept and the held command is clipped to the box."""
+    import agents.solo_step as solo_step
+    monkeypatch.setattr(solo_step, "update", lambda *a: pytest.fail("EKF ran"))
+    monkeypatch.setattr(core.solo.planner, "solve", lambda inp: pytest.fail("solved"))
+    core.leader, term, before = 0, core.term, core.estimate()
+    core._command = np.array([50.0, 0.0])  # far past the speed limit
+    u = core.late(0)
+    r = core.report(0)
+    assert core.local is None and core.estimate() is before
+    assert r.mode == LOCAL and r.leader == 0 and r.term == term and core.plan_age == 1
+    assert np.linalg.norm(u) <= core.sc.robots[1].u_max * 1.0001
+
+
+# ---- the world's clock ---------------------------------------------------------------------
+
+def test_a_world_that_fell_behind_never_sends_ticks_back_to_back():
+    """It used to publish the ticks it owed at once: each robot then had a sliver of its
+    step, all planned alone, and the team never caught up."""
+    from sim_backend.world_process import MIN_TICK_GAP, tick_time
+    dt = 0.1
+    assert tick_time(3, 10.0, dt, last_tick=10.2) == pytest.approx(10.3)  # on time
+    late = tick_time(3, 10.0, dt, last_tick=10.5)  # tick 2 went out 0.3 s late
+    assert late == pytest.approx(10.5 + MIN_TICK_GAP * dt)
+    assert tick_time(0, 10.0, dt, last_tick=99.0) == 10.0

@@ -16,6 +16,7 @@ import random
 import re
 import threading
 import time
+from collections.abc import Collection
 from dataclasses import dataclass
 from typing import Callable
 
@@ -87,6 +88,21 @@ def _parse_partition(text: str) -> Fault:
     if duration is not None and duration <= 0:
         raise ValueError(f"bad fault spec {text!r}: duration must be > 0")
     return Fault("partition", m.group("sides"), None, at, duration, None, text, sides)
+
+
+def cannot_fire(fault: Fault, robots: Collection[int], run_s: float) -> str | None:
+    """Why `fault` would never act on a run of these robots lasting `run_s` seconds, or
+    None. A fault that silently never fired made an experiment look like a recovery."""
+    where = fault.spec or fault.kind
+    if fault.robot is not None and fault.robot not in robots:
+        return (f"{where}: the scenario has no robot {fault.robot} "
+                f"(robots {', '.join(map(str, sorted(robots)))})")
+    missing = sorted({i for side in fault.sides for i in side} - set(robots))
+    if missing:
+        return f"{where}: the scenario has no robot {', '.join(map(str, missing))}"
+    if fault.at >= run_s:
+        return f"{where}: starts at {fault.at:g} s, after the run's end ({run_s:g} s)"
+    return None
 
 
 def parse_duration(text: str) -> float:

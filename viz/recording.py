@@ -498,6 +498,27 @@ class Recorder:
                                           colors=[color], radii=[0.012], draw_order=7.0),
                   rr.LineStrips2D, "ellipses", [(m, c) for m, c in zip(means, covs)])
 
+    @_guarded
+    def warm_up(self, robot: int | None = None) -> None:
+        """Before the run starts: Rerun's first conversion of each kind of data costs
+        ~20 ms, and 16 robots paying it at step 0 on two cores made steps 1 and 2 late for
+        everyone. Builds one of each (logging nothing) and logs a robot's static plot
+        styles, which its first step would log anyway."""
+        p = np.zeros((3, 2))
+        rr.Points2D(p, radii=[0.1], colors=[(0, 0, 0)], labels=["x"] * 3, draw_order=1.0)
+        rr.LineStrips2D([p], colors=[(0, 0, 0)], radii=[0.1])
+        rr.TextLog("warm-up", level="INFO")
+        for cls, field, data in ((rr.Points2D, "positions", p), (rr.Scalars, "scalars", p[:, 0]),
+                                 (rr.LineStrips2D, "strips", np.zeros((3, 2, 2)))):
+            cls.columns(**{field: data}).partition([1, 1, 1])
+        rr.TimeColumn("step", sequence=np.arange(3))
+        rr.TimeColumn("sim_time", duration=np.zeros(3))
+        if robot is not None:
+            streams = self._streams()
+            for plot in ("mode", "solve_ms", "plan_age", "robot_trace"):
+                self._style(streams, f"plots/{plot}/robot{robot}", _robot_color(robot),
+                            f"robot{robot}")
+
     # -- a robot ---------------------------------------------------------------------------
     @_guarded
     def robot_step(self, step: int, t: float, robot: int, position, mode: str,
@@ -675,6 +696,11 @@ class _ColumnBatch:
                 field = "strips"
                 data = geometry.ellipse_polylines(np.array([m for m, _ in values]),
                                                   np.array([c for _, c in values]), 2.0)
+            elif field == "strips" and values and len({len(v) for v in values}) == 1:
+                # Strips of one length (the links: 120 two-point strips a step at 16
+                # robots) as one (strips, points, 2) array: Rerun converted a list of
+                # them one by one, 140 ms a flush, and the world's tick waited for it.
+                data = np.asarray(values, float).reshape(len(values), -1, 2)
             else:
                 data = values
             cols = cls.columns(**{field: data}).partition(counts)

@@ -1,0 +1,116 @@
+"""`rtt run` and `rtt plan-bench` refuse what cannot work with one line and exit 2, before
+anything starts, and a run directory holds one run. Each case is what a user hit: a fault
+that silently never fired, a traceback from every robot process, a first run's picture
+left beside a second run's numbers."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from rtt.run_cmd import prepare_out, stopped_early
+from transport.gate import cannot_fire, parse_fault
+
+from runtime_util import rtt
+
+
+def _one_line_exit_2(proc, *words):
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+
+
+# ---- faults that cannot fire -----------------------------------------------------------------
+
+@pytest.mark.parametrize("spec, why", [
+    ("kill:robot9@5", "no robot 9"),
+    ("kill:leader@999", "after the run's end"),
+    ("partition:0,1|2,3@1", "no robot 2, 3"),
+    ("drop:robot5=0.5@1+1", "no robot 5"),
+])
+def test_a_fault_that_could_never_fire_is_named(spec, why):
+    problem = cannot_fire(parse_fault(spec), robots=[0, 1], run_s=30.0)
+    assert problem is not None and why in problem and spec in problem
+
+
+def test_a_fault_that_can_fire_passes():
+    for spec in ("kill:leader@1.8", "freeze:robot1@5+0.3", "partition:0|1@2+1"):
+        assert cannot_fire(parse_fault(spec), robots=[0, 1], run_s=30.0) is None
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--fault", "kill:robot9@5"], ["--fault", "no robot 9"]),
+    (["--fault", "kill:leader@999", "--steps", "20"], ["after the run's end"]),
+    (["--fault", "partition:0,1|2,3@1"], ["no robot 2, 3"]),
+    (["--seed", "-1"], ["--seed"]),
+])
+def test_rtt_run_refuses_before_starting(tmp_path, args, words):
+    out = tmp_path / "run"
+    proc = rtt("run", "sensing", "--out", str(out), "--quiet", *args, timeout=60)
+    _one_line_exit_2(proc, *words)
+    assert not (out / "metrics.json").exists()
+
+
+# ---- the run directory --------------------------------------------------------------------------
+
+def test_out_that_is_a_file_is_refused(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    proc = rtt("run", "sensing", "--out", str(f), "--quiet", "--transport", "memory",
+               timeout=60)
+    _one_line_exit_2(proc, "--out", "is a file")
+    assert f.read_text() == "x"  # loses nothing
+
+
+def test_out_that_cannot_be_written_is_refused(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        problem = prepare_out(ro / "run", force=False)
+        import os
+        if os.geteuid() == 0:  # root writes anywhere: the probe is the check that remains
+            assert problem is None
+        else:
+            assert problem and "cannot write" in problem
+    finally:
+        ro.chmod(0o700)
+
+
+def test_a_second_run_into_one_directory_is_refused_and_force_replaces_it(tmp_path):
+    out = tmp_path / "run"
+    first = rtt("run", "sensing", "--out", str(out), "--quiet", "--transport", "memory",
+                "--steps", "5", timeout=120)
+    assert first.returncode == 0, first.stderr
+    (out / "report.png").write_bytes(b"the first run's picture")
+    again = rtt("run", "sensing", "--out", str(out), "--quiet", "--transport", "memory",
+                "--steps", "5", "--no-report", timeout=120)
+    _one_line_exit_2(again, "holds an earlier run", "--force")
+    assert (out / "report.png").read_bytes() == b"the first run's picture"  # untouched
+    forced = rtt("run", "sensing", "--out", str(out), "--quiet", "--transport", "memory",
+                 "--steps", "5", "--no-report", "--force", timeout=120)
+    assert forced.returncode == 0, forced.stderr
+    assert not (out / "report.png").exists()  # the first run's files went with it
+    assert json.loads((out / "metrics.json").read_text())["steps"] == 5
+
+
+# ---- a truncated run --------------------------------------------------------------------------
+
+def test_a_run_whose_reports_stop_part_way_is_not_a_success():
+    full = {"steps": 10, "trace": [1.0] * 10}
+    assert not stopped_early(full)
+    assert not stopped_early({"steps": 10, "trace": [1.0, None] + [1.0] * 8})  # one late step
+    assert stopped_early({"steps": 10, "trace": [1.0] * 4 + [None] * 6})  # a stop at step 4
+    assert stopped_early({"steps": 10, "trace": [1.0] * 4})  # the world ended early
+
+
+# ---- plan-bench ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("flag, value", [("--robots", "0"), ("--robots", "-1"),
+                                         ("--targets", "0"), ("--solves", "0")])
+def test_plan_bench_refuses_empty_sizes(flag, value):
+    proc = rtt("plan-bench", flag, value, timeout=60)
+    _one_line_exit_2(proc, flag)
