@@ -25,7 +25,6 @@ import numpy as np
 
 from coordinator.group_step import MemberInput
 from coordinator.view import HeardView
-import viz
 from tracking.methods import Method
 from tracking.scenario import Scenario
 from transport import keys
@@ -92,7 +91,6 @@ class Agent:
         self.ids = [r.id for r in self.sc.robots]
         self._verdicts: dict[tuple[str, int, int], bool] = {}
         self._stale_seen: set[tuple] = set()
-        self.viz = viz.Recorder.from_env(f"robot{self.id}", zones=viz.zone_table(self.sc))
         # Wall clock: teammates heard within the liveliness lease stay in the view, and a
         # robot stays a candidate that long after its last reason to be one.
         self.window = max(1, math.ceil(cfg.settings.lease_ms / 1e3 / self.sc.dt))
@@ -127,7 +125,6 @@ class Agent:
                 self._candidate(0)
             try:
                 self.core.warm_up()
-                self.viz.warm_up(self.id)
                 quiet_gc()
                 self._barrier()
                 step = -1
@@ -137,8 +134,6 @@ class Agent:
                     self._step(status)
             except Stopped:
                 return 0
-            finally:
-                self.viz.close()
 
     def _listen(self, on: bool) -> None:
         """Subscribe to (or leave) the team's measurements and rejoins."""
@@ -210,14 +205,12 @@ class Agent:
         mine = self.core.sense(k, cond, self.backend.pose(), readings)
         command = self.core.alone(k) if mine is None else self._with_team(status, mine)
         self.backend.apply(command)
-        report, pose = self.core.report(k), self.backend.pose()
+        # The report carries all the world draws of this robot: a robot records nothing
+        # for Rerun itself (importing Rerun and recording cost each of 16 robot processes
+        # 1.2 s of start-up CPU and ~1.3 ms a step).
         self.bus.publish(keys.report(self.cfg.run, self.id),
-                         wire.report(report, pose, command, self.bus.rejected, status.t))
-        # After the report, so the world's wait for it never includes recording.
-        self.viz.robot_step(k, status.t, self.id, pose, report.mode, report.estimate.means,
-                            report.estimate.covs, report.solve_ms, report.plan_age_steps,
-                            viz.zone_names(self.core.knowledge), report.leader in (self.id, -1))
-        self.viz.events(k, status.t, report.events, pose)
+                         wire.report(self.core.report(k), self.backend.pose(), command,
+                                     self.bus.rejected, status.t, self.core.knowledge))
 
     def _condition(self, status: RobotStatus) -> Condition:
         """The world's verdict for this step; jamming closes this robot's radio."""

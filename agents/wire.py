@@ -91,13 +91,14 @@ def group_state(msg: GroupEstimate) -> GroupState:
 
 
 def report(r: StepReport, position: np.ndarray, command: np.ndarray, rejected: int,
-           t: float) -> Report:
+           t: float, known: ZoneKnowledge | None = None) -> Report:
     means, covs = estimate_to_wire(r.estimate)
     return Report(r.robot, r.step, r.mode, r.leader, r.term, list(r.members), means, covs,
                   float(r.solve_ms), r.plan_age_steps,
                   [float(position[0]), float(position[1])], [float(command[0]), float(command[1])],
                   [EventInfo(e.kind, e.robot, e.step, e.zone, e.value) for e in r.events],
-                  rejected, t=t)
+                  rejected, sorted(known.sensing) if known else [],
+                  sorted(known.comm) if known else [], t=t)
 
 
 def step_report(msg: Report) -> StepReport:

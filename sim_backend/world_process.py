@@ -19,7 +19,7 @@ import numpy as np
 import viz
 from agents import wire
 from agents.runtime import quiet_gc
-from tracking.events import Event
+from tracking.events import Event, comm_zone, sensing_zone
 from tracking.methods import Method
 from tracking.scenario import Scenario
 from transport import keys
@@ -138,7 +138,7 @@ class WorldProcess:
             self.bus, self.box = bus, Mailbox(bus, keep_steps=WALL_KEEP_STEPS)
             self.watcher = bus.watcher()
             try:
-                self.viz.warm_up()
+                self.viz.warm_up(self.ids)
                 quiet_gc()
                 self._barrier()
                 self.viz.static_scene(self.sc.bounds, title=f"{self.sc.name} "
@@ -255,9 +255,16 @@ class WorldProcess:
                     self.rec.late_reports[i] = self.rec.late_reports.get(i, 0) + 1
             elif i in st.late:  # alive at the step, and its report never came
                 self.rec.late_reports[i] = self.rec.late_reports.get(i, 0) + 1
-        reports = {i: wire.step_report(r) for i, r in reports.items() if r is not None}
+        raw = {i: r for i, r in reports.items() if r is not None}
+        reports = {i: wire.step_report(r) for i, r in raw.items()}
         self.rec.record_step(st.truth, reports, st.positions, st.inside, st.events)
         t, est = st.step * self.sc.dt, team_report(reports).estimate if reports else None
+        for i, r in raw.items():  # every robot is drawn from its report (agents record nothing)
+            self.viz.robot_step(st.step, t, i, r.position, r.mode, reports[i].estimate.means,
+                                reports[i].estimate.covs, r.solve_ms, r.plan_age_steps,
+                                [sensing_zone(l) for l in r.known_sensing]
+                                + [comm_zone(c) for c in r.known_comm], r.leader in (i, -1))
+            self.viz.events(st.step, t, reports[i].events, r.position, source=f"robot{i}")
         self.viz.world_step(st.step, t, st.truth, st.groups,
                             {"trace": self.rec.trace[-1], "mse": self.rec.mse[-1],
                              "nees": self.rec.nees[-1]}, positions=st.positions,

@@ -19,6 +19,7 @@ from transport.gate import HOLD, IN, OUT, PASS, LinkGate, parse_duration, parse_
 from transport.messages import (
     EVENT_KINDS,
     MESSAGE_TYPES,
+    OPTIONAL_FIELDS,
     Control,
     EventInfo,
     GroupEstimate,
@@ -435,10 +436,14 @@ def test_payloads_of_the_old_codec_decode_and_re_encode_to_the_same_map():
     for key, payload in OLD_PAYLOADS.items():
         got = decode(key, payload)
         assert got == want[got.KIND]
-        again = encode(got)
-        # Same map and size; only the key order differs (the header now comes last).
-        assert msgpack.unpackb(again, strict_map_key=False) == msgpack.unpackb(payload, strict_map_key=False)
-        assert len(again) == len(payload)
+        again = msgpack.unpackb(encode(got), strict_map_key=False)
+        # Same map, plus the fields added since (OPTIONAL_FIELDS) at their defaults; only
+        # the key order differs (the header now comes last).
+        for f in OPTIONAL_FIELDS.get(got.KIND, ()):
+            assert again.pop(f) == []
+        assert again == msgpack.unpackb(payload, strict_map_key=False)
+        if not OPTIONAL_FIELDS.get(got.KIND):
+            assert len(encode(got)) == len(payload)
 
 
 def old_style(msg) -> bytes:

@@ -27,7 +27,8 @@ import msgspec
 
 from . import keys
 from . import messages as _messages
-from .messages import DEFAULT_LIMITS, MESSAGE_TYPES, SCHEMA_VERSION, Header, Limits
+from .messages import (DEFAULT_LIMITS, MESSAGE_TYPES, OPTIONAL_FIELDS, SCHEMA_VERSION, Header,
+                       Limits)
 
 log = logging.getLogger("transport.codec")
 
@@ -231,7 +232,8 @@ def _decode(kind: str, payload: bytes, limits: Limits) -> Header:
         reason = envelope_reason(data, kind)
         if reason is not None:
             raise Rejected(reason, f"{kind}: bad envelope")
-        missing = [f for f in type(msg).__struct_fields__ if f not in data]
+        missing = [f for f in type(msg).__struct_fields__
+                   if f not in data and f not in OPTIONAL_FIELDS.get(kind, ())]
         if missing:
             raise Rejected(MISSING_FIELD, f"{kind}: {missing}")
     return msg if schema.public else _public(msg)

@@ -394,12 +394,21 @@ class Report(Header, tag="report"):
     command: Velocity = msgspec.field(default_factory=lambda: [0.0, 0.0])  # [2], m/s applied
     events: _upto(EventInfo, _L.zones) = []
     rejected: Count = 0  # messages this process has dropped as invalid, so far
+    # The zones it plans with (its group's knowledge), by index: the world draws them.
+    known_sensing: _upto(_ints(0, _L.zones - 1), _L.zones) = []
+    known_comm: _upto(_ints(0, _L.zones - 1), _L.zones) = []
 
     def __post_init__(self):
         if _DECODING.on:
             _unique(self.members, "members")
             _check_estimate(self.means, self.covs)
 
+
+# Fields added after the first release: a sender that predates them may leave them out
+# (every other field must be sent, as the first codec required).
+OPTIONAL_FIELDS: dict[str, frozenset[str]] = {
+    "report": frozenset({"known_sensing", "known_comm"}),
+}
 
 Message = Union[Tick, TargetTruth, RobotStatus, Control, Pose, Measurement, Health, Rejoin, Plan,
                 GroupEstimate, Report]

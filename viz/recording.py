@@ -28,25 +28,29 @@ Environment (set by `launch_env`, read by `Recorder.from_env`):
                          hand has no run directory to be merged into).
     RTT_RERUN_CONNECT    viewer address for live mode (default rerun+http://127.0.0.1:9876/proxy).
 
-Entity paths (who logs them), on timelines `step` (sequence) and `sim_time` (seconds):
-    world/bounds                         static, map outline                       world
-    world/zones_truth/<zone>/{fill,outline}  static, dimmed, every zone            world
+Entity paths, on timelines `step` (sequence) and `sim_time` (seconds). In a run the world
+logs them all, each robot's from its report (`robot_step` for every report it records):
+robot processes record nothing, since importing Rerun and recording cost each of 16 of them
+1.2 s of start-up CPU and ~1.3 ms a step. The column names the call that logs it:
+    world/bounds                         static, map outline                       static_scene
+    world/zones_truth/<zone>/{fill,outline}  static, dimmed, every zone            static_scene
     world/zones_known/robot<c>/<zone>/{fill,outline}  a group's known zones, from the step
                                          coordinator c knew them; cleared when c stops
-                                         coordinating                             robot c
-    world/targets/target<j>              target truth point                        world
-    world/trails/targets                 truth trails                              world
-    world/team_estimate/{means,ellipses} the largest group's estimate, 2σ ellipses world
-    world/links                          who can reach whom (the radio's groups)   world
-    world/robots/robot<i>                robot, coloured by mode (grey when dead)  robot i / world
-    world/trails/robot<i>                its trail                                 robot i
+                                         coordinating                              robot_step
+    world/targets/target<j>              target truth point                        world_step
+    world/trails/targets                 truth trails                              world_step
+    world/team_estimate/{means,ellipses} the largest group's estimate, 2σ ellipses world_step
+    world/links                          who can reach whom (the radio's groups)   world_step
+    world/robots/robot<i>                robot, coloured by mode (grey when dead)  robot_step
+                                         (dead: world_step)
+    world/trails/robot<i>                its trail                                 robot_step
     world/estimates/robot<i>/{means,ellipses}  the estimate robot i plans with while it
-                                         coordinates or plans alone                robot i
-    world/attacks/robot<i>/{sensing,comm}  red + sensing attacks, blue + comm      robot i
-    plots/{trace,mse,nees,...}           every number in the world's metrics row   world
-    plots/mode/robot<i>                  mode code (MODE_CODES)                    robot i
-    plots/solve_ms/robot<i>, plots/plan_age/robot<i>, plots/robot_trace/robot<i>   robot i
-    events/<process>                     TextLog of the events that process knows  each
+                                         coordinates or plans alone                robot_step
+    world/attacks/robot<i>/{sensing,comm}  red + sensing attacks, blue + comm      events
+    plots/{trace,mse,nees,...}           every number in the world's metrics row   world_step
+    plots/mode/robot<i>                  mode code (MODE_CODES)                    robot_step
+    plots/solve_ms/robot<i>, plots/plan_age/robot<i>, plots/robot_trace/robot<i>   robot_step
+    events/<source>                      TextLog of one robot's events, or the world's  events
 
 Mode palette (also the mode codes of plots/mode/*):
     0 nominal green, 1 sensing_attacked orange, 2 jammed blue, 3 escaping (both) purple,
@@ -115,12 +119,14 @@ LIVE_PROBE_S = 0.5
 LIVE_RETRY_S = 2.0
 CLOSE_LIVE_S = 1.0
 FLUSH_FILE_S = 10.0
-# The column batch goes out after this many steps or seconds, whichever comes first: a
-# live viewer lags by at most that, a SIGKILLed process loses at most that. Each
-# send_columns costs ~0.3 ms of CPU however few rows it has (measured, interleaved with a
-# run's other work), so file mode batches more; live mode trades CPU for a fresher view.
-FLUSH_STEPS = {"file": 25, "live": 5}
-FLUSH_S = {"file": 1.0, "live": 0.25}
+# An entity's batched rows go out after about this many steps, or at most this many
+# seconds: a live viewer lags by at most that, a SIGKILLed process loses at most that
+# (in a run only the world records, and faults never kill it). Each send_columns costs
+# ~0.3 ms of CPU however few rows it has (measured, interleaved with a run's other work),
+# and the world sends ~150 entities at 16 robots, so file mode batches more; live mode
+# trades CPU for a fresher view.
+FLUSH_STEPS = {"file": 30, "live": 5}
+FLUSH_S = {"file": 3.0, "live": 0.25}
 
 _warned: set[str] = set()
 
@@ -362,8 +368,7 @@ class Recorder:
         self._batch.add(path, rr.Scalars, "scalars", self._now, [float(value)])
 
     def _end_step(self) -> None:
-        if self._batch.due():
-            self._batch.flush(self._streams())
+        self._batch.flush_some(self._streams(), self._now[0])
 
     def _forget_looks(self, prefix: str) -> None:
         for path in [p for p in self._looks if p.startswith(prefix)]:
@@ -467,8 +472,9 @@ class Recorder:
                       rr.LineStrips2D, "strips", strips)
             for i in sorted(dead - self._shown_dead):
                 if i in pos:
-                    # Once, when it stops reporting: its own process logged it last and
-                    # will again if it comes back (re-logging every step cost ~1 ms a robot).
+                    # Once, when it stops reporting (re-logging every step cost ~1 ms a
+                    # robot); forgetting its look makes its next report log it in full.
+                    self._looks.pop(f"world/robots/robot{i}", None)
                     self._log(streams, f"world/robots/robot{i}",
                               rr.Points2D([pos[i]], radii=[ROBOT_RADIUS],
                                           colors=[MODE_COLORS["dead"]],
@@ -499,11 +505,11 @@ class Recorder:
                   rr.LineStrips2D, "ellipses", [(m, c) for m, c in zip(means, covs)])
 
     @_guarded
-    def warm_up(self, robot: int | None = None) -> None:
+    def warm_up(self, robots: Iterable[int] = ()) -> None:
         """Before the run starts: Rerun's first conversion of each kind of data costs
-        ~20 ms, and 16 robots paying it at step 0 on two cores made steps 1 and 2 late for
-        everyone. Builds one of each (logging nothing) and logs a robot's static plot
-        styles, which its first step would log anyway."""
+        ~20 ms (16 robot processes paying it at step 0 on two cores made steps 1 and 2 late
+        for everyone). Builds one of each (logging nothing) and logs the robots' static
+        plot styles, which their first steps would log anyway."""
         p = np.zeros((3, 2))
         rr.Points2D(p, radii=[0.1], colors=[(0, 0, 0)], labels=["x"] * 3, draw_order=1.0)
         rr.LineStrips2D([p], colors=[(0, 0, 0)], radii=[0.1])
@@ -513,8 +519,8 @@ class Recorder:
             cls.columns(**{field: data}).partition([1, 1, 1])
         rr.TimeColumn("step", sequence=np.arange(3))
         rr.TimeColumn("sim_time", duration=np.zeros(3))
-        if robot is not None:
-            streams = self._streams()
+        streams = self._streams()
+        for robot in robots:
             for plot in ("mode", "solve_ms", "plan_age", "robot_trace"):
                 self._style(streams, f"plots/{plot}/robot{robot}", _robot_color(robot),
                             f"robot{robot}")
@@ -584,9 +590,11 @@ class Recorder:
 
     # -- events ----------------------------------------------------------------------------
     @_guarded
-    def events(self, step: int, t: float, events: Iterable, position=None) -> None:
-        """Text rows for `events/<process>` (Event objects or metrics-style dicts). Attacks
-        also leave a marker at `position`, or at the robot's last logged position."""
+    def events(self, step: int, t: float, events: Iterable, position=None,
+               source: str | None = None) -> None:
+        """Text rows for `events/<source>` (default this process; Event objects or
+        metrics-style dicts). Attacks also leave a marker at `position`, or at the robot's
+        last logged position."""
         events = list(events)
         if not events:
             return
@@ -594,7 +602,7 @@ class Recorder:
         marks_changed: set[tuple[int, str]] = set()
         for e in events:
             ev = _as_event(e, step)
-            self._log(streams, f"events/{self.process}",
+            self._log(streams, f"events/{_safe_name(source) if source else self.process}",
                       rr.TextLog(describe(ev), level=_LEVELS.get(ev.kind, "INFO")))
             if ev.kind in ("sensing_attack", "comm_attack"):
                 where = position if position is not None else self._last_pos.get(ev.robot)
@@ -657,57 +665,73 @@ class Recorder:
 
 
 class _ColumnBatch:
-    """Per-step values of the changing fields, sent as columns every few steps: one
-    `send_columns` per entity costs about what one `log` does, for all the rows."""
+    """Per-step values of the changing fields, sent as columns: one `send_columns` per
+    entity costs about what one `log` does, for all the rows. Entities are sent a share
+    at a time, the ones waiting longest first, so that every entity waits about
+    `max_steps` steps (at most `max_s` seconds) and no single step pays for all of them:
+    the world, drawing 16 robots, spent 68 ms in one flush every 10 steps and its next
+    tick waited for it."""
 
     def __init__(self, max_steps: int, max_s: float):
         self.max_steps, self.max_s = max_steps, max_s
+        # path → (cls, field, steps, times, values, counts, first added); insertion
+        # order is the order of waiting, since a sent path is re-added at the end.
         self.rows: dict[str, tuple] = {}
-        self.steps = 0
-        self.last = time.monotonic()
-        self._seen_step = None
+        self._flushed_step: int | None = None
 
     def add(self, path: str, cls, field: str, now: tuple[int, float], value) -> None:
         entry = self.rows.get(path)
         if entry is None or entry[0] is not cls or entry[1] != field:
-            entry = self.rows[path] = (cls, field, [], [], [], [])
-        _, _, steps, times, values, counts = entry
+            entry = self.rows[path] = (cls, field, [], [], [], [], time.monotonic())
+        _, _, steps, times, values, counts, _ = entry
         steps.append(now[0])
         times.append(now[1])
         values.extend(value)
         counts.append(len(value))
-        if now[0] != self._seen_step:
-            self._seen_step = now[0]
-            self.steps += 1
 
-    def due(self) -> bool:
-        return self.steps >= self.max_steps or time.monotonic() - self.last >= self.max_s
+    def flush_some(self, streams, step: int) -> None:
+        """Send this step's share, plus any entity older than `max_s`; once a step (a
+        world that draws 16 robots ends a step 17 times)."""
+        if step == self._flushed_step:
+            return
+        self._flushed_step = step
+        share = -(-len(self.rows) // max(1, self.max_steps))
+        old = time.monotonic() - self.max_s
+        for n, path in enumerate(list(self.rows)):
+            # Old ones drain at most a second share a step: added together, they would
+            # otherwise all be sent together again.
+            if n >= 2 * share or (n >= share and self.rows[path][6] > old):
+                break
+            self._send(path, self.rows.pop(path), streams)
 
     def flush(self, streams) -> None:
         rows, self.rows = self.rows, {}
-        self.steps, self.last = 0, time.monotonic()
-        for path, (cls, field, steps, times, values, counts) in rows.items():
-            if field == "scalars":
-                data = np.asarray(values, float)
-            elif field == "positions":
-                data = np.asarray(values, float).reshape(-1, 2)
-            elif field == "ellipses":
-                # A (rows·N, points, 2) array takes Rerun's one-conversion fast path.
-                field = "strips"
-                data = geometry.ellipse_polylines(np.array([m for m, _ in values]),
-                                                  np.array([c for _, c in values]), 2.0)
-            elif field == "strips" and values and len({len(v) for v in values}) == 1:
-                # Strips of one length (the links: 120 two-point strips a step at 16
-                # robots) as one (strips, points, 2) array: Rerun converted a list of
-                # them one by one, 140 ms a flush, and the world's tick waited for it.
-                data = np.asarray(values, float).reshape(len(values), -1, 2)
-            else:
-                data = values
-            cols = cls.columns(**{field: data}).partition(counts)
-            index = [rr.TimeColumn("step", sequence=np.asarray(steps, np.int64)),
-                     rr.TimeColumn("sim_time", duration=np.asarray(times, float))]
-            for s in streams:
-                s.send_columns(path, indexes=index, columns=cols)
+        for path, entry in rows.items():
+            self._send(path, entry, streams)
+
+    @staticmethod
+    def _send(path: str, entry: tuple, streams) -> None:
+        cls, field, steps, times, values, counts, _ = entry
+        if field == "scalars":
+            data = np.asarray(values, float)
+        elif field == "positions":
+            data = np.asarray(values, float).reshape(-1, 2)
+        elif field == "ellipses":
+            # A (rows·N, points, 2) array takes Rerun's one-conversion fast path.
+            field = "strips"
+            data = geometry.ellipse_polylines(np.array([m for m, _ in values]),
+                                              np.array([c for _, c in values]), 2.0)
+        elif field == "strips" and values and len({len(v) for v in values}) == 1:
+            # Strips of one length (the links: 120 two-point strips a step at 16 robots)
+            # as one (strips, points, 2) array: Rerun converted a list of them one by one.
+            data = np.asarray(values, float).reshape(len(values), -1, 2)
+        else:
+            data = values
+        cols = cls.columns(**{field: data}).partition(counts)
+        index = [rr.TimeColumn("step", sequence=np.asarray(steps, np.int64)),
+                 rr.TimeColumn("sim_time", duration=np.asarray(times, float))]
+        for s in streams:
+            s.send_columns(path, indexes=index, columns=cols)
 
 
 _LEVELS = {"sensing_attack": "WARN", "comm_attack": "WARN", "fault": "ERROR",
