@@ -285,6 +285,43 @@ def test_warm_start_needs_no_more_iterations_than_cold(pair):
     assert again.ok and again.iterations < cold.iterations
 
 
+def test_a_warm_start_the_solver_cannot_leave_is_retried_cold(pair, monkeypatch):
+    """At 16×16 the warm start once became one sqpmethod left after 0 iterations,
+    infeasible; kept, it failed every step after (153 fallbacks in 300 steps). The stuck
+    attempt is retried once from zero controls, whose answer is used and kept."""
+    inp = make_input([[-2.0, 0.6], [-2.0, -0.6]], [[-1.0, 0.4], [-1.0, -0.4]])
+    pair.reset()
+    reference = pair.solve(inp)
+    pair.reset()
+    pair._x0[pair._lay.u] = 0.3  # a warm start that is not zero controls
+    real, starts = pair._attempt, []
+
+    def stuck_when_warm():
+        starts.append(pair._x0[pair._lay.u].copy())
+        if np.any(starts[-1] != 0.0):
+            pair._x[:] = np.nan  # what it left: nothing usable
+            return False, {"iter_count": 0, "return_status": "Maximum_Iterations_Exceeded"}
+        return real()
+
+    monkeypatch.setattr(pair, "_attempt", stuck_when_warm)
+    res = pair.solve(inp)
+    assert len(starts) == 2 and np.all(starts[1] == 0.0)
+    assert not res.fallback and res.ok
+    np.testing.assert_allclose(res.u, reference.u, atol=1e-5)
+    np.testing.assert_allclose(pair._x0[pair._lay.u].reshape(2, 2), res.u, atol=1e-6)
+
+
+def test_a_solver_stopped_after_iterating_is_not_retried(pair, monkeypatch):
+    """Only the stuck case is retried: an attempt that spent its iterations already cost
+    a step's budget."""
+    pair.reset()
+    calls = []
+    monkeypatch.setattr(pair, "_attempt", lambda: calls.append(1) or (
+        False, {"iter_count": 6, "return_status": "Infeasible_Problem_Detected"}))
+    res = pair.solve(make_input([[-2.0, 0.6], [-2.0, -0.6]], [[-1.0, 0.4], [-1.0, -0.4]]))
+    assert res.fallback and len(calls) == 1
+
+
 @pytest.mark.skipif(build._compiler() is None, reason="no C compiler")
 def test_compiled_planner_matches_interpreter_and_is_cached(tmp_path, single):
     shape = PlanShape(1, 1, 1, 1)

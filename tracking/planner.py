@@ -216,39 +216,33 @@ class Planner:
         x0[self._lay.u] = np.clip(x0[self._lay.u], lo.ravel(), hi.ravel())
         np.clip(x0, self._lbx, self._ubx, out=x0)
         try:
-            self._run()
-            ok, stats = self._outcome()
-            if ok and not self._multipliers_consistent():
-                # The last step's multipliers let sqpmethod accept a stale vertex at once:
-                # its termination test checks stationarity and feasibility, not the signs
-                # of the multipliers (seen on `sensing` seeds 5 and 7: both robots parked
-                # in the box corners for 200 steps, "converged" after one iteration).
-                # Solve again from that point without the offending multipliers; keep the
-                # first answer if that one does not converge.
-                first = [a.copy() for a in self._outputs()]
-                bad_x, bad_g = self._inconsistent()
-                self._x0[:] = self._x
-                self._lam_x0[:] = np.where(bad_x, 0.0, self._lam_x)
-                self._lam_g0[:] = np.where(bad_g, 0.0, self._lam_g)
-                self._run()
-                ok, stats2 = self._outcome()
-                if ok:
-                    stats = stats2
-                else:
-                    for a, saved in zip(self._outputs(), first):
-                        a[:] = saved
-                    ok = True
+            ok, stats = self._attempt()
+            good = self._acceptable(ok, stats)
+            if not good and int(stats.get("iter_count", 0)) == 0:
+                # A warm start the QP cannot leave (it stops after 0 iterations, infeasible)
+                # used to be kept, so every later step failed the same way: a 16×16 team
+                # planned nothing from step 140 to the end (153 fallbacks in 300 steps).
+                # One cold start from zero controls, kept only if it does better. (Only
+                # then: the stuck attempt cost next to nothing, so the step costs at most
+                # one budget of iterations.)
+                warm = [a.copy() for a in (self._x0, self._lam_x0, self._lam_g0)]
+                self._x0[:] = np.clip(0.0, self._lbx, self._ubx)
+                self._x0[self._lay.u] = np.clip(self._x0[self._lay.u], lo.ravel(), hi.ravel())
+                self._lam_x0[:] = 0.0
+                self._lam_g0[:] = 0.0
+                try:
+                    ok, stats = self._attempt()
+                    good = self._acceptable(ok, stats)
+                except RuntimeError:
+                    good = False
+                if not good:
+                    self._x0[:], self._lam_x0[:], self._lam_g0[:] = warm
         except RuntimeError as exc:  # CasADi raises on evaluation errors
             log.debug("planner solve raised: %s", exc)
             return self._fallback(inp, lo, hi, t0, 0)
         iters = int(stats.get("iter_count", 0))
         x = self._x
-        finite = bool(np.all(np.isfinite(x)) and np.isfinite(self._f[0]))
-        # An SQP iterate cut off by the iteration limit has still descended from the warm
-        # start; if it keeps every (slackened) margin it is a better command than the
-        # fallback. It is reported as not ok, but not as a fallback.
-        if not ok and not (finite and stats.get("return_status") == _ITER_LIMIT
-                           and self._feasible()):
+        if not good:
             return self._fallback(inp, lo, hi, t0, iters)
         self._x0[:] = x
         self._lam_x0[:] = self._lam_x
@@ -262,6 +256,39 @@ class Planner:
             comm_slack=x[lay.xi].reshape(sh.robots, sh.comm_slots).copy(),
             ok=ok, fallback=False, iterations=iters,
             solve_ms=1e3 * (time.perf_counter() - t0), objective=float(self._f[0]))
+
+    def _acceptable(self, ok: bool, stats: dict) -> bool:
+        """Converged, or an SQP iterate cut off by the iteration limit that keeps every
+        (slackened) margin: it has still descended from the warm start and is a better
+        command than the fallback (reported as not ok, but not as a fallback)."""
+        finite = bool(np.all(np.isfinite(self._x)) and np.isfinite(self._f[0]))
+        return ok or (finite and stats.get("return_status") == _ITER_LIMIT and self._feasible())
+
+    def _attempt(self) -> tuple[bool, dict]:
+        """One solve from the current warm start (raises RuntimeError as CasADi does)."""
+        self._run()
+        ok, stats = self._outcome()
+        if ok and not self._multipliers_consistent():
+            # The last step's multipliers let sqpmethod accept a stale vertex at once:
+            # its termination test checks stationarity and feasibility, not the signs
+            # of the multipliers (seen on `sensing` seeds 5 and 7: both robots parked
+            # in the box corners for 200 steps, "converged" after one iteration).
+            # Solve again from that point without the offending multipliers; keep the
+            # first answer if that one does not converge.
+            first = [a.copy() for a in self._outputs()]
+            bad_x, bad_g = self._inconsistent()
+            self._x0[:] = self._x
+            self._lam_x0[:] = np.where(bad_x, 0.0, self._lam_x)
+            self._lam_g0[:] = np.where(bad_g, 0.0, self._lam_g)
+            self._run()
+            ok, stats2 = self._outcome()
+            if ok:
+                stats = stats2
+            else:
+                for a, saved in zip(self._outputs(), first):
+                    a[:] = saved
+                ok = True
+        return ok, stats
 
     def _outputs(self) -> tuple[np.ndarray, ...]:
         return (self._x, self._f, self._g, self._lam_x, self._lam_g)
