@@ -27,6 +27,8 @@ from transport.config import free_tcp_port, settings_to_args, star_settings
 from transport.gate import Fault
 from transport.messages import Report, Tick
 
+from .zygote import Zygote
+
 EXIT_GRACE_S = 5.0
 _PR_SET_PDEATHSIG = 1
 
@@ -68,12 +70,31 @@ class Children:
         return [self.world, *self.robots.values()]
 
 
+def _child_env(extra_env: dict[str, str] | None) -> dict[str, str]:
+    env = {"OPENBLAS_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1", **(extra_env or {})}
+    # The world reports start-up time from here (`rtt run` sets it when it starts).
+    env.setdefault("RTT_LAUNCHED_AT", os.environ.get("RTT_LAUNCHED_AT", repr(time.time())))
+    return env
+
+
 def _spawn(args: list[str], log, extra_env: dict[str, str] | None = None) -> subprocess.Popen:
-    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1", **(extra_env or {}))
-    env.setdefault("RTT_LAUNCHED_AT", repr(time.time()))  # the world reports start-up time
+    """A child as a new Python process (the flight processes; the team without a zygote)."""
     return subprocess.Popen([sys.executable, "-m", "rtt.cli", *args], stdin=subprocess.DEVNULL,
-                            stdout=log, stderr=subprocess.STDOUT, env=env,
+                            stdout=log, stderr=subprocess.STDOUT,
+                            env=dict(os.environ, **_child_env(extra_env)),
                             preexec_fn=_die_with_parent)
+
+
+def _start_zygote() -> Zygote | None:
+    """The process the world and robots are forked from (rtt.zygote says why), or None
+    (RTT_ZYGOTE=0, or it failed to start: every child is then a new Python process)."""
+    if os.environ.get("RTT_ZYGOTE", "1") == "0":
+        return None
+    try:
+        return Zygote(dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONUNBUFFERED="1"))
+    except (OSError, RuntimeError, ValueError) as exc:
+        print(f"rtt run: starting processes one by one ({exc})", file=sys.stderr)
+        return None
 
 
 def stop_all(procs: list[subprocess.Popen], grace: float = EXIT_GRACE_S) -> None:
@@ -133,6 +154,14 @@ def launch(spec: LaunchSpec, progress=None) -> int:
     flight: list[subprocess.Popen] = []
     pids: dict = {"run": run}
     agent_args = ["--backend", "crazyflie"] if flying else []
+    # Before the launcher's Zenoh session exists: the zygote must hold no threads.
+    zygote = _start_zygote()
+
+    def spawn_team(args: list[str], log, extra_env=None):
+        if zygote is None:
+            return _spawn(args, log, extra_env)
+        return zygote.spawn(args, log.name, _child_env(extra_env))
+
     try:
         with Bus(router, run, "launcher") as bus:
             # Reports only when a fault names the leader (whom it hits is read from them):
@@ -145,10 +174,10 @@ def launch(spec: LaunchSpec, progress=None) -> int:
 
                 pids.update(start_simulated_flight(spec, run, common, gateway_zenoh, logs_dir,
                                                    log_file, flight, _spawn))
-            world = _spawn(world_args, log_file("world"), spec.env)
-            robots = {i: _spawn(["agent", *common, "--id", str(i), *agent_args,
-                                 *settings_to_args(robot_zenoh[i])],
-                                log_file(f"robot{i}"), spec.env) for i in range(n)}
+            world = spawn_team(world_args, log_file("world"), spec.env)
+            robots = {i: spawn_team(["agent", *common, "--id", str(i), *agent_args,
+                                     *settings_to_args(robot_zenoh[i])],
+                                    log_file(f"robot{i}"), spec.env) for i in range(n)}
             children = Children(world, robots, flight)
             (spec.out / "pids.json").write_text(json.dumps(
                 {**pids, "world": world.pid,
@@ -161,6 +190,8 @@ def launch(spec: LaunchSpec, progress=None) -> int:
             stop_all(children.all())
         for p in flight:
             stop_all([p])
+        if zygote is not None:
+            zygote.close()
         for f in opened:
             f.close()
 

@@ -57,6 +57,9 @@ def run(args: argparse.Namespace) -> int:
     from rtt.scenarios_cmd import load_or_exit
     from transport.gate import cannot_fire, parse_fault
 
+    import os
+
+    os.environ.setdefault("RTT_LAUNCHED_AT", repr(time.time()))  # start-up_s counts from here
     scenario = load_or_exit(args.scenario)
     seed = scenario.seed if args.seed is None else args.seed
     if args.steps is not None and args.steps <= 0:
