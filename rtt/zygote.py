@@ -37,22 +37,26 @@ PRELOAD = ("numpy", "casadi", "zenoh", "msgspec", "yaml", "setproctitle", "agent
            "coordinator.group_step")
 
 
-def _die_with_parent() -> None:
+def _die_with_parent(parent: int) -> None:
+    """SIGKILL when `parent` dies, including if it died before this call (the signal is
+    only armed for a death after it: a zygote killed right after a fork left its child)."""
     import ctypes
 
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
     except OSError:
         pass
+    if os.getppid() != parent:
+        os._exit(1)
 
 
-def _child(request: dict, fds: list[int]) -> None:
+def _child(request: dict, fds: list[int], zygote: int) -> None:
     """In the forked child: become `rtt <argv>` with its log as stdout and stderr."""
     try:
         signal.set_wakeup_fd(-1)
         signal.signal(signal.SIGCHLD, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.default_int_handler)
-        _die_with_parent()
+        _die_with_parent(zygote)
         null = os.open(os.devnull, os.O_RDONLY)
         log = os.open(request["log"], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
         os.dup2(null, 0)  # replaces the zygote's request pipe
@@ -107,7 +111,8 @@ def _title(argv: list[str] | None) -> None:
 
 def serve() -> int:
     """The zygote's loop: fork on each request, report each child's end."""
-    _die_with_parent()
+    launcher = int(os.environ.get("RTT_ZYGOTE_PARENT", os.getppid()))
+    _die_with_parent(launcher)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the launcher decides when children stop
     import importlib
 
@@ -126,6 +131,7 @@ def serve() -> int:
     stdin = sys.stdin.fileno()
     buf = b""
     children: set[int] = set()
+    zygote = os.getpid()
     while True:
         ready, _, _ = select.select([stdin, wake_r], [], [])
         if wake_r in ready:
@@ -152,7 +158,7 @@ def serve() -> int:
                 _title(request["argv"])  # before the fork: the child is named from birth
                 pid = os.fork()
                 if pid == 0:
-                    _child(request, [wake_r, wake_w])
+                    _child(request, [wake_r, wake_w], zygote)
                 _title(None)
                 children.add(pid)
                 out.write(json.dumps({"pid": pid}) + "\n")
@@ -163,9 +169,9 @@ class Zygote:
     """The launcher's handle on a zygote process."""
 
     def __init__(self, env: dict[str, str]):
-        self.proc = subprocess.Popen([sys.executable, "-m", "rtt.zygote"], env=env,
-                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                     preexec_fn=_die_with_parent)
+        self.proc = subprocess.Popen([sys.executable, "-m", "rtt.zygote"],
+                                     env=dict(env, RTT_ZYGOTE_PARENT=str(os.getpid())),
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         self._lock = threading.Condition()
         self._pids: list[int] = []
         self.exits: dict[int, int] = {}
