@@ -50,13 +50,20 @@ def solver_kind() -> str:
     return os.environ.get("RTT_PLANNER_SOLVER", "sqp-qrqp")
 
 
+# Active-set iterations of one QP (qrqp's default is 1000). Past a few dozen a QP was
+# cycling: at 8×8 single SQP steps took up to 400 ms and whole solves 9.9 s in a memory
+# run, a real-time step's budget a hundred times over.
+QP_MAX_ITER = 50
+
+
 def _options(kind: str, max_iter: int) -> tuple[str, dict]:
     parts = kind.split("-")
     if parts[0] == "sqp":
         qp = parts[1] if len(parts) > 1 else "qrqp"
         convex = parts[2] if len(parts) > 2 else "eigen"
         qp_opts = {"qrqp": {"print_iter": False, "print_header": False, "print_info": False,
-                            "error_on_fail": False},
+                            "error_on_fail": False,
+                            "max_iter": QP_MAX_ITER},
                    "qpoases": {"printLevel": "none", "sparse": False, "error_on_fail": False},
                    "daqp": {"error_on_fail": False}}.get(qp, {})
         opts = {
