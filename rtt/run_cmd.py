@@ -219,8 +219,10 @@ def behind_line(m: dict, clock: str) -> str | None:
     total, steps = sum(missed.values()), m["steps"] * len(m.get("per_robot", {})) or 1
     worst = ", ".join(f"robot {i}: {n}" for i, n in sorted(missed.items(),
                                                             key=lambda x: -x[1])[:4])
+    slip = m.get("clock_slip_s", {}).get("max", 0.0)
+    slipped = f"; the world's clock slipped up to {slip:.1f} s" if slip >= 0.05 else ""
     return (f"rtt run: fell behind real time: {total} of {steps} robot-steps missed their "
-            f"deadline ({worst}); see deadlines_missed in metrics.json")
+            f"deadline ({worst}){slipped}; see deadlines_missed in metrics.json")
 
 
 def _write_report(out: Path) -> None:

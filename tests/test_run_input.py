@@ -114,3 +114,17 @@ def test_a_run_whose_reports_stop_part_way_is_not_a_success():
 def test_plan_bench_refuses_empty_sizes(flag, value):
     proc = rtt("plan-bench", flag, value, timeout=60)
     _one_line_exit_2(proc, flag)
+
+
+# ---- the one line a wall-clock run that fell behind prints -----------------------------------
+
+def test_a_run_that_fell_behind_says_so_with_the_worst_robots_and_the_clock_slip():
+    from rtt.run_cmd import behind_line
+
+    m = {"steps": 10, "per_robot": {"0": {}, "1": {}},
+         "deadlines_missed": {"0": 3, "1": 0}, "clock_slip_s": {"end": 0.2, "max": 1.25}}
+    line = behind_line(m, "wall")
+    assert "3 of 20 robot-steps" in line and "robot 0: 3" in line and "robot 1" not in line
+    assert "slipped up to 1.2 s" in line
+    assert behind_line(m, "sim") is None  # lockstep has no deadlines
+    assert behind_line(dict(m, deadlines_missed={"0": 0, "1": 0}), "wall") is None
