@@ -98,6 +98,7 @@ class Agent:
         for i in self.ids:  # all passed the start-up barrier together: heard "before step 0"
             self.heard.heard(i, -1)
         self._meas_subs: list = []
+        self._seen_alive: set[int] = set()
         self._candidate_until = -1  # last step it has a reason to listen to measurements
         # (step, coordinator, members) of the last plan it applied. At the start: robot 0's
         # team, so only the lowest ids listen to measurements (every robot listening at
@@ -236,7 +237,7 @@ class Agent:
         else:
             members, leader = [mine], None  # a plain member: the plan names its coordinator
         if leader == self.id:
-            out = self.core.lead(k, members)
+            out = self.core.lead(k, members, self._lost())
             ids = [m.robot for m in members]
             term = self.core.term
             self.bus.publish(keys.group_plan(run, self.id),
@@ -258,6 +259,14 @@ class Agent:
         if leader is None:
             self.core.join(coordinator, plan.members)
         return self.core.follow(wire.group_state(est), plan.commands[self.id], plan.term)
+
+    def _lost(self) -> set[int]:
+        """Teammates that were alive and are not now (killed): a robot whose liveliness
+        token was never seen yet is not lost (at step 0 a token may still be on its way,
+        and lockstep must plan as the in-memory run does)."""
+        alive = self.watcher.alive_ids("robot")
+        self._seen_alive |= alive
+        return self._seen_alive - alive - {self.id}
 
     def _late_command(self, k: int):
         """Its command in the newest plan of the last two steps that named it but came too

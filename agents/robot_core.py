@@ -195,8 +195,9 @@ class RobotCore:
         return self.terms.accepts(plan_term)
 
     # 3 ---------------------------------------------------------------------------------
-    def lead(self, step: int, members: list[MemberInput]) -> GroupOutput:
-        out = self.group_step.step(self.group_state, step, members, self.id, self.term)
+    def lead(self, step: int, members: list[MemberInput], lost=()) -> GroupOutput:
+        """Coordinate `members`; `lost` robots are dead and their targets are the group's."""
+        out = self.group_step.step(self.group_state, step, members, self.id, self.term, lost)
         self._events.extend(out.events)
         self._solve_ms = out.plan.solve_ms
         return out

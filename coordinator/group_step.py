@@ -8,10 +8,12 @@ data that every member keeps, so whoever coordinates next continues from it.
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from tracking.assignment import reassigned
 from tracking.ekf import Estimate, Reading, predict, update
 from tracking.events import Event, comm_zone, sensing_zone
 from tracking.fusion import merge_estimates
@@ -83,7 +85,9 @@ class GroupStep:
                                    scenario.sensor, scenario.planner.max_iter)
 
     def step(self, state: GroupState, step: int, members: list[MemberInput],
-             leader: int, term: int) -> GroupOutput:
+             leader: int, term: int, lost: Collection[int] = ()) -> GroupOutput:
+        """`lost`: robots known dead (their liveliness gone); their targets go to this
+        group (tracking.assignment) unless the scenario keeps the fixed assignment."""
         sc, pol = self.sc, self.policy
         events: list[Event] = []
         est = predict(state.estimate, sc.estimator.Q)
@@ -115,8 +119,12 @@ class GroupStep:
         can_sense = {m.robot: m.sensing_ok for m in members}
         nz = (len(sc.sensing_zones), len(sc.comm_zones))
         plan_k = {i: pol.plans_with(knowledge.get(i, ZoneKnowledge()), *nz) for i in self.ids}
+        assignment = None
+        if lost and sc.planner.reassign_lost:
+            assignment = reassigned(sc.assignment_array(), self.ids, member_ids, lost,
+                                    positions, prior.means)
         result = self.planner.solve(plan_input(sc, self.ids, positions, member_ids, can_sense,
-                                               prior, plan_k))
+                                               prior, plan_k, assignment=assignment))
         commands = {i: result.u[self.ids.index(i)].copy() for i in member_ids}
         new_state = GroupState(est, group_k, step, (leader, term), _recent(includes))
         return GroupOutput(commands, new_state, knowledge, result, events)

@@ -36,11 +36,12 @@ def _weights(scenario: Scenario, escape: bool) -> Weights:
 def plan_input(scenario: Scenario, robot_ids: Sequence[int], positions: Mapping[int, np.ndarray],
                active: Sequence[int], can_sense: Mapping[int, bool], prior: Estimate,
                knowledge: Mapping[int, ZoneKnowledge], *, single: bool = False,
-               escape: bool = False) -> PlanInput:
+               escape: bool = False, assignment: np.ndarray | None = None) -> PlanInput:
     """Parameters for planning `robot_ids` (the planner's rows, in order).
 
     `prior` is the estimate predicted to the next step (P + Q); `knowledge[i]` holds the
     zones robot i plans around. Rows of robots not in `active` are held still.
+    `assignment`: rows for `robot_ids` (default the scenario's, see tracking.assignment).
     """
     ids = list(robot_ids)
     act = np.array([i in set(active) for i in ids])
@@ -55,7 +56,8 @@ def plan_input(scenario: Scenario, robot_ids: Sequence[int], positions: Mapping[
         bounds=scenario.bounds.as_tuple(),
         active=act,
         can_sense=np.array([bool(can_sense.get(i, False)) for i in ids]),
-        assignment=np.array([scenario.assignment[i] for i in ids], float),
+        assignment=(np.array([scenario.assignment[i] for i in ids], float)
+                    if assignment is None else np.asarray(assignment, float)),
         target_means=prior.means,
         target_prior_covs=prior.covs,
         sensing_zones=list(scenario.sensing_zones),

@@ -83,6 +83,9 @@ class PlannerSpec:
     eps_comm_single: float = 0.05
     # SQP iterations per control step; None: `iteration_budget` of the problem's size.
     max_iter: int | None = None
+    # A coordinator gives a dead robot's targets to its group (tracking.assignment);
+    # False keeps the paper's fixed assignment.
+    reassign_lost: bool = True
 
 
 @dataclass(frozen=True)
@@ -458,7 +461,7 @@ def _parse_sensor(c: _Checker, v) -> SensorModel:
 
 def _parse_planner(c: _Checker, v) -> PlannerSpec:
     c.mapping(v, "planner", (), ("weights", "eps_sensing", "eps_comm", "eps_comm_single",
-                                 "max_iter"))
+                                 "max_iter", "reassign_lost"))
     w = c.mapping(c.optional(v, "weights", {}), "planner.weights", (),
                   ("control", "trace", "sensing_slack", "comm_slack"))
     dw = PlannerWeights()
@@ -477,7 +480,10 @@ def _parse_planner(c: _Checker, v) -> PlannerSpec:
     if max_iter is not None and (isinstance(max_iter, bool) or not isinstance(max_iter, int)
                                  or not 1 <= max_iter <= 1000):
         c.fail("planner.max_iter", f"must be an integer in [1, 1000], got {max_iter!r}")
-    return PlannerSpec(weights=weights, max_iter=max_iter, **eps)
+    reassign = c.optional(v, "reassign_lost", True)
+    if not isinstance(reassign, bool):
+        c.fail("planner.reassign_lost", f"must be true or false, got {reassign!r}")
+    return PlannerSpec(weights=weights, max_iter=max_iter, reassign_lost=reassign, **eps)
 
 
 # ---------------------------------------------------------------------------------------
