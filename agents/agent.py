@@ -200,6 +200,7 @@ class Agent:
         self._tick_mono = self.box.arrived.get(k, time.monotonic())
         self.box.advance(k)
         self._verdicts = {key: v for key, v in self._verdicts.items() if key[2] >= k}
+        self._seen_alive |= self.watcher.alive_ids("robot")  # for `_lost`, every step
         cond = self._condition(status)
         readings = self.backend.measurements(np.array(status.truth, float).reshape(-1, 2),
                                              cond.sensing_ok)
@@ -264,9 +265,7 @@ class Agent:
         """Teammates that were alive and are not now (killed): a robot whose liveliness
         token was never seen yet is not lost (at step 0 a token may still be on its way,
         and lockstep must plan as the in-memory run does)."""
-        alive = self.watcher.alive_ids("robot")
-        self._seen_alive |= alive
-        return self._seen_alive - alive - {self.id}
+        return self._seen_alive - self.watcher.alive_ids("robot") - {self.id}
 
     def _late_command(self, k: int):
         """Its command in the newest plan of the last two steps that named it but came too
