@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -29,8 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--clock", choices=["sim", "wall"], default="sim",
                    help="sim: lockstep, as fast as the processes allow; wall: real time at dt")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
-                   help="kill:leader@T, kill:robotN@T, cut:robotN@T+D, drop:robotN=F@T+D, "
-                   "delay:robotN=200ms@T+D (T, D in seconds of run time); repeatable")
+                   help="kill:leader@T, kill:robotN@T, freeze:leader@T+D, cut:robotN@T+D, "
+                   "drop:robotN=F@T+D, delay:robotN=200ms@T+D, partition:0,1|2,3@T+D (T, D in "
+                   "seconds of run time); repeatable; one that could never fire is refused")
     p.add_argument("--backend", choices=["sim", "crazyflie-sim"], default="sim",
                    help="sim: the simulated physics loop; crazyflie-sim: agents → gateway → "
                    "cflib → simulated Crazyflies (the code path of a flight)")
@@ -56,8 +58,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from rtt.scenarios_cmd import load_or_exit
     from transport.gate import cannot_fire, parse_fault
-
-    import os
 
     os.environ.setdefault("RTT_LAUNCHED_AT", repr(time.time()))  # start-up_s counts from here
     scenario = load_or_exit(args.scenario)

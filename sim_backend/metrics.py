@@ -75,6 +75,9 @@ class MetricsRecorder:
     # Wall clock: how far the world's ticks were behind real time at the end and at most.
     clock_slip_s: float = 0.0
     clock_slip_max_s: float = 0.0
+    # Every fault of the run when it fired: {spec, step, t, robot} (robot: whom it hit, the
+    # coordinator of the largest group for `leader`; None for a partition).
+    faults_fired: list[dict] = field(default_factory=list)
 
     def record_step(self, truth: np.ndarray, reports: dict[int, "StepReport"],
                     positions: dict[int, np.ndarray], inside_zones: int,
@@ -152,6 +155,7 @@ class MetricsRecorder:
             "deadlines_missed": self.deadlines_missed(),
             "clock_slip_s": {"end": round(self.clock_slip_s, 4),
                              "max": round(self.clock_slip_max_s, 4)},
+            "faults_fired": self.faults_fired,
             **({"startup_s": self.startup_s} if self.startup_s is not None else {}),
         }
 

@@ -123,12 +123,16 @@ class WorldProcess:
             if t - 1e-9 <= f.at < t + self.sc.dt - 1e-9:
                 if f.kind == "partition":
                     out += [Event(k, i, "fault", f.kind) for side in f.sides for i in sorted(side)]
+                    self.rec.faults_fired.append({"spec": f.spec, "step": k, "t": round(t, 6),
+                                                  "robot": None})
                     continue
                 robot = f.robot
                 if f.target == "leader":
                     led = [l for l in self.rec.team_leader if l >= 0]
                     robot = led[-1] if led else 0
                 out.append(Event(k, robot, "fault", f.kind))
+                self.rec.faults_fired.append({"spec": f.spec, "step": k, "t": round(t, 6),
+                                              "robot": robot})
         return out
 
     def run(self) -> int:

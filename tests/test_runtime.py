@@ -133,6 +133,11 @@ def test_failover_after_killing_the_leader_wall_clock(tmp_path):
                 "--fault", "kill:leader@5")
     kill = next(e for e in m["events"] if e["kind"] == "fault")
     victim, k = kill["robot"], kill["step"]
+    # The fault is listed with when it fired and whom it hit.
+    (fired,) = m["faults_fired"]
+    assert fired == {"spec": "kill:leader@5", "step": k, "t": pytest.approx(k * 0.1),
+                     "robot": victim}
+    assert m["run"]["faults"] == ["kill:leader@5"] and m["run"]["clock"] == "wall"
     assert m["steps_completed"] == 100
     assert m["leader_changes"] >= 1
     assert all(x == "dead" for x in m["per_robot"][str(victim)]["mode"][k + 1:])
