@@ -8,7 +8,6 @@ SIGKILL if they are still there 5 s later.
 
 from __future__ import annotations
 
-import ctypes
 import json
 import os
 import secrets
@@ -17,6 +16,7 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 from agents import wire
@@ -27,17 +27,9 @@ from transport.config import free_tcp_port, settings_to_args, star_settings
 from transport.gate import Fault
 from transport.messages import Report, Tick
 
-from .zygote import Zygote
+from .zygote import Zygote, die_with_parent
 
 EXIT_GRACE_S = 5.0
-_PR_SET_PDEATHSIG = 1
-
-
-def _die_with_parent() -> None:
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
-    except OSError:
-        pass  # not Linux: the end-of-run cleanup still applies
 
 
 @dataclass
@@ -82,7 +74,7 @@ def _spawn(args: list[str], log, extra_env: dict[str, str] | None = None) -> sub
     return subprocess.Popen([sys.executable, "-m", "rtt.cli", *args], stdin=subprocess.DEVNULL,
                             stdout=log, stderr=subprocess.STDOUT,
                             env=dict(os.environ, **_child_env(extra_env)),
-                            preexec_fn=_die_with_parent)
+                            preexec_fn=partial(die_with_parent, os.getpid()))
 
 
 def _start_zygote() -> Zygote | None:

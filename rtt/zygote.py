@@ -37,7 +37,7 @@ PRELOAD = ("numpy", "casadi", "zenoh", "msgspec", "yaml", "setproctitle", "agent
            "coordinator.group_step")
 
 
-def _die_with_parent(parent: int) -> None:
+def die_with_parent(parent: int) -> None:
     """SIGKILL when `parent` dies, including if it died before this call (the signal is
     only armed for a death after it: a zygote killed right after a fork left its child)."""
     import ctypes
@@ -56,7 +56,7 @@ def _child(request: dict, fds: list[int], zygote: int) -> None:
         signal.set_wakeup_fd(-1)
         signal.signal(signal.SIGCHLD, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.default_int_handler)
-        _die_with_parent(zygote)
+        die_with_parent(zygote)
         null = os.open(os.devnull, os.O_RDONLY)
         log = os.open(request["log"], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
         os.dup2(null, 0)  # replaces the zygote's request pipe
@@ -112,7 +112,7 @@ def _title(argv: list[str] | None) -> None:
 def serve() -> int:
     """The zygote's loop: fork on each request, report each child's end."""
     launcher = int(os.environ.get("RTT_ZYGOTE_PARENT", os.getppid()))
-    _die_with_parent(launcher)
+    die_with_parent(launcher)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the launcher decides when children stop
     import importlib
 

@@ -19,8 +19,8 @@ import numpy as np
 import viz
 from agents import wire
 from agents.runtime import quiet_gc
-from tracking.events import Event, comm_zone, sensing_zone
-from tracking.methods import Method
+from tracking.events import Event
+from tracking.methods import Method, ZoneKnowledge
 from tracking.scenario import Scenario
 from transport import keys
 from transport.bus import Bus
@@ -266,8 +266,9 @@ class WorldProcess:
         for i, r in raw.items():  # every robot is drawn from its report (agents record nothing)
             self.viz.robot_step(st.step, t, i, r.position, r.mode, reports[i].estimate.means,
                                 reports[i].estimate.covs, r.solve_ms, r.plan_age_steps,
-                                [sensing_zone(l) for l in r.known_sensing]
-                                + [comm_zone(c) for c in r.known_comm], r.leader in (i, -1))
+                                viz.zone_names(ZoneKnowledge(frozenset(r.known_sensing),
+                                                             frozenset(r.known_comm))),
+                                r.leader in (i, -1))
             self.viz.events(st.step, t, reports[i].events, r.position, source=f"robot{i}")
         self.viz.world_step(st.step, t, st.truth, st.groups,
                             {"trace": self.rec.trace[-1], "mse": self.rec.mse[-1],
