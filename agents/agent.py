@@ -203,7 +203,7 @@ class Agent:
         self._seen_alive |= self.watcher.alive_ids("robot")  # for `_lost`, every step
         cond = self._condition(status)
         readings = self.backend.measurements(np.array(status.truth, float).reshape(-1, 2),
-                                             cond.sensing_ok)
+                                             cond.sensing_ok, self.core.handed)
         mine = self.core.sense(k, cond, self.backend.pose(), readings)
         command = self.core.alone(k) if mine is None else self._with_team(status, mine)
         self.backend.apply(command)
@@ -243,11 +243,12 @@ class Agent:
             term = self.core.term
             self.bus.publish(keys.group_plan(run, self.id),
                              wire.plan(term, k, ids, out.commands, out.plan.solve_ms,
-                                       out.plan.ok, status.t))
+                                       out.plan.ok, status.t, out.handed))
             self.bus.publish(keys.group_estimate(run, self.id),
                              wire.group_estimate(sc, term, ids, out.state, status.t))
             self._followed = (k, self.id, ids)
-            return self.core.follow(out.state, out.commands[self.id], term)
+            return self.core.follow(out.state, out.commands[self.id], term,
+                                    out.handed.get(self.id, ()))
         got = self._await_plan(leader, k)
         if got is None:
             late = self._late_command(k)
@@ -259,7 +260,8 @@ class Agent:
         self._followed = (k, coordinator, list(plan.members))
         if leader is None:
             self.core.join(coordinator, plan.members)
-        return self.core.follow(wire.group_state(est), plan.commands[self.id], plan.term)
+        return self.core.follow(wire.group_state(est), plan.commands[self.id], plan.term,
+                                plan.handed.get(self.id, ()))
 
     def _lost(self) -> set[int]:
         """Teammates that were alive and are not now (killed): a robot whose liveliness

@@ -17,8 +17,10 @@ class Backend(Protocol):
     def pose(self) -> np.ndarray:
         """Current position (2,), metres, world frame."""
 
-    def measurements(self, targets: np.ndarray, sensing_ok: bool) -> list[Reading]:
-        """Range/bearing readings of the robot's assigned targets; none when attacked.
+    def measurements(self, targets: np.ndarray, sensing_ok: bool,
+                     extra: tuple[int, ...] = ()) -> list[Reading]:
+        """Range/bearing readings of the robot's assigned targets and of the `extra` ones
+        its coordinator handed it (a dead robot's); none when attacked.
 
         `targets` is the truth (simulation) or the pose feed (hardware) the readings are
         synthesised from.

@@ -101,6 +101,9 @@ class RobotCore:
         self._mode = NOMINAL
         self._rejoin_tag: Tag | None = None
         self._command = np.zeros(2)  # the last command applied
+        # Targets beyond its scenario assignment that its coordinator handed it (a dead
+        # robot's), measured from the step after the plan that named them.
+        self.handed: tuple[int, ...] = ()
 
     def warm_up(self) -> None:
         """Run each planner once on the starting positions, then reset it (see
@@ -203,10 +206,12 @@ class RobotCore:
         return out
 
     # 4 ---------------------------------------------------------------------------------
-    def follow(self, state: GroupState, command: np.ndarray, term: int) -> np.ndarray:
+    def follow(self, state: GroupState, command: np.ndarray, term: int,
+               handed=()) -> np.ndarray:
         """Apply the coordinator's plan (of `term`) and keep its state (to coordinate next,
-        if need be)."""
+        if need be). `handed`: the targets the plan hands this robot beyond its own."""
         self.terms.follow(term)
+        self.handed = tuple(sorted({int(j) for j in handed if 0 <= j < len(self.sc.targets)}))
         held = self.group_state
         if held.tag not in state.includes and held.step >= 0 and self._rejoin_tag is None:
             self.pending = (held.estimate, held.tag)

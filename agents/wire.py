@@ -71,9 +71,9 @@ def member_input(msg: Measurement, rejoin_msg: Rejoin | None) -> MemberInput:
 
 
 def plan(term: int, step: int, members: list[int], commands: dict[int, np.ndarray],
-         solve_ms: float, ok: bool, t: float) -> Plan:
+         solve_ms: float, ok: bool, t: float, handed=None) -> Plan:
     return Plan(term, step, members, {i: [float(u[0]), float(u[1])] for i, u in commands.items()},
-                solve_ms, ok, t=t)
+                solve_ms, ok, {i: list(js) for i, js in (handed or {}).items()}, t=t)
 
 
 def group_estimate(scenario: Scenario, term: int, members: list[int], state: GroupState,

@@ -72,6 +72,9 @@ class GroupOutput:
     knowledge: dict[int, ZoneKnowledge]  # what each member knows after the step
     plan: PlanResult
     events: list[Event]
+    # member → targets it tracks beyond the scenario's assignment (a dead robot's): the
+    # plan carries them, so the member measures them from the next step on
+    handed: dict[int, tuple[int, ...]] = field(default_factory=dict)
 
 
 class GroupStep:
@@ -127,4 +130,18 @@ class GroupStep:
                                                prior, plan_k, assignment=assignment))
         commands = {i: result.u[self.ids.index(i)].copy() for i in member_ids}
         new_state = GroupState(est, group_k, step, (leader, term), _recent(includes))
-        return GroupOutput(commands, new_state, knowledge, result, events)
+        return GroupOutput(commands, new_state, knowledge, result, events,
+                           {} if assignment is None else handed(sc.assignment_array(),
+                                                                assignment, self.ids, member_ids))
+
+
+def handed(fixed: np.ndarray, assignment: np.ndarray, ids: list[int],
+           members: list[int]) -> dict[int, tuple[int, ...]]:
+    """Each member's targets in `assignment` that the scenario's `fixed` one does not give it."""
+    out = {}
+    for i in members:
+        r = ids.index(i)
+        extra = tuple(int(j) for j in np.flatnonzero((assignment[r] > 0) & (fixed[r] <= 0)))
+        if extra:
+            out[i] = extra
+    return out

@@ -107,7 +107,8 @@ class CrazyflieBackend:
                 self._x = np.array(self._state.position[:2], float)
         return self._x.copy()
 
-    def measurements(self, targets: np.ndarray, sensing_ok: bool) -> list[Reading]:
+    def measurements(self, targets: np.ndarray, sensing_ok: bool,
+                     extra: tuple[int, ...] = ()) -> list[Reading]:
         self._touched = time.monotonic()
         if not sensing_ok:
             return []
@@ -117,7 +118,7 @@ class CrazyflieBackend:
             targets = feed[1]
         pos = (float(self._x[0]), float(self._x[1]))
         out = []
-        for j in self._assigned:
+        for j in sorted(set(self._assigned).union(extra)):
             if j >= len(targets):
                 continue
             z = measure(self._x, np.asarray(targets[j], float), self.sc.sensor, self._rng)

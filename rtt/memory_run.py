@@ -39,7 +39,8 @@ def run_memory(scenario: Scenario, method: Method | str = Method.RESILIENT, seed
                                     s.new_comm) for s in statuses}
         truth = world.targets.copy()
         inputs = {i: cores[i].sense(step, conds[i], positions[i],
-                                    robots[i].measurements(truth, conds[i].sensing_ok))
+                                    robots[i].measurements(truth, conds[i].sensing_ok,
+                                                           cores[i].handed))
                   for i in ids}
         commands = {}
         for group in radio_groups(ids, {i for i in ids if not conds[i].comm_ok}):
@@ -51,7 +52,8 @@ def run_memory(scenario: Scenario, method: Method | str = Method.RESILIENT, seed
             leader = leaders[group[0]]
             out = cores[leader].lead(step, members)
             for i in group:
-                commands[i] = cores[i].follow(out.state, out.commands[i], cores[leader].term)
+                commands[i] = cores[i].follow(out.state, out.commands[i], cores[leader].term,
+                                              out.handed.get(i, ()))
         rec.record_step(truth, {i: cores[i].report(step) for i in ids}, positions,
                         sum(world.inside_any_zone(positions[i]) for i in ids),
                         recovery_events(step, statuses))

@@ -31,12 +31,13 @@ class SimRobot:
     def pose(self) -> np.ndarray:
         return self._x.copy()
 
-    def measurements(self, targets: np.ndarray, sensing_ok: bool) -> list[Reading]:
+    def measurements(self, targets: np.ndarray, sensing_ok: bool,
+                     extra: tuple[int, ...] = ()) -> list[Reading]:
         if not sensing_ok:
             return []
         pos = (float(self._x[0]), float(self._x[1]))
         out = []
-        for j in self._assigned:
+        for j in sorted(set(self._assigned).union(extra)):
             z = measure(self._x, targets[j], self.sc.sensor, self._rng)
             out.append(Reading(self.id, j, pos, (float(z[0]), float(z[1]))))
         return out

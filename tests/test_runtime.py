@@ -152,6 +152,19 @@ def test_failover_after_killing_the_leader_wall_clock(tmp_path):
                for e in m["events"])
 
 
+def test_a_killed_leaders_targets_are_tracked_again_by_the_survivor(tmp_path):
+    """Lockstep `comm` (one target per robot): killing the leader left its target measured
+    by no one, and the trace 5 s later was ~50× the fault-free run's. The survivor is now
+    handed the target in its plans and measures it: back within 2×."""
+    m = rtt_run("comm", tmp_path / "run", "--seed", "1", "--steps", "100",
+                "--fault", "kill:leader@1.8")
+    ref = run_memory(load_scenario("comm"), "resilient", 1, 100).to_dict()
+    k = m["faults_fired"][0]["step"]
+    later = range(k + 50, k + 60)  # 5 s after the kill, for 1 s
+    ratio = (sum(m["trace"][s] for s in later) / sum(ref["trace"][s] for s in later))
+    assert ratio <= 2.0, ratio
+
+
 def test_frozen_coordinator_is_replaced_within_lease_and_a_step(tmp_path):
     m = rtt_run("sensing", tmp_path / "run", "--clock", "wall", "--steps", "80",
                 "--fault", "freeze:leader@3+2")

@@ -229,6 +229,9 @@ CASES = [
      codec.OUT_OF_RANGE),
     ("duplicate members", PLAN_KEY, encode(Plan(1, 1, [0, 0], {}, 1.0, True, src="robot/0", seq=1)),
      codec.OUT_OF_RANGE),
+    ("targets handed to a non-member", PLAN_KEY,
+     encode(Plan(1, 1, [0], {0: [0.0, 0.0]}, 1.0, True, {3: [1]}, src="robot/0", seq=1)),
+     codec.OUT_OF_RANGE),
     ("cov not PD", EST_KEY, encode(estimate([[0.0, 0.0]], [[1.0, 2.0, 1.0]])), codec.BAD_COVARIANCE),
     ("cov negative", EST_KEY, encode(estimate([[0.0, 0.0]], [[-1.0, 0.0, 1.0]])), codec.BAD_COVARIANCE),
     ("cov wrong shape", EST_KEY, encode(estimate([[0.0, 0.0]], [[1.0, 1.0]])), codec.BAD_TYPE),
@@ -440,7 +443,7 @@ def test_payloads_of_the_old_codec_decode_and_re_encode_to_the_same_map():
         # Same map, plus the fields added since (OPTIONAL_FIELDS) at their defaults; only
         # the key order differs (the header now comes last).
         for f in OPTIONAL_FIELDS.get(got.KIND, ()):
-            assert again.pop(f) == []
+            assert again.pop(f) in ([], {})
         assert again == msgpack.unpackb(payload, strict_map_key=False)
         if not OPTIONAL_FIELDS.get(got.KIND):
             assert len(encode(got)) == len(payload)

@@ -161,6 +161,8 @@ Reading = tuple[_ints(0, _L.targets - 1),  # target
                 _floats(-(math.pi + _L.bearing_tol), math.pi + _L.bearing_tol)]  # bearing, rad
 Readings = _upto(Reading, _L.readings)
 Commands = Annotated[dict[RobotId, Velocity], Meta(max_length=_L.members)]
+Targets = _upto(_ints(0, _L.targets - 1), _L.targets)
+Handed = Annotated[dict[RobotId, Targets], Meta(max_length=_L.members)]
 Mode = Literal[MODES]
 
 
@@ -334,11 +336,15 @@ class Plan(Header, tag="plan"):
     commands: Commands  # robot id → [2] velocity, m/s; keys ⊆ members
     solve_ms: SolveMs
     ok: bool  # false: solver failed, commands are the fallback
+    # robot id → targets it tracks beyond the scenario's assignment (those of dead robots,
+    # handed to it by the coordinator); keys ⊆ members
+    handed: Handed = {}
 
     def __post_init__(self):
         if _DECODING.on:
             _unique(self.members, "members")
-            stray = set(self.commands).difference(self.members)
+            stray = set(self.commands).difference(self.members) | set(self.handed).difference(
+                self.members)
             if stray:
                 _fail(OUT_OF_RANGE, f"commands for non-members {sorted(stray)}")
 
@@ -408,6 +414,7 @@ class Report(Header, tag="report"):
 # (every other field must be sent, as the first codec required).
 OPTIONAL_FIELDS: dict[str, frozenset[str]] = {
     "report": frozenset({"known_sensing", "known_comm"}),
+    "plan": frozenset({"handed"}),
 }
 
 Message = Union[Tick, TargetTruth, RobotStatus, Control, Pose, Measurement, Health, Rejoin, Plan,
