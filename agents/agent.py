@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from coordinator.election import elect
 from coordinator.group_step import MemberInput
 from coordinator.view import HeardView
 from tracking.methods import Method
@@ -31,7 +32,7 @@ from transport import keys
 from transport.bus import Bus
 from transport.codec import STALE_TERM, Rejected
 from transport.config import SessionSettings
-from transport.gate import Fault, LinkGate
+from transport.gate import Fault, LinkGate, LockstepRadio
 from transport.mailbox import Mailbox, Stopped
 from transport.messages import GroupEstimate, Health, Measurement, Plan, Rejoin, RobotStatus
 
@@ -88,6 +89,7 @@ class Agent:
             if (f.kind in ("cut", "drop", "delay") and f.robot == self.id
                     or f.kind == "partition"):
                 self.gate.schedule(f)
+        self.radio = LockstepRadio(cfg.faults, cfg.seed)
         self.ids = [r.id for r in self.sc.robots]
         self._verdicts: dict[tuple[str, int, int], bool] = {}
         self._stale_seen: set[tuple] = set()
@@ -113,8 +115,10 @@ class Agent:
     def run(self) -> int:
         run = self.cfg.run
         lockstep = self.cfg.clock == "sim"
-        with Bus(self.cfg.settings, run, keys.robot_sender(self.id), gate=self.gate,
-                 alive=("robot", self.id), gate_inbound=not lockstep) as bus:
+        # Lockstep sends every team message and judges the radio at the receiver
+        # (LockstepRadio, in `_heard`); wall clock gates both ways, as a radio would.
+        with Bus(self.cfg.settings, run, keys.robot_sender(self.id),
+                 gate=None if lockstep else self.gate, alive=("robot", self.id)) as bus:
             prefix = keys.prefix(run)
             bus.subscribe([keys.world_control(run), keys.world_status(run, self.id),
                            f"{prefix}/robot/*/health", f"{prefix}/group/**"])
@@ -201,6 +205,7 @@ class Agent:
         self.box.advance(k)
         self._verdicts = {key: v for key, v in self._verdicts.items() if key[2] >= k}
         self._seen_alive |= self.watcher.alive_ids("robot")  # for `_lost`, every step
+        self._status = status
         cond = self._condition(status)
         readings = self.backend.measurements(np.array(status.truth, float).reshape(-1, 2),
                                              cond.sensing_ok, self.core.handed)
@@ -215,9 +220,11 @@ class Agent:
                                      self.bus.rejected, status.t, self.core.knowledge))
 
     def _condition(self, status: RobotStatus) -> Condition:
-        """The world's verdict for this step; jamming closes this robot's radio."""
+        """The world's verdict for this step; jamming closes this robot's radio. (Lockstep:
+        the world's `link_up` already holds this robot's cuts, judged at the step's time.)"""
         self.gate.set_jammed(status.comm_jammed)
-        return Condition(not status.sensing_attacked, status.link_up and self.gate.link_up(),
+        link_up = status.link_up and (self.cfg.clock == "sim" or self.gate.link_up())
+        return Condition(not status.sensing_attacked, link_up,
                          tuple(z.index for z in status.revealed if z.kind == "sensing"),
                          tuple(z.index for z in status.revealed if z.kind == "comm"))
 
@@ -232,7 +239,7 @@ class Agent:
             members = sorted([mine] + self._gather(k, expected,
                                                    time.monotonic() + LOCKSTEP_PATIENCE_S),
                              key=lambda m: m.robot)
-            leader = self.core.elect(k, members)
+            leader = self.core.elect(k, members, leader=self._lockstep_leader(k, mine, expected))
         elif self._candidate(k):
             members, leader = self._elect_wall(k, mine)
         else:
@@ -263,10 +270,27 @@ class Agent:
         return self.core.follow(wire.group_state(est), plan.commands[self.id], plan.term,
                                 plan.handed.get(self.id, ()))
 
+    def _lockstep_leader(self, k: int, mine: MemberInput, expected: set[int]) -> int:
+        """Lockstep: the coordinator elected from every measurement that reached this
+        robot's process, those its radio then lost included. The election is the one
+        control decision every member must make alike: judged on the measurements that got
+        through, a member that lost its coordinator's measurement elected another robot and
+        waited out the lockstep patience for a plan that robot never sent. (The data of a
+        lost measurement is still lost: its sender is left out of the plan.)"""
+        steps = {mine.robot: mine.state_step}
+        for i in expected:
+            m = self.box.get("meas", i, k)
+            if m is not None:
+                steps[i] = m.state_step
+        return elect(sorted(steps), steps)
+
     def _lost(self) -> set[int]:
-        """Teammates that were alive and are not now (killed): a robot whose liveliness
-        token was never seen yet is not lost (at step 0 a token may still be on its way,
-        and lockstep must plan as the in-memory run does)."""
+        """Teammates that are dead (killed). Lockstep: those the world's status names, so
+        the plan does not depend on when a liveliness token vanished. Wall clock: those
+        that were alive and are not now (a robot whose token was never seen yet is not
+        lost: at step 0 a token may still be on its way)."""
+        if self.cfg.clock == "sim":
+            return set(self._status.lost) - {self.id}
         return self._seen_alive - self.watcher.alive_ids("robot") - {self.id}
 
     def _late_command(self, k: int):
@@ -353,9 +377,12 @@ class Agent:
             m = self._heard("meas", i, k)
             return m is not None and (not m.rejoin or self._heard("rejoin", i, k) is not None)
 
+        def lost_to_radio(i: int) -> bool:
+            return self._dropped("meas", i, k) or self._dropped("rejoin", i, k)
+
         def gone() -> bool:
             alive = self.watcher.alive_ids("robot")
-            return all(complete(i) or i not in alive for i in expected)
+            return all(complete(i) or i not in alive or lost_to_radio(i) for i in expected)
 
         self.box.wait(lambda: all(complete(i) for i in expected), deadline, gone)
         pool = expected if among is None else (expected | among) - {self.id}
@@ -399,6 +426,8 @@ class Agent:
             # step after (its measurement missed the next plan, so it waited again).
             if self.cfg.clock != "sim" and self.box.get("status", self.id, k + 1) is not None:
                 return True
+            if leader is not None and self._left_out(leader, k):
+                return True
             return leader is not None and leader not in self.watcher.alive_ids("robot")
 
         self.box.wait(ready, deadline, gone)
@@ -423,9 +452,23 @@ class Agent:
         m = self.box.get(kind, sender, k)
         if m is None or self.cfg.clock != "sim":
             return m
-        verdict = self._verdicts.get((kind, sender, k))
-        if verdict is None:
-            family = keys.group_key if kind in keys.GROUP_KINDS else keys.robot_key
-            verdict = self.gate.allow_in(family(self.cfg.run, sender, kind), self._t)
-            self._verdicts[(kind, sender, k)] = verdict
-        return m if verdict else None
+        return m if self._verdict(kind, sender, k) else None
+
+    def _verdict(self, kind: str, sender: int, k: int) -> bool:
+        key = (kind, sender, k)
+        if key not in self._verdicts:
+            self._verdicts[key] = self.radio.passes(sender, self.id, kind, k, self._t)
+        return self._verdicts[key]
+
+    def _left_out(self, leader: int, k: int) -> bool:
+        """Lockstep: the leader's plan of step k came, and either the radio lost it (or its
+        estimate), or it leaves this robot out (its measurement was lost on the way). A plan
+        of a fenced-off term is no answer (a stale or forged one)."""
+        p = self._heard("plan", leader, k)
+        return (self._dropped("plan", leader, k) or self._dropped("estimate", leader, k)
+                or (p is not None and self.id not in p.commands and self.core.accepts(p.term)))
+
+    def _dropped(self, kind: str, sender: int, k: int) -> bool:
+        """Lockstep: a message of step k from `sender` came, and the radio lost it."""
+        return (self.cfg.clock == "sim" and self.box.get(kind, sender, k) is not None
+                and not self._verdict(kind, sender, k))

@@ -1,9 +1,9 @@
 """`rtt run --transport zenoh`: the world and one OS process per robot, on loopback Zenoh.
 
-The launcher hosts the team's Zenoh router, starts the children, carries out kill
-faults (it owns the processes), and makes sure no child outlives the run: children get
-SIGKILL if the launcher itself dies (PR_SET_PDEATHSIG), SIGTERM at the end or on Ctrl-C, and
-SIGKILL if they are still there 5 s later.
+The launcher hosts the team's Zenoh router, starts the children, carries out the world's
+kill, freeze and thaw orders (it owns the processes), and makes sure no child outlives the
+run: children get SIGKILL if the launcher itself dies (PR_SET_PDEATHSIG), SIGTERM at the end
+or on Ctrl-C, and SIGKILL if they are still there 5 s later.
 """
 
 from __future__ import annotations
@@ -19,13 +19,11 @@ from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
-from agents import wire
-from sim_backend.metrics import team_report
 from transport import keys
 from transport.bus import Bus
 from transport.config import free_tcp_port, settings_to_args, star_settings
 from transport.gate import Fault
-from transport.messages import Report, Tick
+from transport.messages import FaultOrder, Tick
 
 from .zygote import Zygote, die_with_parent
 
@@ -156,11 +154,7 @@ def launch(spec: LaunchSpec, progress=None) -> int:
 
     try:
         with Bus(router, run, "launcher") as bus:
-            # Reports only when a fault names the leader (whom it hits is read from them):
-            # every delivered message costs this process CPU.
-            bus.subscribe([keys.world_tick(run)] + (
-                [keys.report_expr(run)] if any(f.target == "leader" for f in spec.faults)
-                else []))
+            bus.subscribe([keys.world_tick(run), keys.world_fault(run)])
             if flying:
                 from hardware.launch import start_simulated_flight
 
@@ -189,33 +183,18 @@ def launch(spec: LaunchSpec, progress=None) -> int:
 
 
 def _supervise(spec: LaunchSpec, bus: Bus, ch: Children, progress) -> int:
-    """Until the world exits: progress, kill faults, and early failure of any child."""
-    kills = sorted((f for f in spec.faults if f.kind in ("kill", "freeze")), key=lambda f: f.at)
-    thaws: list[tuple[float, subprocess.Popen]] = []
-    reports: dict[int, Report] = {}
+    """Until the world exits: progress, the world's fault orders, and early failure of any
+    child. The world decides when a kill or freeze fires and whom it hits (FaultOrder);
+    the launcher, which owns the processes, carries it out."""
     last_step = -1
     while ch.world.poll() is None:
         msg = bus.recv(0.2)
-        if isinstance(msg, Report):
-            reports[msg.robot] = msg
+        if isinstance(msg, FaultOrder):
+            _carry_out(msg, ch)
         elif isinstance(msg, Tick) and msg.step > last_step:
             last_step = msg.step
             if progress:
                 progress(msg.step, spec.steps)
-            while kills and msg.t >= kills[0].at - 1e-9:
-                fault = kills.pop(0)
-                proc = _process_of(fault, ch, reports)
-                if proc is None:
-                    continue
-                if fault.kind == "kill":
-                    proc.kill()
-                else:  # freeze: the process stops mid-whatever, as a hung computer would
-                    proc.send_signal(signal.SIGSTOP)
-                    thaws.append((fault.until, proc))
-            for until, proc in [x for x in thaws if msg.t >= x[0] - 1e-9]:
-                thaws.remove((until, proc))
-                if proc.poll() is None:
-                    proc.send_signal(signal.SIGCONT)
         dead = [i for i, p in ch.robots.items() if p.poll() not in (None, 0, -signal.SIGKILL)]
         if dead and last_step < 0:
             print(f"rtt run: robot process {dead[0]} failed at start-up; see "
@@ -231,17 +210,13 @@ def _supervise(spec: LaunchSpec, bus: Bus, ch: Children, progress) -> int:
     return 0
 
 
-def kill_target(fault: Fault, reports: dict[int, Report]) -> int | None:
-    """The robot a kill or freeze names: robotN, or the coordinator of the largest group."""
-    if fault.target != "leader":
-        return fault.robot
-    if not reports:
-        return 0
-    team = team_report({i: wire.step_report(r) for i, r in reports.items()})
-    return team.leader if team.leader >= 0 else None
-
-
-def _process_of(fault: Fault, ch: Children, reports: dict[int, Report]):
-    target = kill_target(fault, reports)
-    proc = ch.robots.get(target) if target is not None else None
-    return proc if proc is not None and proc.poll() is None else None
+def _carry_out(order: FaultOrder, ch: Children) -> None:
+    proc = ch.robots.get(order.robot)
+    if proc is None or proc.poll() is not None:
+        return
+    if order.action == "kill":
+        proc.kill()
+    elif order.action == "freeze":  # the process stops mid-whatever, as a hung computer would
+        proc.send_signal(signal.SIGSTOP)
+    else:
+        proc.send_signal(signal.SIGCONT)

@@ -27,7 +27,8 @@ from transport.bus import Bus
 from transport.config import SessionSettings
 from transport.gate import Fault
 from transport.mailbox import Mailbox
-from transport.messages import Control, Health, RobotStatus, TargetTruth, Tick, ZoneInfo
+from transport.messages import (Control, FaultOrder, Health, RobotStatus, TargetTruth, Tick,
+                                ZoneInfo)
 
 from .metrics import MetricsRecorder, team_report
 from .radio import groups as radio_groups
@@ -102,6 +103,10 @@ class WorldProcess:
         self.positions = {r.id: np.array(r.start, float) for r in self.sc.robots}
         self._pending: list[_Step] = []
         self._robot_rejected: dict[int, int] = {}
+        # Process faults, as the world ordered them (the launcher carries them out): the
+        # killed, and the frozen with the fault that froze them.
+        self._killed: set[int] = set()
+        self._frozen: dict[int, Fault] = {}
         self.viz = viz.Recorder.from_env("world", zones=viz.zone_table(self.sc), primary=True)
 
     def _active(self, kind: str, t: float):
@@ -116,10 +121,16 @@ class WorldProcess:
         return [set(side) for side in parts[0].sides] if parts else None
 
     def _fault_events(self, k: int, t: float) -> list[Event]:
-        """Faults that start within this step, logged against the robot they hit (a kill
-        of the leader hits the coordinator of the largest group at that moment)."""
+        """Faults that start within this step, logged against the robot they hit (a fault
+        on the leader hits the coordinator of the largest group the world recorded last).
+        Kills, freezes and thaws are ordered here (FaultOrder) for the launcher, which
+        owns the processes: the world names the victim, so both agree on whom."""
         out = []
         for f in self.cfg.faults:
+            if f.kind == "freeze" and f.until is not None and self._frozen:
+                for robot, g in list(self._frozen.items()):
+                    if g is f and f.until <= t + 1e-9:  # the first step at or after its end
+                        self._thaw(k, robot)
             if t - 1e-9 <= f.at < t + self.sc.dt - 1e-9:
                 if f.kind == "partition":
                     out += [Event(k, i, "fault", f.kind) for side in f.sides for i in sorted(side)]
@@ -130,10 +141,33 @@ class WorldProcess:
                 if f.target == "leader":
                     led = [l for l in self.rec.team_leader if l >= 0]
                     robot = led[-1] if led else 0
+                if f.kind in ("kill", "freeze"):
+                    if robot in self._killed or robot in self._frozen:
+                        continue  # already dead or frozen: this fault hits nothing
+                    self._order(k, f.kind, robot)
+                    if f.kind == "kill":
+                        self._killed.add(robot)
+                    else:
+                        self._frozen[robot] = f
                 out.append(Event(k, robot, "fault", f.kind))
                 self.rec.faults_fired.append({"spec": f.spec, "step": k, "t": round(t, 6),
                                               "robot": robot})
         return out
+
+    def _order(self, k: int, action: str, robot: int) -> None:
+        self.bus.publish(keys.world_fault(self.cfg.run), FaultOrder(k, action, robot,
+                                                                   t=k * self.sc.dt))
+
+    def _thaw(self, k: int, robot: int) -> None:
+        """Order the thaw. Lockstep: then wait until the robot is back on the bus (its
+        session may have lapsed while it was stopped and be reconnecting), so the steps it
+        misses are the freeze's, not however long its reconnection took."""
+        del self._frozen[robot]
+        self._order(k, "thaw", robot)
+        if self.cfg.clock == "sim":
+            if not self.watcher.wait_for(lambda alive: ("robot", str(robot)) in alive,
+                                         PATIENCE_S):
+                log.warning("step %d: robot %d did not come back from its freeze", k, robot)
 
     def run(self) -> int:
         run = self.cfg.run
@@ -209,13 +243,19 @@ class WorldProcess:
             self.bus.publish(keys.world_status(run, s.robot),
                              RobotStatus(s.robot, k, s.sensing_attacked, s.comm_jammed,
                                          not s.comm_jammed and s.robot not in cut, revealed,
-                                         truth, group_of.get(s.robot, [s.robot]), t=t))
+                                         truth, group_of.get(s.robot, [s.robot]),
+                                         sorted(self._killed), t=t))
         self.bus.publish(keys.world_tick(run), Tick(k, groups, t=t))
 
     def _step(self, k: int) -> None:
         t = k * self.sc.dt
         self.box.advance(k)
+        events = self._fault_events(k, t)
         alive_now = self.watcher.alive_ids("robot")
+        if self.cfg.clock == "sim":
+            # Lockstep: the world's orders decide, not when a token vanished: a robot is out
+            # from the step its kill or freeze fired, back from the step of its thaw.
+            alive_now = alive_now - self._killed - set(self._frozen)
         alive = np.array([i in alive_now for i in self.ids])
         self._latest_positions(k)
         pos = np.array([self.positions[i] for i in self.ids])
@@ -227,9 +267,11 @@ class WorldProcess:
         self._pending.append(_Step(k, self.world.targets.copy(),
                                    {i: self.positions[i].copy() for i in self.ids},
                                    sum(self.world.inside_any_zone(pos[i]) for i in live_ids),
-                                   recovery_events(k, statuses) + self._fault_events(k, t),
+                                   recovery_events(k, statuses) + events,
                                    [list(g) for g in groups]))
         t_step = time.perf_counter()
+        if self.cfg.clock == "sim":  # the dead and the frozen hear nothing
+            statuses = [s for s in statuses if s.robot in alive_now]
         self._publish_step(k, t, statuses, groups, cut)
         got = self._collect(k, t, statuses, groups, cut, set(live_ids))
         self._pending[-1].late = set(live_ids) - set(got)

@@ -18,10 +18,12 @@ from transport.config import SessionSettings, load_settings, loopback_settings, 
 from transport.gate import HOLD, IN, OUT, PASS, LinkGate, parse_duration, parse_fault
 from transport.messages import (
     EVENT_KINDS,
+    FAULT_ACTIONS,
     MESSAGE_TYPES,
     OPTIONAL_FIELDS,
     Control,
     EventInfo,
+    FaultOrder,
     GroupEstimate,
     Health,
     Measurement,
@@ -83,7 +85,7 @@ def header(src: str):
 def any_message(draw):
     kind = draw(st.sampled_from(sorted(MESSAGE_TYPES)))
     r = draw(robot_id)
-    h = {k: draw(v) for k, v in header("world" if kind in ("tick", "truth", "status", "control") else f"robot/{r}").items()}
+    h = {k: draw(v) for k, v in header("world" if kind in ("tick", "truth", "status", "control", "fault") else f"robot/{r}").items()}
     if kind == "tick":
         return keys.world_tick(RUN), Tick(draw(step), [[x] for x in draw(ids)], **h)
     if kind == "truth":
@@ -94,6 +96,9 @@ def any_message(draw):
         return keys.world_status(RUN, r), msg
     if kind == "control":
         return keys.world_control(RUN), Control("stop", draw(st.text(max_size=20)), **h)
+    if kind == "fault":
+        return keys.world_fault(RUN), FaultOrder(draw(step), draw(st.sampled_from(FAULT_ACTIONS)),
+                                                 r, **h)
     if kind == "pose":
         msg = Pose(r, draw(step), draw(vec2), draw(st.lists(speed, min_size=2, max_size=2)), draw(mode), **h)
         return keys.robot_pose(RUN, r), msg
@@ -114,7 +119,10 @@ def any_message(draw):
     if kind == "plan":
         members = draw(ids)
         commands = {m: draw(st.lists(speed, min_size=2, max_size=2)) for m in members if draw(st.booleans())}
-        msg = Plan(draw(step), draw(step), members, commands, draw(st.floats(0, 1e6)), draw(st.booleans()), **h)
+        handed = {m: draw(st.lists(st.integers(0, 1023), max_size=3)) for m in members
+                  if draw(st.booleans())}
+        msg = Plan(draw(step), draw(step), members, commands, draw(st.floats(0, 1e6)), draw(st.booleans()),
+                   handed, **h)
         return keys.group_plan(RUN, r), msg
     if kind == "report":
         means, covs = draw(estimate_arrays())

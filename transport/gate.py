@@ -352,3 +352,57 @@ class LinkGate:
     @property
     def pending(self) -> int:
         return len(self._held)
+
+
+# ---------------------------------------------------------------- lockstep radio
+
+_MASK64 = (1 << 64) - 1
+
+
+def _unit(*parts: int) -> float:
+    """A uniform draw in [0, 1) that is a pure function of `parts` (splitmix64 folded over
+    them): the same for every process, run and arrival order."""
+    h = 0x9E3779B97F4A7C15
+    for p in parts:
+        h = (h ^ (int(p) & _MASK64)) * 0xBF58476D1CE4E5B9 & _MASK64
+        h ^= h >> 31
+        h = h * 0x94D049BB133111EB & _MASK64
+        h ^= h >> 29
+    return (h >> 11) / float(1 << 53)
+
+
+class LockstepRadio:
+    """Lockstep: whether `sender`'s team message of step k gets through to `receiver`,
+    decided by the receiver from the fault list alone, at the step's time.
+
+    The wall-clock gate decides when a message passes it, so a lockstep run under `drop`
+    depended on when its processes ran (a window's edge judged at "step time + elapsed"),
+    and a message dropped at the sender was one its receivers waited the full lockstep
+    patience for (3 s). Here every message is sent, and each receiver judges it: a cut of
+    either end, a partition between them, or a drop draw of either end (the sender's draw is
+    per message, not per receiver: one lost publication is lost to all). A receiver that
+    holds a message it judged dropped knows at once not to wait for it."""
+
+    def __init__(self, faults: Collection[Fault], seed: int):
+        self.seed = int(seed)
+        self._faults = [f for f in faults if f.kind in ("cut", "drop", "partition")]
+
+    def _active(self, f: Fault, t: float) -> bool:
+        return f.at <= t + 1e-9 and (f.until is None or t < f.until - 1e-9)
+
+    def passes(self, sender: int, receiver: int, kind: str, step: int, t: float) -> bool:
+        kind_no = keys.ALL_KINDS.index(kind)
+        for f in self._faults:
+            if not self._active(f, t):
+                continue
+            if f.kind == "cut" and f.robot in (sender, receiver):
+                return False
+            if f.kind == "partition" and not any(sender in s and receiver in s for s in f.sides):
+                return False
+            if f.kind == "drop":
+                if f.robot == sender and _unit(self.seed, 1, sender, kind_no, step) < f.value:
+                    return False
+                if f.robot == receiver and _unit(self.seed, 2, receiver, sender, kind_no,
+                                                 step) < f.value:
+                    return False
+        return True

@@ -27,10 +27,10 @@ ROOT = "rtt"
 WORLD = "world"
 
 # Kinds carried by each key family; codec maps them to message classes.
-WORLD_KINDS = ("truth", "tick", "control")
+WORLD_KINDS = ("truth", "tick", "control", "fault")
 ROBOT_KINDS = ("meas", "pose", "health", "rejoin")
 GROUP_KINDS = ("plan", "estimate")
-ALL_KINDS = ("truth", "status", "tick", "control") + ROBOT_KINDS + GROUP_KINDS + ("report",)
+ALL_KINDS = ("truth", "status", "tick", "control", "fault") + ROBOT_KINDS + GROUP_KINDS + ("report",)
 
 # Zenoh reserves `* $ ? # /` in chunks; a run id is one plain chunk.
 _RUN_RE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -67,6 +67,10 @@ def world_tick(run: str) -> str:
 
 def world_control(run: str) -> str:
     return f"{prefix(run)}/world/control"
+
+
+def world_fault(run: str) -> str:
+    return f"{prefix(run)}/world/fault"
 
 
 def robot_key(run: str, robot: int, kind: str) -> str:

@@ -35,6 +35,7 @@ SCHEMA_VERSION = 1
 MODES = ("nominal", "sensing_attacked", "jammed", "escaping", "local")
 ZONE_KINDS = ("sensing", "comm")
 COMMANDS = ("hello", "stop")  # hello: the world is up (start-up barrier); stop: end the run
+FAULT_ACTIONS = ("kill", "freeze", "thaw")  # what a FaultOrder asks of the launcher
 # tracking.events.KINDS, restated so the wire schema is readable on its own.
 EVENT_KINDS = ("sensing_attack", "comm_attack", "sensing_recover", "comm_recover", "zone_known",
                "leader", "merge", "fault")
@@ -252,6 +253,9 @@ class RobotStatus(Header, tag="status"):
     # delivered message costs ~0.13 ms of CPU on the receiving side, whatever its size):
     truth: Points = []  # N×2, m: the targets' true positions (what TargetTruth says)
     group: Ids = []  # the robot's group in the simulated radio (its Tick.groups entry)
+    # Robots the world knows are dead (killed): their targets go to the survivors. Lockstep
+    # takes this from the world, not from liveliness, whose timing is the machine's.
+    lost: Ids = []
 
     def __post_init__(self):
         if _DECODING.on:
@@ -261,6 +265,16 @@ class RobotStatus(Header, tag="status"):
 class Control(Header, tag="control"):
     command: Literal[COMMANDS]
     reason: Text = ""  # free text for logs (≤ 256 chars)
+
+
+class FaultOrder(Header, tag="fault"):
+    """The world's order to the launcher (which owns the processes) to kill, freeze or thaw
+    `robot` at `step`. The world names the victim of a fault on "leader" (the coordinator
+    it recorded last), so the metrics and the launcher never disagree on whom it hit."""
+
+    step: Count
+    action: Literal[FAULT_ACTIONS]
+    robot: RobotId
 
 
 # ---- robot → team ----
@@ -415,10 +429,11 @@ class Report(Header, tag="report"):
 OPTIONAL_FIELDS: dict[str, frozenset[str]] = {
     "report": frozenset({"known_sensing", "known_comm"}),
     "plan": frozenset({"handed"}),
+    "status": frozenset({"lost"}),
 }
 
-Message = Union[Tick, TargetTruth, RobotStatus, Control, Pose, Measurement, Health, Rejoin, Plan,
-                GroupEstimate, Report]
+Message = Union[Tick, TargetTruth, RobotStatus, Control, FaultOrder, Pose, Measurement, Health,
+                Rejoin, Plan, GroupEstimate, Report]
 
 MESSAGE_TYPES: dict[str, type] = {}
 for _cls in Message.__args__:
