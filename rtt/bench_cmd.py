@@ -112,7 +112,7 @@ class ProgressBar:
         frac = finished / total if total else 1.0
         filled = int(round(BAR_WIDTH * frac))
         elapsed = time.perf_counter() - self.t0
-        done_now = result.ran + len(result.failed)
+        done_now = finished - result.skipped  # run in this session
         left = total - finished
         eta = f", ~{elapsed / done_now * left:.0f} s left" if done_now and left else ""
         fail = f", {len(result.failed)} failed" if result.failed else ""

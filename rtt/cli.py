@@ -14,6 +14,7 @@ _COMMANDS = [
     "rtt.plan_build_cmd",  # rtt plan-build
     "rtt.process_cmds",
     "rtt.bench_cmd",  # rtt bench
+    "rtt.chaos_cmd",  # rtt chaos
     "rtt.view_cmd",  # rtt view
     "rtt.hardware_cmds",  # rtt gateway, rtt estop
     "rtt.deploy_cmds",  # rtt launch, rtt router

@@ -43,7 +43,8 @@ def run_memory(scenario: Scenario, method: Method | str = Method.RESILIENT, seed
                                                            cores[i].handed))
                   for i in ids}
         commands = {}
-        for group in radio_groups(ids, {i for i in ids if not conds[i].comm_ok}):
+        groups = radio_groups(ids, {i for i in ids if not conds[i].comm_ok})
+        for group in groups:
             members = [inputs[i] for i in group if inputs[i] is not None]
             if not members:
                 commands[group[0]] = cores[group[0]].alone(step)
@@ -56,7 +57,7 @@ def run_memory(scenario: Scenario, method: Method | str = Method.RESILIENT, seed
                                               out.handed.get(i, ()))
         rec.record_step(truth, {i: cores[i].report(step) for i in ids}, positions,
                         sum(world.inside_any_zone(positions[i]) for i in ids),
-                        recovery_events(step, statuses))
+                        recovery_events(step, statuses), groups)
         for i in ids:
             robots[i].apply(commands[i])
         world.advance_targets()

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from transport.gate import parse_fault
+
 DEFAULT_PORT = 7447
 DEFAULT_LEASE_MS = 500
 CLOCKS = ("sim", "wall")
@@ -343,6 +345,15 @@ def parse_team(data, base_dir: Path = Path(".")) -> Team:
     _type("faults", faults, list, "a list of fault specs")
     for f in faults:
         _type("faults", f, str, "a fault spec string")
+        try:
+            kind = parse_fault(f).kind
+        except ValueError as exc:
+            raise TeamError(f"faults: {exc}") from None
+        if kind in ("kill", "freeze"):
+            # Processes on many hosts have no one owner to signal them (`rtt run`'s launcher
+            # carries out the world's kill and freeze orders for its own children).
+            raise TeamError(f"faults: {f!r}: kill and freeze need `rtt run`; on a deployed "
+                            "team signal its process yourself (kill -STOP, kill -9)")
     security = None
     if data.get("security") is not None:
         sec = _type("security", data["security"], dict, "a mapping")

@@ -55,6 +55,9 @@ class MetricsRecorder:
     mse: list[float] = field(default_factory=list)
     nees: list[float] = field(default_factory=list)
     team_leader: list[int] = field(default_factory=list)
+    # The simulated radio's groups at each step (live robots that can reach each other),
+    # what a fault campaign checks the team's coordinators against.
+    radio_groups: list[list[list[int]]] = field(default_factory=list)
     per_robot_trace: dict[int, list[float]] = field(default_factory=dict)
     per_robot_mode: dict[int, list[str]] = field(default_factory=dict)
     per_robot_leader: dict[int, list[int]] = field(default_factory=dict)
@@ -81,8 +84,9 @@ class MetricsRecorder:
 
     def record_step(self, truth: np.ndarray, reports: dict[int, "StepReport"],
                     positions: dict[int, np.ndarray], inside_zones: int,
-                    world_events: list[Event] = ()) -> None:
+                    world_events: list[Event] = (), groups=None) -> None:
         self.targets.append(np.asarray(truth, float).tolist())
+        self.radio_groups.append([[int(i) for i in g] for g in (groups or [])])
         if reports:
             team = team_report(reports)
             est = team.estimate
@@ -143,6 +147,7 @@ class MetricsRecorder:
                                    "position": self.positions.get(i, [])}
                           for i in self.robots},
             "team_leader": self.team_leader,
+            "radio_groups": self.radio_groups,
             "targets": self.targets,
             "estimates": self.estimates,
             "events": [e.to_dict() for e in canonical(self.events)],

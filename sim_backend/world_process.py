@@ -303,7 +303,7 @@ class WorldProcess:
                 self.rec.late_reports[i] = self.rec.late_reports.get(i, 0) + 1
         raw = {i: r for i, r in reports.items() if r is not None}
         reports = {i: wire.step_report(r) for i, r in raw.items()}
-        self.rec.record_step(st.truth, reports, st.positions, st.inside, st.events)
+        self.rec.record_step(st.truth, reports, st.positions, st.inside, st.events, st.groups)
         t, est = st.step * self.sc.dt, team_report(reports).estimate if reports else None
         for i, r in raw.items():  # every robot is drawn from its report (agents record nothing)
             self.viz.robot_step(st.step, t, i, r.position, r.mode, reports[i].estimate.means,

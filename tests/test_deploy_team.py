@@ -88,6 +88,9 @@ def test_router_topology_and_security(tmp_path):
     (lambda d: d.update(topology="router"), "topology: router needs a host with router: true"),
     (lambda d: d["hosts"].update(c={"address": "10.0.0.1", "port": 7448, "robots": [2]}),
      "would both listen on 10.0.0.1:7448"),
+    # Nobody owns a deployed team's processes: a kill there would silently never happen.
+    (lambda d: d.update(faults=["kill:leader@5"]), "kill and freeze need `rtt run`"),
+    (lambda d: d.update(faults=["cut:robot9"]), "faults: bad fault spec"),
 ])
 def test_malformed_team_files_name_the_field(mutate, message):
     data = base()
