@@ -7,24 +7,26 @@ A campaign is a list of `ChaosRun`s drawn from one seed (`draw_campaign`), so th
 command always means the same runs, and a rerun into the same directory skips the runs
 whose verdict is on disk. Each run is one `rtt run` (world + one process per robot) with
 its `--fault`s; its verdict (`judge`) compares its metrics.json with the in-memory run of
-the same scenario and seed, the fault-free reference (lockstep equals it exactly).
+the same scenario and seed, the fault-free reference (lockstep equals it exactly; after a
+kill, that of the survivors).
 
 Invariants (a violation names the run and the one-line `rtt run` that reproduces it):
 - `incomplete`: the run exits 0 with every step recorded.
 - `orphan`: no process of the run outlives it.
 - `split`: once every fault window is over (+ lease + SETTLE_STEPS) and the radio's groups
   have not changed for as long, every connected set of live robots follows one leader of
-  its own, under one term. (Natural jamming by comm zones changes the groups too: those
-  changes get the same settling time, since healing from one is the same mechanism.)
+  its own, under one term. (Natural jamming by comm zones changes the groups too, and the
+  start of the run forms the first group: both get the same settling time, since healing
+  from them is the same mechanism.)
 - `no_plan`: no live robot goes more than one step without a report (a plan, nominal or
   local). Killed robots from their kill, frozen ones while frozen (and, in wall clock, for
   the lease after their thaw, while their session comes back) are not live.
 - `trace`: 5 s after the last fault ended (a kill: after it fired), the trace averaged over
-  one second is within 2× the fault-free run's over the same second, times M/S for a team
-  of M robots of which S survive a kill: survivors that share the dead robots' targets
-  measure each with fewer sensors, so the reference level of a team of M is out of their
-  reach (on a 3-robot team that lost one, 2.3–2.6× with every robot back in one group and
-  every target measured). Runs without kills are held to the plain 2×.
+  one second is within 2× the fault-free run's over the same second. After a kill the
+  fault-free run is that of the survivors (`survivors`): they measure the dead robots'
+  targets with fewer sensors, so the whole team's level is out of their reach (a 3-robot
+  team that lost one sat at 2.3–2.6× it, one robot left of two at 7×, steady, with every
+  robot in one group and every target measured).
 - `nees`: from the last fault's end to the run's end, the mean NEES is at most twice the
   fault-free run's plus 2 (the filter's own dimension: a consistent filter sits at 2, and
   the paper's EKF is over-confident even fault-free, issue #14).
@@ -227,6 +229,12 @@ class Verdict:
     trace_ratio: float | None = None
     nees: dict | None = None
     wall_s: float | None = None
+    thaw_ms: list[float] = field(default_factory=list)  # lockstep: wall time of each thaw step
+    # What the run left besides its metrics, kept so a verdict can be judged again
+    # (`rejudge`) when the rules change, without running again.
+    exit: int | None = None
+    stderr: str = ""
+    orphans: list[int] = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -256,7 +264,9 @@ def _settled(m: dict, ws: list[Window], settle: int) -> list[bool]:
     """Per step: no fault acting or settling, and the radio's groups unchanged for `settle`
     steps."""
     n = len(m["radio_groups"])
-    ok = [True] * n
+    # The start is a change of groups too: the team forms its first one (in wall clock a
+    # robot may miss the first plan's deadline while every process warms up).
+    ok = [s >= settle for s in range(n)]
     for w in ws:
         for s in range(w.start, min(n, w.end + settle)):
             ok[s] = False
@@ -277,7 +287,8 @@ def judge(run: ChaosRun, m: dict | None, base: dict, rc: int, err: str, orphans:
           lease_ms: int = DEFAULT_LEASE_MS) -> Verdict:
     """The verdict on one run: its metrics `m` (None if it wrote none) against the
     fault-free `base` (the in-memory run of the same scenario and seed)."""
-    v = Verdict(asdict(run), run.command())
+    v = Verdict(asdict(run), run.command(), exit=rc, stderr=err.strip()[-2000:],
+                orphans=list(orphans))
     bad = v.violations
     if orphans:
         bad.append({"invariant": "orphan", "detail": f"processes {orphans} outlived the run"})
@@ -319,10 +330,16 @@ def judge(run: ChaosRun, m: dict | None, base: dict, rc: int, err: str, orphans:
         still = any(u is not w and u.kind != "kill" and u.start <= w.end < u.end for u in ws)
         if back is not None and w.kind != "kill" and not still:
             v.recoveries.append({"kind": w.kind, "spec": w.spec, "s": round((back - w.end) * dt, 3)})
+        series = m.get("step_ms", {}).get("series", [])
+        if w.kind == "freeze" and m.get("run", {}).get("clock") != "wall" and w.end < len(series):
+            v.thaw_ms.append(round(series[w.end], 1))  # the world waited for it to come back
         if w.was_leader and w.kind in ("kill", "freeze"):
             # The largest group's coordinator is another robot (whether every group agrees
-            # at that step is the `split` check's business, not this timing's).
-            new = next((s for s in range(w.start, nxt)
+            # at that step is the `split` check's business, not this timing's), while the
+            # victim is out: a thawed coordinator may take its place back, and a team with
+            # nobody else connected (all others cut) has nothing to fail over to.
+            until = nxt if w.kind == "kill" else min(nxt, w.end)
+            new = next((s for s in range(w.start, until)
                         if m["team_leader"][s] not in (-1, w.robot)), None)
             if new is not None:
                 v.failovers.append({"signal": "SIGKILL" if w.kind == "kill" else "SIGSTOP",
@@ -337,14 +354,10 @@ def judge(run: ChaosRun, m: dict | None, base: dict, rc: int, err: str, orphans:
             bad.append({"invariant": "trace", "step": a, "detail": "nobody reported"})
         else:
             v.trace_ratio = round(got / ref, 4)
-            team = len(m["per_robot"])
-            survivors = team - len({w.robot for w in ws if w.kind == "kill"})
-            bound = TRACE_FACTOR * team / max(1, survivors)
-            if got > bound * ref:
+            if got > TRACE_FACTOR * ref:
                 bad.append({"invariant": "trace", "step": a,
                             "detail": f"trace {got:.3g} is {got / ref:.2f}× the fault-free "
-                                      f"{ref:.3g} ({TRACE_AFTER_S:g} s after the last fault; "
-                                      f"bound {bound:.2f}×)"})
+                                      f"{ref:.3g} ({TRACE_AFTER_S:g} s after the last fault)"})
     got, ref = _mean(m["nees"][last:]), _mean(base["nees"][last:n])
     if got is not None and ref is not None:
         v.nees = {"run": round(got, 3), "fault_free": round(ref, 3)}
@@ -377,7 +390,7 @@ def orphans_of(out: Path) -> list[int]:
     return [int(p) for p in every if p is not None and _alive(int(p))]
 
 
-def execute(run: ChaosRun, out: Path, base: dict, timeout: float = RUN_TIMEOUT_S) -> Verdict:
+def execute(run: ChaosRun, out: Path, timeout: float = RUN_TIMEOUT_S) -> Verdict:
     """One run as a user would type it (plus --out and quiet flags), then its verdict."""
     target = out / "runs" / run.id
     cmd = [sys.executable, "-m", "rtt.cli", *shlex.split(run.command())[1:], "--out",
@@ -405,7 +418,7 @@ def execute(run: ChaosRun, out: Path, base: dict, timeout: float = RUN_TIMEOUT_S
         m = json.loads((target / "metrics.json").read_text())
     except (OSError, ValueError):
         m = None
-    v = judge(run, m, base, proc.returncode, err or "", orphans_of(target))
+    v = judge(run, m, reference(out, run, m), proc.returncode, err or "", orphans_of(target))
     v.wall_s = round(wall, 2)
     return v
 
@@ -442,21 +455,50 @@ def load_verdict(out: Path, run: ChaosRun) -> Verdict | None:
         return None
 
 
-def baseline(out: Path, scenario: str, seed: int, steps: int) -> dict:
-    """The fault-free reference: the in-memory run (lockstep equals it), cached on disk."""
+def survivors(sc, dead: set[int]):
+    """`sc`'s team without the `dead` robots (renumbered 0..S−1), each target that no
+    survivor tracks given to the survivor that starts nearest it: what the survivors of a
+    kill can track, fault-free. (One robot left with two robots' targets cannot be near
+    both: its trace sat at 7× the 2-robot team's, steady, every target measured.)"""
+    from tracking.scenario import parse_scenario, scenario_to_dict
+
+    d = scenario_to_dict(sc)
+    keep = [r for r in d["robots"] if r["id"] not in dead]
+    rows = [list(d["assignment"][r["id"]]) for r in keep]
+    for j, t in enumerate(d["targets"]):
+        if not any(row[j] for row in rows):
+            near = min(range(len(keep)), key=lambda i: math.dist(keep[i]["start"], t["start"]))
+            rows[near][j] = 1
+    for new, r in enumerate(keep):
+        r["id"] = new
+    d.update(robots=keep, assignment=rows, faults=[],
+             name=f"{d['name']}-without-{'-'.join(map(str, sorted(dead)))}")
+    return parse_scenario(d, sc.source)
+
+
+def reference(out: Path, run: ChaosRun, m: dict | None) -> dict:
+    """The fault-free run a faulted one is judged against: the in-memory run of the same
+    scenario and seed (lockstep equals it), of the survivors only if the run killed any
+    (`survivors`). Cached under DIR/fault-free/."""
     from rtt.bench import write_atomic
     from rtt.memory_run import run_memory
     from tracking.scenario import load_scenario
 
-    sc = load_scenario(scenario)
-    path = out / "fault-free" / f"{sc.name}-s{seed}-{steps}.json"
+    sc = load_scenario(run.scenario)
+    dead = {f["robot"] for f in (m or {}).get("faults_fired", []) if f["spec"].startswith("kill")}
+    if dead and len(dead) < len(sc.robots):
+        sc = survivors(sc, dead)
+    path = out / "fault-free" / f"{sc.name}-s{run.seed}-{run.steps}.json"
     try:
         return json.loads(path.read_text())
     except (OSError, ValueError):
         pass
-    m = run_memory(sc, "resilient", seed, steps).to_dict()
-    write_atomic(path, json.dumps(m))
-    return m
+    from rtt.plan_build_cmd import prebuild
+
+    prebuild(sc, say=lambda text: None)  # a survivors' shape may be new to this machine
+    ref = run_memory(sc, "resilient", run.seed, run.steps).to_dict()
+    write_atomic(path, json.dumps(ref))
+    return ref
 
 
 def _work(job: tuple[ChaosRun, str]) -> Verdict:
@@ -464,9 +506,31 @@ def _work(job: tuple[ChaosRun, str]) -> Verdict:
 
     run, out = job
     out = Path(out)
-    v = execute(run, out, baseline(out, run.scenario, run.seed, run.steps))
+    v = execute(run, out)
     write_atomic(verdict_path(out, run), json.dumps(v.to_dict()))
     return v
+
+
+def rejudge(runs: list[ChaosRun], out: Path) -> list[Verdict]:
+    """Every verdict on disk judged again from its run's files (the rules may have changed
+    since); runs without a verdict are left out."""
+    from rtt.bench import write_atomic
+
+    got = []
+    for r in runs:
+        old = load_verdict(out, r)
+        if old is None:
+            continue
+        try:
+            m = json.loads((out / "runs" / r.id / "metrics.json").read_text())
+        except (OSError, ValueError):
+            m = None
+        v = judge(r, m, reference(out, r, m), old.exit or 0,
+                  old.stderr, old.orphans)
+        v.wall_s = old.wall_s
+        write_atomic(verdict_path(out, r), json.dumps(v.to_dict()))
+        got.append(v)
+    return got
 
 
 def run_campaign(runs: list[ChaosRun], out: Path, jobs: int = 1,

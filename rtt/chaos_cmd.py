@@ -14,8 +14,7 @@ EXIT_INTERRUPTED = 130
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from rtt import chaos
-
+    # No import of rtt.chaos here: every rtt process (each robot too) builds this parser.
     p = sub.add_parser(
         "chaos", help="fault-injection campaign: seeded nemesis schedules, every run checked",
         description="Run a seeded campaign of fault schedules (kill, freeze, cut, drop, delay, "
@@ -23,8 +22,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "once) as real processes, and check each run: it completes and leaves no process; "
         "after every fault window (+ lease + 3 steps) each connected set of live robots "
         "follows one leader under one term; no live robot goes two steps without a report; "
-        f"{chaos.TRACE_AFTER_S:g} s after the last fault the trace is within "
-        f"{chaos.TRACE_FACTOR:g}x the fault-free run's and the NEES is consistent. Writes "
+        "5 s after the last fault the trace is within 2x the fault-free run's (of the "
+        "survivors, after a kill) and the NEES is consistent. Writes "
         "DIR/runs/ID/{metrics,verdict}.json, DIR/summary.{json,md}, a figure per scenario "
         "and DIR/recovery_times.png. A rerun with the same flags skips the runs already "
         "judged. Exit 0: no violation; 1: violations (each with the `rtt run` that "
@@ -40,11 +39,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="team sizes of the generated teams (default 2-6)")
     p.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
     p.add_argument("--steps", type=int, default=None,
-                   help=f"steps per run (default {chaos.DEFAULT_STEPS}, the least that leaves "
-                   "room for the trace check after the latest fault)")
+                   help="steps per run (default 150, the least that leaves room for the trace "
+                   "check after the latest fault)")
     p.add_argument("--out", default="runs/chaos", help="output directory (default runs/chaos)")
     p.add_argument("--jobs", type=int, default=1,
                    help="lockstep runs at a time (default 1; wall-clock runs go one by one)")
+    p.add_argument("--rejudge", action="store_true",
+                   help="run nothing: judge every run on disk again (after a change of the "
+                   "rules) and rewrite the summary and figures")
     p.add_argument("--force", action="store_true",
                    help="use --out even if it holds another campaign (its runs are replaced)")
     p.set_defaults(func=run)
@@ -127,26 +129,31 @@ def run(args: argparse.Namespace) -> int:
         return _fail(f"--out {out}: holds another campaign (campaign.json); pass --force to "
                      "replace it, or choose another --out")
     write_atomic(plan_path, json.dumps(plan, indent=1))
-    for s in dict.fromkeys(s for s, _ in teams):
-        prebuild(load_or_exit(s))  # once per machine, before any run needs it
-    bar = ProgressBar()
     t0 = time.perf_counter()
-    res = chaos.run_campaign(runs, out, args.jobs, bar)
-    bar.finish()
+    if args.rejudge:
+        res = chaos.CampaignResult(chaos.rejudge(runs, out))
+        res.skipped = len(res.verdicts)
+    else:
+        for s in dict.fromkeys(s for s, _ in teams):
+            prebuild(load_or_exit(s))  # once per machine, before any run needs it
+        bar = ProgressBar()
+        res = chaos.run_campaign(runs, out, args.jobs, bar)
+        bar.finish()
     wall = time.perf_counter() - t0
     command = shlex.join(["rtt", "chaos", *sys.argv[2:]]) if len(sys.argv) > 2 else "rtt chaos"
     s = chaos_report.summary(res.verdicts)
     write_atomic(out / "summary.json", json.dumps(s, indent=1))
     write_atomic(out / "summary.md", chaos_report.markdown(s, res.verdicts, command))
     figures = chaos_report.trace_figures(
-        out, res.verdicts, lambda r: chaos.baseline(out, r.scenario, r.seed, r.steps))
+        out, res.verdicts, lambda r, m: chaos.reference(out, r, m))
     figures.append(chaos_report.distribution_figure(out, s))
     for v in res.verdicts:
         for x in v.violations:
             at = f" at step {x['step']}" if "step" in x else ""
             print(f"rtt chaos: {v.run['id']} {x['invariant']}{at}: {x['detail']}\n"
                   f"  reproduce: {v.command}", file=sys.stderr)
-    counts = f"ran {res.ran}, skipped {res.skipped} (already judged)"
+    counts = (f"judged {len(res.verdicts)} runs again" if args.rejudge else
+              f"ran {res.ran}, skipped {res.skipped} (already judged)")
     if res.interrupted:
         print(f"rtt chaos: interrupted after {wall:.1f} s: {counts}; rerun the same command "
               "to finish")

@@ -44,6 +44,7 @@ def summary(verdicts: list[Verdict]) -> dict:
         "recovery_s": {k: _stats(x) for k, x in sorted(by_kind.items())},
         "failover_s": {k: _stats(x) for k, x in sorted(by_signal.items())},
         "trace_ratio": _stats([v.trace_ratio for v in verdicts if v.trace_ratio is not None]),
+        "lockstep_thaw_step_ms": _stats([x for v in verdicts for x in v.thaw_ms]),
     }
 
 
@@ -64,8 +65,13 @@ def markdown(s: dict, verdicts: list[Verdict], command: str) -> str:
               "", "| signal (clock) | n | median | max |", "|---|---|---|---|"]
     lines += [f"| {k} | {x['n']} | {x['median']} | {x['max']} |" for k, x in s["failover_s"].items()]
     tr = s["trace_ratio"]
+    th = s["lockstep_thaw_step_ms"]
     lines += ["", f"Trace 5 s after the last fault over the fault-free run's: median "
               f"{tr['median']}, max {tr['max']} ({tr['n']} runs).", ""]
+    if th["n"]:
+        lines += [f"Lockstep: wall time of the step at which a frozen robot is thawed (the "
+                  f"world waits until it is back on the bus): median {th['median']} ms, max "
+                  f"{th['max']} ms ({th['n']} thaws).", ""]
     bad = [v for v in verdicts if v.violations]
     if bad:
         lines += ["## Violations", ""]
@@ -91,7 +97,7 @@ def trace_figures(out: Path, verdicts: list[Verdict], fault_free) -> list[Path]:
         fig = new_figure(4.2 * min(PANEL_COLS, len(vs)), 2.9 * rows)
         axes = np.atleast_1d(fig.subplots(rows, min(PANEL_COLS, len(vs)), squeeze=False).ravel())
         for ax, v in zip(axes, vs):
-            _panel(ax, out, v, fault_free(ChaosRun(**{**v.run, "faults": tuple(v.run["faults"])})))
+            _panel(ax, out, v, fault_free)
         for ax in axes[len(vs):]:
             ax.set_visible(False)
         axes[0].legend(loc="upper right", fontsize=7)
@@ -103,17 +109,20 @@ def trace_figures(out: Path, verdicts: list[Verdict], fault_free) -> list[Path]:
     return paths
 
 
-def _panel(ax, out: Path, v: Verdict, base: dict) -> None:
+def _panel(ax, out: Path, v: Verdict, fault_free) -> None:
     try:
         m = json.loads((out / "runs" / v.run["id"] / "metrics.json").read_text())
     except (OSError, ValueError):
         ax.set_title(f"{v.run['id']}: no metrics", fontsize=8)
         return
+    base = fault_free(ChaosRun(**{**v.run, "faults": tuple(v.run["faults"])}), m)
     dt = m["dt"]
     tr = np.array([np.nan if x is None else x for x in m["trace"]], float)
     ref = np.array(base["trace"][:len(tr)], float)
     t = np.arange(len(tr)) * dt
-    ax.plot(t[:len(ref)], ref, color="0.55", linewidth=1.2, label="fault-free")
+    killed = any(f["spec"].startswith("kill") for f in m.get("faults_fired", []))
+    ax.plot(t[:len(ref)], ref, color="0.55", linewidth=1.2,
+            label="fault-free" + (" (survivors)" if killed else ""))
     ax.plot(t, tr, color="#1f77b4", linewidth=1.2, label="faulted")
     for w in windows(m):
         ax.axvspan(w.start * dt, max(w.end, w.start + 1) * dt, color="#d62728", alpha=0.15)
@@ -146,7 +155,14 @@ def distribution_figure(out: Path, s: dict) -> Path:
         ax.barh(y, [x["max"] for _, x in items], color="#ff7f0e", alpha=0.5, label="max")
         ax.barh(y, [x["median"] for _, x in items], color="#1f77b4", label="median")
         ax.set_yticks(y, [f"{k} (n={x['n']})" for k, x in items], fontsize=8)
-        ax.set_xlabel("seconds of run time")
+        top = max([x["max"] for _, x in items], default=0.0)
+        # Lockstep recovers within the step (0 s): the axis still spans a few steps, and
+        # each bar says its numbers, so an empty-looking bar reads as "at once".
+        ax.set_xlim(0, max(0.5, 1.3 * top))
+        for yi, (_, x) in zip(y, items):
+            ax.text(x["max"] + 0.01, yi, f"{x['median']:g} / {x['max']:g} s", va="center",
+                    fontsize=7)
+        ax.set_xlabel("seconds of run time (median / max)")
         ax.set_title(title, fontsize=10)
         ax.grid(True, axis="x", alpha=0.3)
     ax_r.legend(loc="lower right", fontsize=8)

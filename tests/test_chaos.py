@@ -98,14 +98,21 @@ def test_a_trace_that_does_not_come_back_is_caught():
     assert invariants(m) == []
 
 
-def test_after_a_kill_the_bound_is_scaled_by_the_survivors():
-    m = metrics(faults=[{"spec": "kill:robot2@3", "step": 30, "robot": 2}])
-    m["per_robot"]["2"]["mode"][30:] = ["dead"] * (N - 30)
-    m["radio_groups"][30:] = [[[0, 1]]] * (N - 30)
-    m["trace"][30:] = [0.25] * (N - 30)  # 2.5x: within 2 x 3/2
+def test_after_a_kill_the_trace_is_judged_against_the_survivors_fault_free_run():
+    from tracking.scenario import load_scenario
+
+    sc = load_scenario("comm")  # robot 0 tracks target 0, robot 1 target 1
+    alone = chaos.survivors(sc, {0})
+    assert [r.id for r in alone.robots] == [0]
+    assert alone.robots[0].start == sc.robots[1].start
+    assert alone.assignment_array().tolist() == [[1.0, 1.0]]  # the orphan is its now
+    assert alone.name.endswith("-without-0")
+
+
+def test_two_steps_at_the_start_are_the_team_forming_not_a_split():
+    m = metrics()
+    m["per_robot"]["1"]["leader"][0] = -1  # missed the very first plan
     assert invariants(m) == []
-    m["trace"][30:] = [0.35] * (N - 30)
-    assert invariants(m) == ["trace"]
 
 
 def test_an_inconsistent_filter_is_caught():

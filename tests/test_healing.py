@@ -1,0 +1,73 @@
+"""Every fault heals: the runs of issue #11 that split a team for good, in both clocks, now
+end with one group per connected set of robots, one leader and one term."""
+
+from __future__ import annotations
+
+
+import pytest
+
+from rtt.chaos import group_split
+
+from runtime_util import rtt, rtt_run
+
+LAST = 40  # the steps at the end of a run that must show one group
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    """Generated scenarios by name: m4 (4 × 4, seed 0) and p6 (6 robots, no zones)."""
+    d = tmp_path_factory.mktemp("scn")
+    made = {}
+    for name, args in (("m4", ["--robots", "4", "--targets", "4", "--seed", "0"]),
+                       ("p6", ["--robots", "6", "--targets", "6", "--seed", "0",
+                               "--sensing-zones", "0", "--comm-zones", "0"])):
+        proc = rtt("scenarios", "make", *args)
+        assert proc.returncode == 0, proc.stderr
+        made[name] = d / f"{name}.yaml"
+        made[name].write_text(proc.stdout)
+    return made
+
+
+def one_group_at_the_end(m: dict) -> None:
+    n = m["steps"]
+    for s in range(n - LAST, n):
+        assert not group_split(m, s), (s, group_split(m, s))
+        for i, r in m["per_robot"].items():
+            assert r["mode"][s] != "dead", (i, s)
+
+
+# (scenario, seed, steps, fault): each split the team until the end of the run in issue #11.
+SPLITS = [
+    ("m4", 1, 100, "drop:robot1=0.6@6.4+0.9"),  # robot 1 `local`, term +512 a step
+    ("sensing", 0, 120, "freeze:leader@5+0.3"),  # thawed robot never reported again
+    ("mixed", 1, 120, "freeze:leader@7.5+0.3"),
+    ("sensing", 0, 120, "freeze:leader@5+2"),  # wall: thawed at term 256 against 40449
+]
+
+
+@pytest.mark.parametrize("clock", ["sim", "wall"])
+@pytest.mark.parametrize("scenario,seed,steps,fault", SPLITS)
+def test_a_team_split_by_a_short_fault_is_one_group_again(tmp_path, generated, clock,
+                                                          scenario, seed, steps, fault):
+    path = str(generated.get(scenario, scenario))
+    m = rtt_run(path, tmp_path / "run", "--seed", str(seed), "--steps", str(steps),
+                "--clock", clock, "--fault", fault, "--no-report", "--no-rerun")
+    assert m["steps_completed"] == steps
+    one_group_at_the_end(m)
+
+
+@pytest.mark.parametrize("clock", ["sim", "wall"])
+def test_a_three_way_partition_of_six_robots_heals_into_one_group(tmp_path, generated, clock):
+    m = rtt_run(str(generated["p6"]), tmp_path / "run", "--steps", "90", "--clock", clock,
+                "--fault", "partition:0,1|2,3|4,5@2+3", "--no-report", "--no-rerun")
+    pr = m["per_robot"]
+    lead = lambda s: [pr[str(i)]["leader"][s] for i in range(6)]
+    # Split (in wall clock once the sides have waited out two leases without a plan): each
+    # side follows its lowest id.
+    for s in range(35, 50):
+        assert lead(s) == [0, 0, 2, 2, 4, 4], (s, lead(s))
+    one_group_at_the_end(m)
+    assert {tuple(lead(s)) for s in range(60, 90)} == {(0,) * 6}
+    # The two other sides' estimates were merged back into the healed group.
+    merged = {e["robot"] for e in m["events"] if e["kind"] == "merge" and e["step"] >= 50}
+    assert merged & {2, 3} and merged & {4, 5}, merged
