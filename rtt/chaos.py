@@ -11,7 +11,7 @@ the same scenario and seed, the fault-free reference (lockstep equals it exactly
 kill, that of the survivors).
 
 Invariants (a violation names the run and the one-line `rtt run` that reproduces it):
-- `incomplete`: the run exits 0 with every step recorded.
+- `incomplete`: the run exits 0 and the world ran every step.
 - `orphan`: no process of the run outlives it.
 - `split`: once every fault window is over (+ lease + SETTLE_STEPS) and the radio's groups
   have not changed for as long, every connected set of live robots follows one leader of
@@ -292,8 +292,10 @@ def judge(run: ChaosRun, m: dict | None, base: dict, rc: int, err: str, orphans:
     bad = v.violations
     if orphans:
         bad.append({"invariant": "orphan", "detail": f"processes {orphans} outlived the run"})
-    if m is None or rc != 0 or m["steps_completed"] != m["steps"]:
-        done = None if m is None else m["steps_completed"]
+    # Every step must have happened; not every step needs a report (a frozen last
+    # survivor leaves steps nobody reports, and the run goes on).
+    if m is None or rc != 0 or len(m["trace"]) != m["steps"]:
+        done = None if m is None else len(m["trace"])
         bad.append({"invariant": "incomplete",
                     "detail": f"exit {rc}, {done} of {run.steps} steps: {err.strip()[-300:]}"})
         if m is None:

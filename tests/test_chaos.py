@@ -123,7 +123,7 @@ def test_an_inconsistent_filter_is_caught():
 
 def test_an_incomplete_run_or_an_orphan_process_is_caught():
     m = metrics()
-    m["steps_completed"] = 100
+    m["trace"] = m["trace"][:100]
     assert "incomplete" in invariants(m)
     assert invariants(metrics(), rc=1) == ["incomplete"]
     assert invariants(None) == ["incomplete"]

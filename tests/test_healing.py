@@ -37,8 +37,9 @@ def one_group_at_the_end(m: dict) -> None:
 
 
 # (scenario, seed, steps, fault): each split the team until the end of the run in issue #11.
+# (The drop ran 100 steps in the issue; 130 here, so the last 40 begin after the heal.)
 SPLITS = [
-    ("m4", 1, 100, "drop:robot1=0.6@6.4+0.9"),  # robot 1 `local`, term +512 a step
+    ("m4", 1, 130, "drop:robot1=0.6@6.4+0.9"),  # robot 1 `local`, term +512 a step
     ("sensing", 0, 120, "freeze:leader@5+0.3"),  # thawed robot never reported again
     ("mixed", 1, 120, "freeze:leader@7.5+0.3"),
     ("sensing", 0, 120, "freeze:leader@5+2"),  # wall: thawed at term 256 against 40449
@@ -58,7 +59,7 @@ def test_a_team_split_by_a_short_fault_is_one_group_again(tmp_path, generated, c
 
 @pytest.mark.parametrize("clock", ["sim", "wall"])
 def test_a_three_way_partition_of_six_robots_heals_into_one_group(tmp_path, generated, clock):
-    m = rtt_run(str(generated["p6"]), tmp_path / "run", "--steps", "90", "--clock", clock,
+    m = rtt_run(str(generated["p6"]), tmp_path / "run", "--steps", "100", "--clock", clock,
                 "--fault", "partition:0,1|2,3|4,5@2+3", "--no-report", "--no-rerun")
     pr = m["per_robot"]
     lead = lambda s: [pr[str(i)]["leader"][s] for i in range(6)]
@@ -67,7 +68,7 @@ def test_a_three_way_partition_of_six_robots_heals_into_one_group(tmp_path, gene
     for s in range(35, 50):
         assert lead(s) == [0, 0, 2, 2, 4, 4], (s, lead(s))
     one_group_at_the_end(m)
-    assert {tuple(lead(s)) for s in range(60, 90)} == {(0,) * 6}
+    assert {tuple(lead(s)) for s in range(60, 100)} == {(0,) * 6}
     # The two other sides' estimates were merged back into the healed group.
     merged = {e["robot"] for e in m["events"] if e["kind"] == "merge" and e["step"] >= 50}
     assert merged & {2, 3} and merged & {4, 5}, merged
