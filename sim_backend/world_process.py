@@ -143,7 +143,9 @@ class WorldProcess:
                     robot = led[-1] if led else 0
                 if f.kind in ("kill", "freeze"):
                     if robot in self._killed or robot in self._frozen:
-                        continue  # already dead or frozen: this fault hits nothing
+                        log.warning("step %d: %s hits nothing: robot %d is already %s", k,
+                                    f.spec, robot, "dead" if robot in self._killed else "frozen")
+                        continue
                     self._order(k, f.kind, robot)
                     if f.kind == "kill":
                         self._killed.add(robot)
@@ -249,6 +251,7 @@ class WorldProcess:
 
     def _step(self, k: int) -> None:
         t = k * self.sc.dt
+        t_step = time.perf_counter()  # a lockstep thaw's wait for the robot counts too
         self.box.advance(k)
         events = self._fault_events(k, t)
         alive_now = self.watcher.alive_ids("robot")
@@ -269,7 +272,6 @@ class WorldProcess:
                                    sum(self.world.inside_any_zone(pos[i]) for i in live_ids),
                                    recovery_events(k, statuses) + events,
                                    [list(g) for g in groups]))
-        t_step = time.perf_counter()
         if self.cfg.clock == "sim":  # the dead and the frozen hear nothing
             statuses = [s for s in statuses if s.robot in alive_now]
         self._publish_step(k, t, statuses, groups, cut)
