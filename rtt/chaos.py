@@ -27,9 +27,13 @@ Invariants (a violation names the run and the one-line `rtt run` that reproduces
   targets with fewer sensors, so the whole team's level is out of their reach (a 3-robot
   team that lost one sat at 2.3–2.6× it, one robot left of two at 7×, steady, with every
   robot in one group and every target measured).
-- `nees`: from the last fault's end to the run's end, the mean NEES is at most twice the
+- `nees`: from the last fault's end to the run's end, the median NEES is at most twice the
   fault-free run's plus 2 (the filter's own dimension: a consistent filter sits at 2, and
-  the paper's EKF is over-confident even fault-free, issue #14).
+  the paper's EKF is over-confident even fault-free, issue #14). The median, not the mean:
+  that EKF gives rare one-step spikes when a robot passes close to a target (NEES 35 at
+  0.1 m, #14), and one step at 303 made a run's mean 7.5 against 2.1 fault-free while its
+  median was 1.65 against 1.49. A recovery gone wrong (an estimate merged twice, a stale
+  one kept) is wrong for many steps, and moves the median.
 """
 
 from __future__ import annotations
@@ -360,12 +364,17 @@ def judge(run: ChaosRun, m: dict | None, base: dict, rc: int, err: str, orphans:
                 bad.append({"invariant": "trace", "step": a,
                             "detail": f"trace {got:.3g} is {got / ref:.2f}× the fault-free "
                                       f"{ref:.3g} ({TRACE_AFTER_S:g} s after the last fault)"})
-    got, ref = _mean(m["nees"][last:]), _mean(base["nees"][last:n])
-    if got is not None and ref is not None:
-        v.nees = {"run": round(got, 3), "fault_free": round(ref, 3)}
+    run_nees = [x for x in m["nees"][last:] if x is not None]
+    ref_nees = [x for x in base["nees"][last:n] if x is not None]
+    if run_nees and ref_nees:
+        got, ref = float(np.median(run_nees)), float(np.median(ref_nees))
+        v.nees = {"run": round(got, 3), "fault_free": round(ref, 3),
+                  "run_mean": round(float(np.mean(run_nees)), 3),
+                  "fault_free_mean": round(float(np.mean(ref_nees)), 3)}
         if got > NEES_FACTOR * ref + NEES_SLACK:
             bad.append({"invariant": "nees", "step": last,
-                        "detail": f"mean NEES {got:.2f} after the last fault, fault-free {ref:.2f}"})
+                        "detail": f"median NEES {got:.2f} after the last fault, fault-free "
+                                  f"{ref:.2f}"})
     return v
 
 

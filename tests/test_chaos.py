@@ -115,10 +115,13 @@ def test_two_steps_at_the_start_are_the_team_forming_not_a_split():
     assert invariants(m) == []
 
 
-def test_an_inconsistent_filter_is_caught():
+def test_an_inconsistent_filter_is_caught_but_not_a_one_step_spike():
     m = metrics()
     m["nees"] = [7.0] * N  # > 2 x 2 + 2
     assert invariants(m) == ["nees"]
+    m["nees"] = [2.0] * N
+    m["nees"][100] = 300.0  # the EKF passing close to a target (issue #14)
+    assert invariants(m) == []
 
 
 def test_an_incomplete_run_or_an_orphan_process_is_caught():
