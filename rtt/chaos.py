@@ -48,7 +48,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -401,10 +401,14 @@ def orphans_of(out: Path) -> list[int]:
     return [int(p) for p in every if p is not None and _alive(int(p))]
 
 
-def execute(run: ChaosRun, out: Path, timeout: float = RUN_TIMEOUT_S) -> Verdict:
-    """One run as a user would type it (plus --out and quiet flags), then its verdict."""
+def execute(run: ChaosRun, out: Path, timeout: float = RUN_TIMEOUT_S,
+            scenario: str | None = None) -> Verdict:
+    """One run as a user would type it (plus --out and quiet flags), then its verdict.
+    `scenario`: where the scenario file is on this machine, if not at `run.scenario` (a
+    cluster worker gets a copy); the verdict still names the campaign's path."""
     target = out / "runs" / run.id
-    cmd = [sys.executable, "-m", "rtt.cli", *shlex.split(run.command())[1:], "--out",
+    here = replace(run, scenario=scenario) if scenario else run
+    cmd = [sys.executable, "-m", "rtt.cli", *shlex.split(here.command())[1:], "--out",
            str(target), "--force", "--quiet", "--no-report", "--no-rerun"]
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
@@ -429,7 +433,7 @@ def execute(run: ChaosRun, out: Path, timeout: float = RUN_TIMEOUT_S) -> Verdict
         m = json.loads((target / "metrics.json").read_text())
     except (OSError, ValueError):
         m = None
-    v = judge(run, m, reference(out, run, m), proc.returncode, err or "", orphans_of(target))
+    v = judge(run, m, reference(out, here, m), proc.returncode, err or "", orphans_of(target))
     v.wall_s = round(wall, 2)
     return v
 
@@ -544,6 +548,19 @@ def rejudge(runs: list[ChaosRun], out: Path) -> list[Verdict]:
     return got
 
 
+def pending(runs: list[ChaosRun], out: Path) -> tuple[CampaignResult, list[ChaosRun]]:
+    """(the verdicts already on disk, as a result with them skipped; the runs still to do)."""
+    res, todo = CampaignResult(), []
+    for r in runs:
+        v = load_verdict(out, r)
+        if v is None:
+            todo.append(r)
+        else:
+            res.verdicts.append(v)
+            res.skipped += 1
+    return res, todo
+
+
 def run_campaign(runs: list[ChaosRun], out: Path, jobs: int = 1,
                  progress: Callable[[int, int, CampaignResult], None] | None = None
                  ) -> CampaignResult:
@@ -555,15 +572,7 @@ def run_campaign(runs: list[ChaosRun], out: Path, jobs: int = 1,
 
     from rtt.bench import _worker_init
 
-    res = CampaignResult()
-    todo = []
-    for r in runs:
-        v = load_verdict(out, r)
-        if v is None:
-            todo.append(r)
-        else:
-            res.verdicts.append(v)
-            res.skipped += 1
+    res, todo = pending(runs, out)
     total = len(runs)
     if progress:
         progress(res.skipped, total, res)

@@ -44,6 +44,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default="runs/chaos", help="output directory (default runs/chaos)")
     p.add_argument("--jobs", type=int, default=1,
                    help="lockstep runs at a time (default 1; wall-clock runs go one by one)")
+    p.add_argument("--cluster", default=None, metavar="ADDRESS",
+                   help="hand every run to this Dask distributed scheduler (e.g. "
+                   "tcp://10.0.0.5:8786) instead of running here; workers need rtt and "
+                   "`pip install 'rtt[cluster]'`, one task at a time (--nthreads 1)")
     p.add_argument("--rejudge", action="store_true",
                    help="run nothing: judge every run on disk again (after a change of the "
                    "rules) and rewrite the summary and figures")
@@ -133,6 +137,19 @@ def run(args: argparse.Namespace) -> int:
     if args.rejudge:
         res = chaos.CampaignResult(chaos.rejudge(runs, out))
         res.skipped = len(res.verdicts)
+    elif args.cluster:
+        try:
+            from rtt.chaos_cluster import run_on_cluster
+        except ModuleNotFoundError as exc:
+            return _fail(f"--cluster needs Dask's distributed ({exc.name} is missing): "
+                         "pip install 'rtt[cluster]'")
+        bar = ProgressBar()
+        try:
+            res = run_on_cluster(runs, out, args.cluster, bar)
+        except OSError as exc:  # no scheduler there (distributed raises OSError on timeout)
+            bar.finish()
+            return _fail(f"--cluster {args.cluster}: {exc}")
+        bar.finish()
     else:
         for s in dict.fromkeys(s for s, _ in teams):
             prebuild(load_or_exit(s))  # once per machine, before any run needs it

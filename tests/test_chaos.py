@@ -189,3 +189,35 @@ def test_a_seeded_lockstep_campaign_has_no_violation_and_resumes(tmp_path):
     assert (out / "recovery_times.png").stat().st_size > 0
     again = rtt(*args, timeout=600)
     assert again.returncode == 0 and "skipped 4" in again.stdout, again.stdout + again.stderr
+
+
+def _results(out) -> dict:
+    """Per run: what it did (trace, modes, leaders, terms, faults) and its violations."""
+    got = {}
+    for d in sorted((out / "runs").iterdir()):
+        m = json.loads((d / "metrics.json").read_text())
+        v = json.loads((d / "verdict.json").read_text())
+        pr = m["per_robot"]
+        got[d.name] = (m["trace"], [[pr[r][f] for r in sorted(pr)] for f in ("mode", "leader",
+                                                                              "term")],
+                       m["faults_fired"], v["violations"],
+                       v["command"].replace(str(out), "DIR"))  # the same line but for DIR
+    return got
+
+
+def test_a_campaign_on_a_two_worker_dask_cluster_gives_the_local_results(tmp_path):
+    from distributed import LocalCluster
+
+    args = ("chaos", "--lockstep", "2", "--wall", "0", "--robots", "2-2", "--seed", "11")
+    local = rtt(*args, "--out", str(tmp_path / "local"), timeout=900)
+    assert local.returncode == 0, local.stdout + local.stderr
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        remote = rtt(*args, "--out", str(tmp_path / "cluster"), "--cluster",
+                     cluster.scheduler_address, timeout=900)
+    assert remote.returncode == 0, remote.stdout + remote.stderr
+    assert _results(tmp_path / "cluster") == _results(tmp_path / "local")
+    # An address nobody answers at is one line and exit 2.
+    proc = rtt(*args, "--out", str(tmp_path / "none"), "--cluster", "tcp://127.0.0.1:9",
+               timeout=120)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
