@@ -137,10 +137,7 @@ class WorldProcess:
                     self.rec.faults_fired.append({"spec": f.spec, "step": k, "t": round(t, 6),
                                                   "robot": None})
                     continue
-                robot = f.robot
-                if f.target == "leader":
-                    led = [l for l in self.rec.team_leader if l >= 0]
-                    robot = led[-1] if led else 0
+                robot = f.robot if f.target != "leader" else self._last_leader(k)
                 if f.kind in ("kill", "freeze"):
                     if robot in self._killed or robot in self._frozen:
                         log.warning("step %d: %s hits nothing: robot %d is already %s", k,
@@ -155,6 +152,17 @@ class WorldProcess:
                 self.rec.faults_fired.append({"spec": f.spec, "step": k, "t": round(t, 6),
                                               "robot": robot})
         return out
+
+    def _last_leader(self, k: int) -> int:
+        """The coordinator of the largest group in the newest step before k that has
+        reports (robot 0 before any): whom a fault on "leader" hits."""
+        for s in range(k - 1, max(-1, k - 1 - self.box.keep), -1):
+            reports = {i: r for i in self.ids if (r := self.box.get("report", i, s)) is not None}
+            if reports:
+                leader = team_report({i: wire.step_report(r) for i, r in reports.items()}).leader
+                if leader >= 0:
+                    return leader
+        return 0
 
     def _order(self, k: int, action: str, robot: int) -> None:
         self.bus.publish(keys.world_fault(self.cfg.run), FaultOrder(k, action, robot,
@@ -280,10 +288,14 @@ class WorldProcess:
         self.rec.step_ms.append(1e3 * (time.perf_counter() - t_step))
         # Lockstep records the step at once; wall clock lets late reports in for a few
         # ticks (never closer than MIN_TICK_GAP·dt, so a few ticks are real time too).
-        done = k if self.cfg.clock == "sim" else k - WALL_RECORD_LAG
-        while self._pending and self._pending[0].step <= done:
-            self._record(self._pending.pop(0))
+        # (Recording lockstep's previous step while the robots work on the next one was
+        # tried: on 2 cores it only moved the CPU, 9.1–10.3 against 9.5–10.8 ms a step.)
+        self._record_through(k if self.cfg.clock == "sim" else k - WALL_RECORD_LAG)
         self.world.advance_targets()
+
+    def _record_through(self, step: int) -> None:
+        while self._pending and self._pending[0].step <= step:
+            self._record(self._pending.pop(0))
 
     def _latest_positions(self, k: int) -> None:
         """Where each robot is: the position in its newest report (of step k−1 in lockstep)."""
