@@ -142,8 +142,8 @@ def draw_fault(rng: random.Random, kind: str, robots: int) -> str:
 def draw_schedule(rng: random.Random, first_kind: str, robots: int, kinds: tuple[str, ...],
                   most: int = 3) -> tuple[str, ...]:
     """1–`most` faults, the first of `first_kind` (so a campaign covers every kind), the
-    others of any kind; at most one kill, never on a 1-robot team; starts drawn
-    independently, so faults overlap as often as not."""
+    others of any kind; at most one kill (teams have 2 robots or more, so one survives);
+    starts drawn independently, so faults overlap as often as not."""
     out = [draw_fault(rng, first_kind, robots)]
     for _ in range(rng.randrange(most)):
         kind = rng.choice([k for k in kinds if k != "kill" or not any(
@@ -335,7 +335,8 @@ def judge(run: ChaosRun, m: dict | None, base: dict, rc: int, err: str, orphans:
         # Overlapping faults heal together: the recovery is the one of the last to end.
         still = any(u is not w and u.kind != "kill" and u.start <= w.end < u.end for u in ws)
         if back is not None and w.kind != "kill" and not still:
-            v.recoveries.append({"kind": w.kind, "spec": w.spec, "s": round((back - w.end) * dt, 3)})
+            v.recoveries.append({"kind": w.kind, "spec": w.spec,
+                                 "s": round((back - w.end) * dt, 3)})
         series = m.get("step_ms", {}).get("series", [])
         if w.kind == "freeze" and m.get("run", {}).get("clock") != "wall" and w.end < len(series):
             v.thaw_ms.append(round(series[w.end], 1))  # the world waited for it to come back

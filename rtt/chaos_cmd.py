@@ -10,7 +10,7 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-EXIT_INTERRUPTED = 130
+from rtt.bench_cmd import EXIT_INTERRUPTED
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -67,7 +67,7 @@ def _sizes(text: str) -> tuple[int, int] | None:
         a, b = int(lo), int(hi or lo)
     except ValueError:
         return None
-    return (a, b) if 1 <= a <= b <= 32 else None
+    return (a, b) if 2 <= a <= b <= 32 else None
 
 
 def _teams(args, out: Path) -> list[tuple[str, int]] | str:
@@ -76,10 +76,14 @@ def _teams(args, out: Path) -> list[tuple[str, int]] | str:
     from tracking.scenario import dump_yaml, make_scenario
 
     if args.scenario:
-        return [(s, len(load_or_exit(s).robots)) for s in dict.fromkeys(args.scenario)]
+        teams = [(s, len(load_or_exit(s).robots)) for s in dict.fromkeys(args.scenario)]
+        lone = [s for s, m in teams if m < 2]
+        if lone:  # nobody to fail over to, nothing to partition
+            return f"{lone[0]}: a campaign needs teams of 2 robots or more"
+        return teams
     sizes = _sizes(args.robots)
     if sizes is None:
-        return f"--robots: expected LO-HI with 1 <= LO <= HI <= 32, got {args.robots!r}"
+        return f"--robots: expected LO-HI with 2 <= LO <= HI <= 32, got {args.robots!r}"
     teams = []
     for m in range(sizes[0], sizes[1] + 1):
         path = out / "scenarios" / f"team-{m}.yaml"

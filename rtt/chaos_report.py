@@ -29,9 +29,9 @@ def summary(verdicts: list[Verdict]) -> dict:
     by_signal: dict[str, list[float]] = defaultdict(list)
     for v in verdicts:
         for r in v.recoveries:
-            by_kind[f"{r['kind']} ({'wall' if v.run['clock'] == 'wall' else 'lockstep'})"].append(r["s"])
+            by_kind[f"{r['kind']} ({clock_name(v)})"].append(r["s"])
         for f in v.failovers:
-            by_signal[f"{f['signal']} ({'wall' if v.run['clock'] == 'wall' else 'lockstep'})"].append(f["s"])
+            by_signal[f"{f['signal']} ({clock_name(v)})"].append(f["s"])
     kinds = sorted({parse_kind(f) for v in verdicts for f in v.run["faults"]})
     return {
         "runs": len(verdicts),
@@ -48,6 +48,14 @@ def summary(verdicts: list[Verdict]) -> dict:
     }
 
 
+def clock_name(v: Verdict) -> str:
+    return "wall" if v.run["clock"] == "wall" else "lockstep"
+
+
+def _table(stats: dict) -> list[str]:
+    return [f"| {k} | {x['n']} | {x['median']} | {x['max']} |" for k, x in stats.items()]
+
+
 def parse_kind(spec: str) -> str:
     return spec.split(":", 1)[0]
 
@@ -60,10 +68,10 @@ def markdown(s: dict, verdicts: list[Verdict], command: str) -> str:
              + (f" in {', '.join(s['runs_violating'])}." if s["runs_violating"] else "."), "",
              "## From the end of a fault to one group per connected set (s)", "",
              "| fault (clock) | n | median | max |", "|---|---|---|---|"]
-    lines += [f"| {k} | {x['n']} | {x['median']} | {x['max']} |" for k, x in s["recovery_s"].items()]
+    lines += _table(s["recovery_s"])
     lines += ["", "## Failover: coordinator killed (SIGKILL) or frozen (SIGSTOP) to a new one (s)",
               "", "| signal (clock) | n | median | max |", "|---|---|---|---|"]
-    lines += [f"| {k} | {x['n']} | {x['median']} | {x['max']} |" for k, x in s["failover_s"].items()]
+    lines += _table(s["failover_s"])
     tr = s["trace_ratio"]
     th = s["lockstep_thaw_step_ms"]
     lines += ["", f"Trace 5 s after the last fault over the fault-free run's: median "
@@ -135,8 +143,8 @@ def _panel(ax, out: Path, v: Verdict, fault_free) -> None:
             y = tr[x["step"]] if np.isfinite(tr[x["step"]]) else np.nanmax(tr)
             ax.plot([x["step"] * dt], [y], "x", color="#d62728", markersize=7)
     ax.set_yscale("log")
-    ax.set_title(textwrap.fill(f"{v.run['id']} ({'wall' if v.run['clock'] == 'wall' else 'lockstep'}"
-                               f", seed {v.run['seed']}): " + "; ".join(v.run["faults"]), 62),
+    ax.set_title(textwrap.fill(f"{v.run['id']} ({clock_name(v)}, seed {v.run['seed']}): "
+                               + "; ".join(v.run["faults"]), 62),
                  fontsize=7)
     ax.set_xlabel("time [s]", fontsize=8)
     ax.set_ylabel("trace [m²]", fontsize=8)

@@ -167,9 +167,9 @@ def test_the_nemesis_is_seeded_covers_every_kind_and_draws_only_faults_that_fire
 
 
 def test_bad_campaign_input_is_one_line_and_exit_2(tmp_path):
-    for args in (["--robots", "3-2"], ["--robots", "x"], ["--lockstep", "-1"],
-                 ["--lockstep", "0", "--wall", "0"], ["--jobs", "0"], ["--steps", "10"],
-                 ["no-such-scenario"]):
+    for args in (["--robots", "3-2"], ["--robots", "1-3"], ["--robots", "x"],
+                 ["--lockstep", "-1"], ["--lockstep", "0", "--wall", "0"], ["--jobs", "0"],
+                 ["--steps", "10"], ["no-such-scenario"]):
         proc = rtt("chaos", *args, "--out", str(tmp_path / "c"))
         assert proc.returncode == 2, (args, proc.stderr)
         assert len(proc.stderr.strip().splitlines()) == 1, (args, proc.stderr)
