@@ -72,39 +72,45 @@ def lockstep_vs_memory(repeats: int) -> None:
 
 
 def failover(repeats: int) -> None:
-    """SIGKILL the coordinator mid-run (wall clock) and time the first plan of another."""
-    times = []
-    for r in range(repeats):
-        port = free_tcp_port()
-        with zenoh.open(loopback_settings(port).to_zenoh_config()) as session, \
-                tempfile.TemporaryDirectory() as d:
-            plans = []
-            proc = subprocess.Popen([sys.executable, "-m", "rtt.cli", "run", "sensing",
-                                     "--clock", "wall", "--steps", "80", "--out", d, "--quiet",
-                                     "--no-report", "--zenoh-connect", f"tcp/127.0.0.1:{port}"],
-                                    env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            pids_file = Path(d) / "pids.json"
-            while not pids_file.exists():
-                time.sleep(0.05)
-            pids = json.loads(pids_file.read_text())
-            sub = session.declare_subscriber(
-                f"{keys.prefix(pids['run'])}/group/*/plan",
-                lambda s: plans.append((time.monotonic(), str(s.key_expr))))
-            try:
-                while not any(k.endswith("/group/0/plan") for _, k in plans):
-                    time.sleep(0.01)
-                time.sleep(3.0)  # let the team settle before the fault
-                killed = time.monotonic()
-                os.kill(int(pids["robots"]["0"]), signal.SIGKILL)
-                while not any(t > killed and k.endswith("/group/1/plan") for t, k in plans):
-                    time.sleep(0.001)
-                first = min(t for t, k in plans if t > killed and k.endswith("/group/1/plan"))
-                times.append(1e3 * (first - killed))
-            finally:
-                sub.undeclare()
-                proc.wait(60)
-    print(f"failover SIGKILL -> first plan of the new coordinator (dt 100 ms): median "
-          f"{statistics.median(times):.0f} ms, max {max(times):.0f} ms over {repeats} runs")
+    for sig in (signal.SIGKILL, signal.SIGSTOP):
+        times = [failover_once(sig) for _ in range(repeats)]
+        print(f"failover {sig.name} -> first plan of the new coordinator (dt 100 ms, lease "
+              f"500 ms): median {statistics.median(times):.0f} ms, max {max(times):.0f} ms "
+              f"over {repeats} runs")
+
+
+def failover_once(sig: signal.Signals) -> float:
+    """`sig` to the coordinator mid-run (wall clock): ms to the first plan of another."""
+    port = free_tcp_port()
+    with zenoh.open(loopback_settings(port).to_zenoh_config()) as session, \
+            tempfile.TemporaryDirectory() as d:
+        plans = []
+        proc = subprocess.Popen([sys.executable, "-m", "rtt.cli", "run", "sensing",
+                                 "--clock", "wall", "--steps", "80", "--out", d, "--quiet",
+                                 "--no-report", "--zenoh-connect", f"tcp/127.0.0.1:{port}"],
+                                env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        pids_file = Path(d) / "pids.json"
+        while not pids_file.exists():
+            time.sleep(0.05)
+        pids = json.loads(pids_file.read_text())
+        sub = session.declare_subscriber(
+            f"{keys.prefix(pids['run'])}/group/*/plan",
+            lambda s: plans.append((time.monotonic(), str(s.key_expr))))
+        try:
+            while not any(k.endswith("/group/0/plan") for _, k in plans):
+                time.sleep(0.01)
+            time.sleep(3.0)  # let the team settle before the fault
+            killed = time.monotonic()
+            os.kill(int(pids["robots"]["0"]), sig)
+            while not any(t > killed and k.endswith("/group/1/plan") for t, k in plans):
+                time.sleep(0.001)
+            first = min(t for t, k in plans if t > killed and k.endswith("/group/1/plan"))
+        finally:
+            if sig == signal.SIGSTOP:
+                os.kill(int(pids["robots"]["0"]), signal.SIGCONT)
+            sub.undeclare()
+            proc.wait(60)
+    return 1e3 * (first - killed)
 
 
 def sixteen(steps: int) -> None:
