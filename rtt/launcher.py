@@ -187,9 +187,10 @@ def _supervise(spec: LaunchSpec, bus: Bus, ch: Children, progress) -> int:
     child. The world decides when a kill or freeze fires and whom it hits (FaultOrder);
     the launcher, which owns the processes, carries it out."""
     last_step = -1
+    orders = Orders([f for f in spec.faults if f.kind in ("kill", "freeze")])
     while ch.world.poll() is None:
         msg = bus.recv(0.2)
-        if isinstance(msg, FaultOrder):
+        if isinstance(msg, FaultOrder) and orders.admit(msg):
             _carry_out(msg, ch)
         elif isinstance(msg, Tick) and msg.step > last_step:
             last_step = msg.step
@@ -208,6 +209,32 @@ def _supervise(spec: LaunchSpec, bus: Bus, ch: Children, progress) -> int:
               file=sys.stderr)
         return 1
     return 0
+
+
+@dataclass
+class Orders:
+    """The kill and freeze faults of this run's command line, each to be carried out once:
+    an order on the bus that matches none (a forged one, say) is ignored, so nothing but
+    what the user asked for can stop a robot."""
+
+    todo: list[Fault]
+    frozen: dict[int, Fault] = field(default_factory=dict)
+
+    def admit(self, order: FaultOrder) -> bool:
+        if order.action == "thaw":
+            f = self.frozen.get(order.robot)
+            if f is None or f.until is None or f.until > order.t + 1e-6:
+                return False
+            del self.frozen[order.robot]
+            return True
+        for f in self.todo:
+            if (f.kind == order.action and f.at <= order.t + 1e-6
+                    and (f.target == "leader" or f.robot == order.robot)):
+                self.todo.remove(f)
+                if f.kind == "freeze":
+                    self.frozen[order.robot] = f
+                return True
+        return False
 
 
 def _carry_out(order: FaultOrder, ch: Children) -> None:

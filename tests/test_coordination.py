@@ -178,3 +178,22 @@ def test_a_world_that_fell_behind_never_sends_ticks_back_to_back():
     late = tick_time(3, 10.0, dt, last_tick=10.5)  # tick 2 went out 0.3 s late
     assert late == pytest.approx(10.5 + MIN_TICK_GAP * dt)
     assert tick_time(0, 10.0, dt, last_tick=99.0) == 10.0
+
+
+def test_the_launcher_carries_out_only_the_faults_it_was_asked_for():
+    """A FaultOrder is a message on the bus: one that matches no fault of the command line
+    (forged, or repeated) must not stop a robot."""
+    from rtt.launcher import Orders
+    from transport.gate import parse_fault
+    from transport.messages import FaultOrder
+
+    o = Orders([parse_fault("kill:robot1@2"), parse_fault("freeze:leader@3+0.5")])
+    assert not o.admit(FaultOrder(10, "kill", 1, t=1.0))  # before its time
+    assert not o.admit(FaultOrder(20, "kill", 0, t=2.0))  # not the robot asked for
+    assert o.admit(FaultOrder(20, "kill", 1, t=2.0))
+    assert not o.admit(FaultOrder(21, "kill", 1, t=2.1))  # once only
+    assert not o.admit(FaultOrder(30, "thaw", 0, t=3.0))  # nothing frozen yet
+    assert o.admit(FaultOrder(30, "freeze", 0, t=3.0))  # "leader": whoever the world names
+    assert not o.admit(FaultOrder(31, "thaw", 0, t=3.1))  # before the freeze's end
+    assert o.admit(FaultOrder(35, "thaw", 0, t=3.5))
+    assert not o.admit(FaultOrder(40, "kill", 2, t=4.0))  # never asked for
