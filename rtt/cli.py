@@ -31,13 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in _COMMANDS:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
-            continue  # a subcommand not written yet
-        module.register(sub)
+        # Every module is there: one that failed to import used to vanish from `--help`
+        # without a word; now its error is the error.
+        importlib.import_module(name).register(sub)
     return parser
 
 

@@ -237,7 +237,9 @@ class WorldProcess:
             end = time.monotonic() + 0.1
             while time.monotonic() < end:
                 msg = self.bus.recv(max(0.0, end - time.monotonic()))
-                if isinstance(msg, Health) and msg.ready:
+                # Only the scenario's robots count: a ready Health from an id it lacks (a
+                # stray or forged process) made the ready set one that could never match.
+                if isinstance(msg, Health) and msg.ready and msg.robot in self.ids:
                     ready.add(msg.robot)
 
     def _publish_step(self, k: int, t: float, statuses, groups, cut) -> None:

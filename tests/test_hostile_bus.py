@@ -16,7 +16,7 @@ import zenoh
 from transport import keys
 from transport.codec import to_dict
 from transport.config import free_tcp_port, loopback_settings
-from transport.messages import Measurement, Plan, Report, Tick
+from transport.messages import Health, Measurement, Plan, Report, Tick
 
 from runtime_util import ENV, logs, rtt_run
 
@@ -50,6 +50,10 @@ def hostile_payloads(run: str) -> list[tuple[str, bytes]]:
         (keys.world_tick(run), pack(dict(tick, src="robot/0"))),  # a robot posing as the world
         (keys.world_tick(run), pack(dict(tick, step=-3))),
         (keys.report(run, 0), pack(dict(report, covs=[[1.0, 2.0, 1.0]]))),  # not PD
+        # Well-formed, from a robot id the scenario lacks, ready: the world's start-up
+        # barrier waited for a ready set that could never match (issue #13).
+        (keys.robot_health(run, 7), pack(to_dict(Health(7, 0, "nominal", 0, [7], 0, True,
+                                                        src="robot/7", seq=1)))),
     ]
     return out
 
