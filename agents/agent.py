@@ -205,7 +205,6 @@ class Agent:
         self.box.advance(k)
         self._verdicts = {key: v for key, v in self._verdicts.items() if key[2] >= k}
         self._seen_alive |= self.watcher.alive_ids("robot")  # for `_lost`, every step
-        self._status = status
         cond = self._condition(status)
         readings = self.backend.measurements(np.array(status.truth, float).reshape(-1, 2),
                                              cond.sensing_ok, self.core.handed)
@@ -245,7 +244,7 @@ class Agent:
         else:
             members, leader = [mine], None  # a plain member: the plan names its coordinator
         if leader == self.id:
-            out = self.core.lead(k, members, self._lost())
+            out = self.core.lead(k, members, self._lost(status))
             ids = [m.robot for m in members]
             term = self.core.term
             self.bus.publish(keys.group_plan(run, self.id),
@@ -284,13 +283,13 @@ class Agent:
                 steps[i] = m.state_step
         return elect(sorted(steps), steps)
 
-    def _lost(self) -> set[int]:
+    def _lost(self, status: RobotStatus) -> set[int]:
         """Teammates that are dead (killed). Lockstep: those the world's status names, so
         the plan does not depend on when a liveliness token vanished. Wall clock: those
         that were alive and are not now (a robot whose token was never seen yet is not
         lost: at step 0 a token may still be on its way)."""
         if self.cfg.clock == "sim":
-            return set(self._status.lost) - {self.id}
+            return set(status.lost) - {self.id}
         return self._seen_alive - self.watcher.alive_ids("robot") - {self.id}
 
     def _late_command(self, k: int):

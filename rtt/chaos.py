@@ -85,6 +85,11 @@ class ChaosRun:
     steps: int
     faults: tuple[str, ...]
 
+    @classmethod
+    def of(cls, d: dict) -> "ChaosRun":
+        """From its dict (a verdict's or campaign.json's `run`; JSON made `faults` a list)."""
+        return cls(**{**d, "faults": tuple(d["faults"])})
+
     def command(self) -> str:
         """The one line that reproduces this run."""
         words = ["rtt", "run", self.scenario, "--seed", str(self.seed), "--steps",
@@ -309,12 +314,11 @@ def judge(run: ChaosRun, m: dict | None, base: dict, rc: int, err: str, orphans:
     settle = lease_steps + SETTLE_STEPS
     ws = windows(m)
     n = len(m["radio_groups"])
-    # split
-    settled = _settled(m, ws, settle)
-    for s in range(n):
-        if settled[s]:
-            for split in group_split(m, s):
-                bad.append({"invariant": "split", "step": s, "detail": split})
+    # split (each step's splits serve the invariant and the recovery times below)
+    splits = [group_split(m, s) for s in range(n)]
+    for s, ok in enumerate(_settled(m, ws, settle)):
+        if ok:
+            bad += [{"invariant": "split", "step": s, "detail": x} for x in splits[s]]
     # no_plan
     off = _not_live(m, ws, lease_steps)
     for i, r in m["per_robot"].items():
@@ -328,7 +332,7 @@ def judge(run: ChaosRun, m: dict | None, base: dict, rc: int, err: str, orphans:
                 bad.append({"invariant": "no_plan", "step": s,
                             "detail": f"robot {i} without a report for 2 steps"})
     # recoveries and failovers
-    ok_at = [not group_split(m, s) for s in range(n)]
+    ok_at = [not x for x in splits]
     for w in ws:
         nxt = min([u.start for u in ws if u.start > w.end] + [n])
         back = next((s for s in range(w.end, nxt) if ok_at[s]), None)
@@ -464,7 +468,7 @@ def verdict_path(out: Path, run: ChaosRun) -> Path:
 def load_verdict(out: Path, run: ChaosRun) -> Verdict | None:
     try:
         d = json.loads(verdict_path(out, run).read_text())
-        if d["run"] != json.loads(json.dumps(asdict(run))):  # another campaign's run
+        if ChaosRun.of(d["run"]) != run:  # another campaign's run
             return None
         return Verdict(**d)
     except (OSError, ValueError, KeyError, TypeError):

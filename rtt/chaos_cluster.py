@@ -37,7 +37,7 @@ def _scenario_text(run: ChaosRun) -> str | None:
 
 def remote_run(run_d: dict, scenario_text: str | None) -> tuple[dict, str | None]:
     """The task: one run on this worker; (verdict, metrics.json text or None)."""
-    run = ChaosRun(**{**run_d, "faults": tuple(run_d["faults"])})
+    run = ChaosRun.of(run_d)
     with tempfile.TemporaryDirectory(prefix="rtt-chaos-") as tmp:
         out = Path(tmp)
         local = None

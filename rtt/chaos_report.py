@@ -123,7 +123,7 @@ def _panel(ax, out: Path, v: Verdict, fault_free) -> None:
     except (OSError, ValueError):
         ax.set_title(f"{v.run['id']}: no metrics", fontsize=8)
         return
-    base = fault_free(ChaosRun(**{**v.run, "faults": tuple(v.run["faults"])}), m)
+    base = fault_free(ChaosRun.of(v.run), m)
     dt = m["dt"]
     tr = np.array([np.nan if x is None else x for x in m["trace"]], float)
     ref = np.array(base["trace"][:len(tr)], float)
@@ -132,12 +132,13 @@ def _panel(ax, out: Path, v: Verdict, fault_free) -> None:
     ax.plot(t[:len(ref)], ref, color="0.55", linewidth=1.2,
             label="fault-free" + (" (survivors)" if killed else ""))
     ax.plot(t, tr, color="#1f77b4", linewidth=1.2, label="faulted")
+    ends = {}
     for w in windows(m):
         ax.axvspan(w.start * dt, max(w.end, w.start + 1) * dt, color="#d62728", alpha=0.15)
+        ends[w.spec] = w.end * dt
     for r in v.recoveries:
-        w = next((w for w in windows(m) if w.spec == r["spec"]), None)
-        if w is not None:
-            ax.axvline((w.end * dt) + r["s"], color="#2ca02c", linewidth=1.0)
+        if r["spec"] in ends:
+            ax.axvline(ends[r["spec"]] + r["s"], color="#2ca02c", linewidth=1.0)
     for x in v.violations:
         if "step" in x and x["step"] < len(tr):
             y = tr[x["step"]] if np.isfinite(tr[x["step"]]) else np.nanmax(tr)

@@ -125,12 +125,11 @@ class WorldProcess:
         on the leader hits the coordinator of the largest group the world recorded last).
         Kills, freezes and thaws are ordered here (FaultOrder) for the launcher, which
         owns the processes: the world names the victim, so both agree on whom."""
+        for robot, f in list(self._frozen.items()):
+            if f.until is not None and f.until <= t + 1e-9:  # first step at or after its end
+                self._thaw(k, robot)
         out = []
         for f in self.cfg.faults:
-            if f.kind == "freeze" and f.until is not None and self._frozen:
-                for robot, g in list(self._frozen.items()):
-                    if g is f and f.until <= t + 1e-9:  # the first step at or after its end
-                        self._thaw(k, robot)
             if t - 1e-9 <= f.at < t + self.sc.dt - 1e-9:
                 if f.kind == "partition":
                     out += [Event(k, i, "fault", f.kind) for side in f.sides for i in sorted(side)]

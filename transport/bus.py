@@ -47,7 +47,6 @@ class Bus:
         queue_size: int = 100_000,
         congestion: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
         express: bool = True,
-        gate_inbound: bool = True,
     ):
         """`src`: "world" or "robot/<id>", the sender this process publishes as.
         `alive`: (role, id) to declare a liveliness token for, or None.
@@ -55,13 +54,12 @@ class Bus:
         keeps increasing past what receivers saw from its previous life.
         `congestion`: BLOCK by default, since a lost Tick would stall lockstep.
         `express`: send without batching (lower latency, small messages).
-        `gate_inbound`: apply the gate to arriving team messages as they arrive (wall clock).
-        Lockstep gates them when it consumes them instead, at the step they belong to."""
+        `gate`: the robot's radio, both ways (wall clock; lockstep passes none and judges
+        each message at its receiver, `transport.gate.LockstepRadio`)."""
         self.settings = settings
         self.run = keys.check_run(run)
         self.src = src
         self.gate = gate
-        self.gate_inbound = gate_inbound
         self.counter = RejectCounter()
         self.decoder = Decoder(limits, run=self.run, counter=self.counter)
         self._alive_id = alive
@@ -193,8 +191,7 @@ class Bus:
             return None
         key = str(sample.key_expr)
         payload = sample.payload.to_bytes()
-        if (self.gate is not None and self.gate_inbound
-                and self.gate.admit(IN, key, payload) != PASS):
+        if self.gate is not None and self.gate.admit(IN, key, payload) != PASS:
             return None
         msg = self._decode(key, payload)
         return None if msg is None else (key, msg)

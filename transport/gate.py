@@ -288,10 +288,10 @@ class LinkGate:
             return not self._state(self.now())[0]
 
     # -- decisions
-    def _decide(self, direction: str, key: str, at: float | None = None) -> tuple[str, float]:
+    def _decide(self, direction: str, key: str) -> tuple[str, float]:
         if not keys.is_team(key):
             return PASS, 0.0
-        t = self.now() if at is None else at
+        t = self.now()
         cut, p_drop, delay = self._state(t)
         if cut:
             return DROP, 0.0
@@ -311,11 +311,10 @@ class LinkGate:
         with self._lock:
             return self._decide(OUT, str(key))[0] != DROP
 
-    def allow_in(self, key: str, at: float | None = None) -> bool:
-        """Pass/drop for an incoming message; `at` judges it at that run time (lockstep:
-        the time of the step it belongs to) instead of now. A delay counts as a pass."""
+    def allow_in(self, key: str) -> bool:
+        """Pass/drop for an incoming message (a delay counts as a pass)."""
         with self._lock:
-            return self._decide(IN, str(key), at)[0] != DROP
+            return self._decide(IN, str(key))[0] != DROP
 
     def admit(self, direction: str, key: str, payload: bytes) -> str:
         """PASS: deliver now. DROP: gone. HOLD: kept; `poll()` returns it when due."""
