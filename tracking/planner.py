@@ -2,7 +2,7 @@
 
 One CasADi NLP per `PlanShape`, built once and re-solved every step with new parameters,
 warm-started from the previous primal solution. The solver is CasADi's SQP
-(`sqpmethod`) with the active-set QP `qrqp`, a Hessian assembled from the problem's
+(`sqpmethod`) with the active-set QP solver qpOASES, a Hessian assembled from the problem's
 structure (see `planner_model`) and eigenvalue clipping: a warm-started step usually needs
 1–2 SQP iterations, where IPOPT, which must re-centre from a warm start, needs ~5 and is
 3× slower here. The problem's functions are compiled to C once per shape and cached on
@@ -21,7 +21,7 @@ from typing import Sequence
 import casadi as ca
 import numpy as np
 
-from tracking.planner_build import SolverBundle, build_solver
+from tracking.planner_build import SolverBundle, build_solver, quiet_native_stdout
 from tracking.planner_model import PlanShape, info_trace
 from tracking.sensor import SensorModel
 from tracking.weights import Weights
@@ -118,8 +118,9 @@ class Planner:
         self.shape = shape
         self.dt = float(dt)
         self.sensor = sensor
-        self._b: SolverBundle = shared_bundle(shape, self.dt, sensor, compiled=compiled,
-                                              cache_dir=cache_dir, max_iter=max_iter)
+        with quiet_native_stdout():
+            self._b: SolverBundle = shared_bundle(shape, self.dt, sensor, compiled=compiled,
+                                                  cache_dir=cache_dir, max_iter=max_iter)
         self.build_seconds = time.perf_counter() - t0
         self.compiled = self._b.compiled
         lay = self._b.layout
@@ -133,13 +134,6 @@ class Planner:
         self._x, self._f, self._g = np.zeros(lay.n_x), np.zeros(1), np.zeros(lay.n_g)
         self._lam_x, self._lam_g = np.zeros(lay.n_x), np.zeros(lay.n_g)
         self._lam_p = np.zeros(lay.n_p)
-        self._buf, self._run = self._b.solver.buffer()
-        for k, arr in enumerate((self._x0, self._p, self._lbx, self._ubx, self._lbg,
-                                 self._ubg, self._lam_x0, self._lam_g0)):
-            self._buf.set_arg(k, memoryview(arr))
-        for k, arr in enumerate((self._x, self._f, self._g, self._lam_x, self._lam_g,
-                                 self._lam_p)):
-            self._buf.set_res(k, memoryview(arr))
         self._last_u = np.zeros((shape.robots, 2))
         self.reset()
 
@@ -147,7 +141,27 @@ class Planner:
     def solver(self) -> ca.Function:
         return self._b.solver
 
+    def _new_memory(self) -> None:
+        """A solver memory of this planner's own, never used before. The QP solver keeps
+        state in it between solves (qpOASES hot-starts from the last QP's working set), so
+        a memory another planner released, or this planner's warm-up left, would make the
+        next solves depend on what ran before in the process: in a memory run the first
+        steps of a team differed in the last bit from those of its robot processes."""
+        with quiet_native_stdout():
+            buf, run = self._b.solver.buffer()
+        # CasADi hands a released memory, state and all, to the next buffer: every buffer
+        # stays alive for the life of the process (one per planner and warm-up).
+        _MEMORIES.append(buf)
+        self._buf, self._run = buf, run
+        for k, arr in enumerate((self._x0, self._p, self._lbx, self._ubx, self._lbg,
+                                 self._ubg, self._lam_x0, self._lam_g0)):
+            buf.set_arg(k, memoryview(arr))
+        for k, arr in enumerate((self._x, self._f, self._g, self._lam_x, self._lam_g,
+                                 self._lam_p)):
+            buf.set_res(k, memoryview(arr))
+
     def reset(self) -> None:
+        self._new_memory()
         self._x0.fill(0.0)
         self._lam_x0.fill(0.0)
         self._lam_g0.fill(0.0)
@@ -422,6 +436,9 @@ def posterior_traces(planner: Planner, inp: PlanInput, u: np.ndarray) -> np.ndar
 
 
 _BUNDLES: dict[tuple, SolverBundle] = {}
+
+
+_MEMORIES: list = []  # see Planner._new_memory
 
 
 def shared_bundle(shape: PlanShape, dt: float, sensor: SensorModel, **options) -> SolverBundle:

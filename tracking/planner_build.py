@@ -47,19 +47,42 @@ class SolverBundle:
 
 
 def solver_kind() -> str:
-    return os.environ.get("RTT_PLANNER_SOLVER", "sqp-qrqp")
+    return os.environ.get("RTT_PLANNER_SOLVER", DEFAULT_KIND)
 
 
-# Active-set iterations of one QP (qrqp's default is 1000). Past a few dozen a QP was
-# cycling: at 8×8 single SQP steps took up to 400 ms and whole solves 9.9 s in a memory
-# run, a real-time step's budget a hundred times over.
+# SQP whose QPs qpOASES solves (dense). It was qrqp, whose active set cycles on this
+# problem: at 8×8 a stretch of ~15 steps hit its iteration cap in every QP (12 ms each),
+# whole solves took 250–390 ms, most ended as fallbacks, and in wall clock the
+# coordinator fell three steps behind and was taken over. qpOASES solved the same run's
+# QPs with no fallback (8×8 memory run: max 24 ms against 391 ms a solve) and tracks as
+# well on the shipped scenarios (docs/runtime.md, "Where the time goes").
+DEFAULT_KIND = "sqp-qpoases"
+
+# Active-set iterations of one qrqp QP (its default is 1000), for RTT_PLANNER_SOLVER=
+# sqp-qrqp: past a few dozen a QP was cycling (single SQP steps of 400 ms at 8×8).
 QP_MAX_ITER = 50
+
+
+@contextlib.contextmanager
+def quiet_native_stdout():
+    """qpOASES prints its licence banner from C++ to file descriptor 1 whenever a solver
+    (and each of its memories) is made; `rtt run` prints results there. Silenced at the
+    descriptor, since the banner bypasses sys.stdout."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def _options(kind: str, max_iter: int) -> tuple[str, dict]:
     parts = kind.split("-")
     if parts[0] == "sqp":
-        qp = parts[1] if len(parts) > 1 else "qrqp"
+        qp = parts[1] if len(parts) > 1 else "qpoases"
         convex = parts[2] if len(parts) > 2 else "eigen"
         qp_opts = {"qrqp": {"print_iter": False, "print_header": False, "print_info": False,
                             "error_on_fail": False,
@@ -125,7 +148,11 @@ def _source_digest() -> str:
 
 
 def cache_key(shape: PlanShape, dt: float, sensor: SensorModel, kind: str) -> str:
-    text = repr((MODEL_VERSION, shape, float(dt), sensor, kind, CSTAR_P, ca.__version__,
+    # Only the NLP's family reaches the generated C (`_hessian_for`): the QP solver and
+    # sqpmethod's options are chosen when the library is loaded, so changing them
+    # recompiles nothing.
+    family = kind.split("-")[0]
+    text = repr((MODEL_VERSION, shape, float(dt), sensor, family, CSTAR_P, ca.__version__,
                  _source_digest()))
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
