@@ -52,7 +52,9 @@ def lockstep_vs_memory(repeats: int) -> None:
         mem_steps += m["step_ms"]["series"]
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
-            rtt("run", "sensing", "--out", d, "--quiet", "--no-report")
+            # run_memory records nothing for Rerun; the world's recording is ~2 ms of a
+            # lockstep step's ~12 ms here, so the Zenoh run records nothing either.
+            rtt("run", "sensing", "--out", d, "--quiet", "--no-report", "--no-rerun")
             zen_wall.append(time.perf_counter() - t0)
             z = json.loads((Path(d) / "metrics.json").read_text())
             zen_loop.append(sum(z["step_ms"]["series"]) / 1e3)
