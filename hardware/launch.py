@@ -10,7 +10,7 @@ import socket
 import time
 from pathlib import Path
 
-from sim_backend.crazyflie_sim import free_udp_ports
+from .crazyflie_sim import free_udp_ports
 from transport.config import SessionSettings, settings_to_args
 
 SIM_TAKEOFF_S = 1.0  # a short take-off: CI time, not realism

@@ -9,7 +9,7 @@ import threading
 import time
 from dataclasses import dataclass, replace
 
-from sim_backend.crazyflie_sim import SimFleet
+from .crazyflie_sim import SimFleet
 from transport.config import free_tcp_port, loopback_settings
 
 from .drone import Limits, Timing

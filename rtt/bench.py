@@ -8,6 +8,7 @@ killed bench never leaves a half file; a rerun skips every run whose file is com
 from __future__ import annotations
 
 import json
+import logging
 import multiprocessing as mp
 import os
 import re
@@ -15,11 +16,14 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+log = logging.getLogger("rtt.bench")
 
 # Workers are spawned, not forked: a fork would copy CasADi/OpenBLAS state mid-use.
 _MP_CONTEXT = "spawn"
@@ -195,12 +199,26 @@ def run_bench(spec: BenchSpec, progress: Progress | None = None) -> BenchResult:
             if progress:
                 progress(result.ran + result.skipped + len(result.failed), total, result)
         pool.close()
+        pool.join()
     except KeyboardInterrupt:
         result.interrupted = True
-        pool.terminate()
-    finally:
-        pool.join()
+        _stop(pool)
     return result
+
+
+def _stop(pool, grace_s: float = 10.0) -> None:
+    """terminate() and join() the pool, but never wait on it for good: once, in a full
+    test suite, a Ctrl-C'd bench hung in them past 30 s (a worker stopped while its pool's
+    pipes were mid-message can leave a handler thread blocked). Workers still there after
+    `grace_s` are killed; every finished run is already on disk."""
+    stopper = threading.Thread(target=lambda: (pool.terminate(), pool.join()), daemon=True)
+    stopper.start()
+    stopper.join(grace_s)
+    if stopper.is_alive():
+        log.warning("bench: the worker pool did not stop in %.0f s; killing its workers",
+                    grace_s)
+        for child in mp.active_children():
+            child.kill()
 
 
 # ---------------------------------------------------------------------------------------

@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import re
 import signal
 import sys
+import threading
 from pathlib import Path
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -90,9 +92,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     _zenoh_args(e)
     e.set_defaults(func=estop_main)
 
-    from sim_backend.crazyflie_sim import register as register_cfsim
-
-    register_cfsim(sub)
+    c = sub.add_parser("cfsim", help="simulated Crazyflies on UDP (for the gateway)",
+                       description="Simulated Crazyflies speaking CRTP over UDP, one per robot "
+                       "of SCENARIO, on the ground at the robots' starts; connect the gateway "
+                       "to udp://127.0.0.1:PORT.")
+    c.add_argument("--scenario", required=True)
+    c.add_argument("--ports", type=int, nargs="+", required=True, help="one UDP port per robot")
+    c.add_argument("--silent", type=int, action="append", default=[],
+                   help="robot whose simulated link never answers (repeatable)")
+    c.add_argument("--tau", type=float, default=0.03, help="position tracking time constant, s")
+    c.add_argument("--vbat", type=float, default=4.1)
+    c.add_argument("--drain", type=float, default=0.0, help="battery drain in flight, V/s")
+    c.add_argument("--stats", default=None, help="write setpoint statistics here at exit")
+    c.add_argument("--log-level", default="WARNING")
+    c.set_defaults(func=cfsim_main)
 
 
 def _log(level: str) -> None:
@@ -178,4 +191,32 @@ def estop_main(args) -> int:
               "command", file=sys.stderr)
         return 1
     print("rtt estop: sent")
+    return 0
+
+
+def cfsim_main(args) -> int:
+    from hardware.crazyflie_sim import SimFleet
+    from rtt.scenarios_cmd import load_or_exit
+
+    _log(args.log_level)
+    scenario = load_or_exit(args.scenario)
+    starts = [r.start for r in scenario.robots]
+    try:  # firmware runs on its own CPU: keep the simulated one from being starved
+        os.setpriority(os.PRIO_PROCESS, 0, -10)
+    except OSError:
+        pass
+    if len(args.ports) != len(starts):
+        print(f"rtt cfsim: {len(starts)} robots but {len(args.ports)} ports", file=sys.stderr)
+        return 2
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    signal.signal(signal.SIGINT, lambda *_: done.set())
+    with SimFleet(starts, args.ports, args.silent, tau=args.tau, vbat=args.vbat,
+                  drain_v_per_s=args.drain) as fleet:
+        print("cfsim: " + " ".join(fleet.uris), flush=True)
+        done.wait()
+        stats = fleet.stats()
+    if args.stats:
+        with open(args.stats, "w") as f:
+            json.dump(stats, f, indent=1)
     return 0

@@ -128,9 +128,12 @@ def agent_main(args) -> int:
 def world_main(args) -> int:
     from sim_backend.world_process import WorldConfig, WorldProcess
 
+    import viz
+
     scenario, settings, faults, seed = _setup(args)
+    recorder = viz.Recorder.from_env("world", zones=viz.zone_table(scenario), primary=True)
     cfg = WorldConfig(scenario, args.run, settings, Path(args.out), Method(args.method), seed,
-                      args.clock, args.steps, faults)
+                      args.clock, args.steps, faults, observer=recorder)
     try:
         return _profiled("world", WorldProcess(cfg).run)
     except KeyboardInterrupt:

@@ -27,8 +27,9 @@ TARGET_STREAM = 2
 
 
 @dataclass(frozen=True)
-class RobotStatus:
-    """What the world did to one robot at one step."""
+class AttackVerdict:
+    """What the world did to one robot at one step (the wire message
+    `transport.messages.RobotStatus` is made from it)."""
 
     robot: int
     sensing_attacked: bool
@@ -60,7 +61,7 @@ class World:
         self._target_rng = np.random.default_rng([self.seed, TARGET_STREAM])
         self._cond = [_Condition() for _ in self.scenario.robots]
 
-    def attack(self, positions: np.ndarray, alive: np.ndarray | None = None) -> list[RobotStatus]:
+    def attack(self, positions: np.ndarray, alive: np.ndarray | None = None) -> list[AttackVerdict]:
         """Draw this step's attacks at `positions` (M×2) and apply the recovery rule."""
         sc = self.scenario
         m = len(sc.robots)
@@ -73,7 +74,7 @@ class World:
         for i in range(m):
             x = positions[i]
             if not alive[i]:
-                out.append(RobotStatus(i, False, False))
+                out.append(AttackVerdict(i, False, False))
                 continue
             new_s = tuple(
                 l for l, z in enumerate(sc.sensing_zones)
@@ -92,7 +93,7 @@ class World:
                      and recovered(x, sc.comm_zones, eps))
             cond.sensing_attacked = bool(new_s) or (cond.sensing_attacked and not s_rec)
             cond.comm_jammed = bool(new_c) or (cond.comm_jammed and not c_rec)
-            out.append(RobotStatus(i, cond.sensing_attacked, cond.comm_jammed, new_s, new_c,
+            out.append(AttackVerdict(i, cond.sensing_attacked, cond.comm_jammed, new_s, new_c,
                                    s_rec, c_rec))
         return out
 
@@ -110,7 +111,7 @@ class World:
         return any(attack_field(x, z.mean, z.cov) >= eps for z in zones)
 
 
-def recovery_events(step: int, statuses: list[RobotStatus]) -> list[Event]:
+def recovery_events(step: int, statuses: list[AttackVerdict]) -> list[Event]:
     """The world's own events: recoveries (attacks are reported by the robots they hit)."""
     out = []
     for s in statuses:

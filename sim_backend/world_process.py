@@ -16,10 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-import viz
 from agents import wire
 from agents.runtime import quiet_gc
-from tracking.events import Event
+from tracking.events import Event, zone_names
 from tracking.methods import Method, ZoneKnowledge
 from tracking.scenario import Scenario
 from transport import keys
@@ -31,6 +30,7 @@ from transport.messages import (Control, FaultOrder, Health, RobotStatus, Target
                                 ZoneInfo)
 
 from .metrics import MetricsRecorder, team_report
+from .observer import NullObserver
 from .radio import groups as radio_groups
 from .world import World, recovery_events
 
@@ -89,6 +89,8 @@ class WorldConfig:
     clock: str = "sim"
     steps: int | None = None
     faults: list[Fault] = field(default_factory=list)
+    # Draws the run (rtt passes a viz.Recorder); see observer.py.
+    observer: object = field(default_factory=NullObserver)
 
 
 class WorldProcess:
@@ -107,7 +109,7 @@ class WorldProcess:
         # killed, and the frozen with the fault that froze them.
         self._killed: set[int] = set()
         self._frozen: dict[int, Fault] = {}
-        self.viz = viz.Recorder.from_env("world", zones=viz.zone_table(self.sc), primary=True)
+        self.viz = cfg.observer  # the Rerun recording, when rtt passes one
 
     def _active(self, kind: str, t: float):
         return [f for f in self.cfg.faults if f.kind == kind and f.at <= t + 1e-9
@@ -323,7 +325,7 @@ class WorldProcess:
         for i, r in raw.items():  # every robot is drawn from its report (agents record nothing)
             self.viz.robot_step(st.step, t, i, r.position, r.mode, reports[i].estimate.means,
                                 reports[i].estimate.covs, r.solve_ms, r.plan_age_steps,
-                                viz.zone_names(ZoneKnowledge(frozenset(r.known_sensing),
+                                zone_names(ZoneKnowledge(frozenset(r.known_sensing),
                                                              frozenset(r.known_comm))),
                                 r.leader in (i, -1))
             self.viz.events(st.step, t, reports[i].events, r.position, source=f"robot{i}")

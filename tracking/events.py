@@ -40,3 +40,9 @@ def sensing_zone(l: int) -> str:
 
 def comm_zone(k: int) -> str:
     return f"comm{k}"
+
+
+def zone_names(knowledge) -> list[str]:
+    """A `ZoneKnowledge` (indices) as zone names."""
+    return ([sensing_zone(l) for l in sorted(knowledge.sensing)]
+            + [comm_zone(k) for k in sorted(knowledge.comm)])

@@ -245,7 +245,10 @@ class Bus:
 
     @property
     def rejected(self) -> int:
-        return self.counter.total
+        """Messages dropped on arrival: those the codec rejected (by reason, in `counter`)
+        and those that found the receive queue full (`overflow`; counted in the Zenoh
+        callback, which only enqueues). metrics.json's `messages_rejected` sums these."""
+        return self.counter.total + self.overflow
 
     # ---------------------------------------------------------------- liveliness
     def watcher(self) -> MembershipWatcher:

@@ -80,7 +80,7 @@ from urllib.parse import urlsplit
 import numpy as np
 from ._lazy import rr
 
-from tracking.events import Event, comm_zone, sensing_zone
+from tracking.events import Event, comm_zone, sensing_zone, zone_names  # noqa: F401 (re-exported)
 
 from . import geometry
 
@@ -196,12 +196,6 @@ def zone_table(scenario) -> dict[str, object]:
     for k, z in enumerate(scenario.comm_zones):
         out[comm_zone(k)] = z
     return out
-
-
-def zone_names(knowledge) -> list[str]:
-    """A `ZoneKnowledge` (indices) as zone names."""
-    return ([sensing_zone(l) for l in sorted(knowledge.sensing)]
-            + [comm_zone(k) for k in sorted(knowledge.comm)])
 
 
 def _safe_name(process: str) -> str:

@@ -28,15 +28,10 @@ watchdog. Every received setpoint and safety-relevant event is time-stamped for 
 
 from __future__ import annotations
 
-import argparse
-import json
 import logging
 import math
-import os
-import signal
 import socket
 import struct
-import sys
 import threading
 import time
 import zlib
@@ -643,56 +638,3 @@ class SimFleet:
 
 def free_udp_ports(n: int, host: str = "127.0.0.1") -> list[int]:
     return free_ports(n, host, socket.SOCK_DGRAM)
-
-
-# ---------------------------------------------------------------------- `rtt cfsim`
-def register(sub) -> None:
-    p = sub.add_parser("cfsim", help="simulated Crazyflies on UDP (for the gateway)",
-                       description="Simulated Crazyflies speaking CRTP over UDP, one per robot "
-                       "of SCENARIO, on the ground at the robots' starts; connect the gateway "
-                       "to udp://127.0.0.1:PORT.")
-    p.add_argument("--scenario", required=True)
-    p.add_argument("--ports", type=int, nargs="+", required=True, help="one UDP port per robot")
-    p.add_argument("--silent", type=int, action="append", default=[],
-                   help="robot whose simulated link never answers (repeatable)")
-    p.add_argument("--tau", type=float, default=0.03, help="position tracking time constant, s")
-    p.add_argument("--vbat", type=float, default=4.1)
-    p.add_argument("--drain", type=float, default=0.0, help="battery drain in flight, V/s")
-    p.add_argument("--stats", default=None, help="write setpoint statistics here at exit")
-    p.add_argument("--log-level", default="WARNING")
-    p.set_defaults(func=main)
-
-
-def main(args) -> int:
-    from rtt.scenarios_cmd import load_or_exit
-
-    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    scenario = load_or_exit(args.scenario)
-    starts = [r.start for r in scenario.robots]
-    try:  # firmware runs on its own CPU: keep the simulated one from being starved
-        os.setpriority(os.PRIO_PROCESS, 0, -10)
-    except OSError:
-        pass
-    if len(args.ports) != len(starts):
-        print(f"rtt cfsim: {len(starts)} robots but {len(args.ports)} ports", file=sys.stderr)
-        return 2
-    done = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: done.set())
-    signal.signal(signal.SIGINT, lambda *_: done.set())
-    with SimFleet(starts, args.ports, args.silent, tau=args.tau, vbat=args.vbat,
-                  drain_v_per_s=args.drain) as fleet:
-        print("cfsim: " + " ".join(fleet.uris), flush=True)
-        done.wait()
-        stats = fleet.stats()
-    if args.stats:
-        with open(args.stats, "w") as f:
-            json.dump(stats, f, indent=1)
-    return 0
-
-
-if __name__ == "__main__":
-    ap = argparse.ArgumentParser(prog="cfsim")
-    register(ap.add_subparsers())
-    a = ap.parse_args(["cfsim", *sys.argv[1:]])
-    sys.exit(a.func(a))
