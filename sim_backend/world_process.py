@@ -326,7 +326,7 @@ class WorldProcess:
             self.viz.robot_step(st.step, t, i, r.position, r.mode, reports[i].estimate.means,
                                 reports[i].estimate.covs, r.solve_ms, r.plan_age_steps,
                                 zone_names(ZoneKnowledge(frozenset(r.known_sensing),
-                                                             frozenset(r.known_comm))),
+                                                         frozenset(r.known_comm))),
                                 r.leader in (i, -1))
             self.viz.events(st.step, t, reports[i].events, r.position, source=f"robot{i}")
         self.viz.world_step(st.step, t, st.truth, st.groups,
