@@ -107,6 +107,9 @@ def plan(spec: BenchSpec, names: dict[str, str]) -> tuple[list[RunKey], list[Run
 # ---------------------------------------------------------------------------------------
 
 
+EXIT_GRACE_S = 5.0  # a SIGTERM'd worker's time to stop its `rtt run` child
+
+
 def _worker_init() -> None:
     # Ctrl-C is the parent's to handle: it stops the pool. A Python-level handler (not
     # SIG_IGN) so that `rtt run` children, after exec, get the default SIGINT back.
@@ -117,6 +120,11 @@ def _worker_init() -> None:
 
 
 def _raise_exit(*_) -> None:
+    # Should the SystemExit be swallowed (raised while Python runs a destructor, where
+    # exceptions are only printed), the worker would go back to the pool's queue, whose
+    # lock the terminating parent holds, and wait there for good; seen once, with the
+    # parent waiting to join it. So the worker also leaves hard after a grace.
+    threading.Timer(EXIT_GRACE_S, os._exit, (143,)).start()
     raise SystemExit(143)
 
 
@@ -208,9 +216,9 @@ def run_bench(spec: BenchSpec, progress: Progress | None = None) -> BenchResult:
 
 def _stop(pool, grace_s: float = 10.0) -> None:
     """terminate() and join() the pool, but never wait on it for good: once, in a full
-    test suite, a Ctrl-C'd bench hung in them past 30 s (a worker stopped while its pool's
-    pipes were mid-message can leave a handler thread blocked). Workers still there after
-    `grace_s` are killed; every finished run is already on disk."""
+    test suite, a Ctrl-C'd bench hung in join() for good, its worker waiting for the
+    task queue's lock that terminate() holds (see `_raise_exit`). Workers still there
+    after `grace_s` are killed; every finished run is already on disk."""
     stopper = threading.Thread(target=lambda: (pool.terminate(), pool.join()), daemon=True)
     stopper.start()
     stopper.join(grace_s)
