@@ -124,7 +124,9 @@ def _raise_exit(*_) -> None:
     # exceptions are only printed), the worker would go back to the pool's queue, whose
     # lock the terminating parent holds, and wait there for good; seen once, with the
     # parent waiting to join it. So the worker also leaves hard after a grace.
-    threading.Timer(EXIT_GRACE_S, os._exit, (143,)).start()
+    hard = threading.Timer(EXIT_GRACE_S, os._exit, (143,))
+    hard.daemon = True  # a worker that does exit is not held back by it
+    hard.start()
     raise SystemExit(143)
 
 
