@@ -107,9 +107,6 @@ def plan(spec: BenchSpec, names: dict[str, str]) -> tuple[list[RunKey], list[Run
 # ---------------------------------------------------------------------------------------
 
 
-EXIT_GRACE_S = 5.0  # a SIGTERM'd worker's time to stop its `rtt run` child
-
-
 def _worker_init() -> None:
     # Ctrl-C is the parent's to handle: it stops the pool. A Python-level handler (not
     # SIG_IGN) so that `rtt run` children, after exec, get the default SIGINT back.
@@ -120,13 +117,6 @@ def _worker_init() -> None:
 
 
 def _raise_exit(*_) -> None:
-    # Should the SystemExit be swallowed (raised while Python runs a destructor, where
-    # exceptions are only printed), the worker would go back to the pool's queue, whose
-    # lock the terminating parent holds, and wait there for good; seen once, with the
-    # parent waiting to join it. So the worker also leaves hard after a grace.
-    hard = threading.Timer(EXIT_GRACE_S, os._exit, (143,))
-    hard.daemon = True  # a worker that does exit is not held back by it
-    hard.start()
     raise SystemExit(143)
 
 
@@ -218,9 +208,10 @@ def run_bench(spec: BenchSpec, progress: Progress | None = None) -> BenchResult:
 
 def _stop(pool, grace_s: float = 10.0) -> None:
     """terminate() and join() the pool, but never wait on it for good: once, in a full
-    test suite, a Ctrl-C'd bench hung in join() for good, its worker waiting for the
-    task queue's lock that terminate() holds (see `_raise_exit`). Workers still there
-    after `grace_s` are killed; every finished run is already on disk."""
+    test suite, a Ctrl-C'd bench hung in join() for good, its SIGTERM'd worker back in
+    the task queue's get(), waiting for the lock that terminate() holds (its SystemExit
+    lost, most likely raised inside a destructor, where Python only prints it). Workers
+    still there after `grace_s` are killed; every finished run is already on disk."""
     stopper = threading.Thread(target=lambda: (pool.terminate(), pool.join()), daemon=True)
     stopper.start()
     stopper.join(grace_s)

@@ -269,7 +269,7 @@ def group_split(m: dict, s: int) -> list[dict]:
     return out
 
 
-def _settled(m: dict, ws: list[Window], settle: int) -> list[bool]:
+def settled(m: dict, ws: list[Window], settle: int) -> list[bool]:
     """Per step: no fault acting or settling, and the radio's groups unchanged for `settle`
     steps."""
     n = len(m["radio_groups"])
@@ -316,7 +316,7 @@ def judge(run: ChaosRun, m: dict | None, base: dict, rc: int, err: str, orphans:
     n = len(m["radio_groups"])
     # split (each step's splits serve the invariant and the recovery times below)
     splits = [group_split(m, s) for s in range(n)]
-    for s, ok in enumerate(_settled(m, ws, settle)):
+    for s, ok in enumerate(settled(m, ws, settle)):
         if ok:
             bad += [{"invariant": "split", "step": s, "detail": x} for x in splits[s]]
     # no_plan

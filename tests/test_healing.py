@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import pytest
 
-from rtt.chaos import group_split
+from rtt.chaos import group_split, settled
 
 from runtime_util import rtt, rtt_run
 
@@ -32,15 +32,11 @@ def generated(tmp_path_factory):
     return made
 
 
-def _radio_held(m: dict, s: int) -> bool:
-    groups = m["radio_groups"]
-    return all(groups[q] == groups[s] for q in range(max(0, s - SETTLE), s))
-
-
 def one_group_at_the_end(m: dict) -> None:
     n = m["steps"]
+    held = settled(m, [], SETTLE)  # the radio's groups unchanged for SETTLE steps
     for s in range(n - LAST, n):
-        if _radio_held(m, s):
+        if held[s]:
             assert not group_split(m, s), (s, group_split(m, s))
         for i, r in m["per_robot"].items():
             assert r["mode"][s] != "dead", (i, s)

@@ -71,10 +71,6 @@ def hostile_cases(run: str) -> list[tuple[str, bytes, set[str | None]]]:
     return out
 
 
-def hostile_payloads(run: str) -> list[tuple[str, bytes]]:
-    return [(key, payload) for key, payload, _ in hostile_cases(run)]
-
-
 def test_each_hostile_payload_is_rejected_for_its_own_reason():
     """Decoded with no history (so no replay check can stand in for a content check):
     deleting the NaN, range, covariance or sender check fails this test."""
@@ -104,7 +100,7 @@ def test_hostile_peer_changes_nothing(tmp_path):
                 assert proc.poll() is None, proc.stderr.read()
                 time.sleep(0.05)  # a file written by another process; nothing to await
             run = json.loads((out / "pids.json").read_text())["run"]
-            payloads = hostile_payloads(run)
+            payloads = [(key, payload) for key, payload, _ in hostile_cases(run)]
             while proc.poll() is None:
                 for key, payload in payloads:
                     session.put(key, payload)

@@ -80,7 +80,7 @@ from urllib.parse import urlsplit
 import numpy as np
 from ._lazy import rr
 
-from tracking.events import Event, comm_zone, sensing_zone, zone_names  # noqa: F401 (re-exported)
+from tracking.events import Event, comm_zone, sensing_zone
 
 from . import geometry
 
