@@ -206,6 +206,7 @@ class Agent:
         self._verdicts = {key: v for key, v in self._verdicts.items() if key[2] >= k}
         self._seen_alive |= self.watcher.alive_ids("robot")  # for `_lost`, every step
         cond = self._condition(status)
+        self.heard.own_radio(k, cond.comm_ok)
         readings = self.backend.measurements(np.array(status.truth, float).reshape(-1, 2),
                                              cond.sensing_ok, self.core.handed)
         mine = self.core.sense(k, cond, self.backend.pose(), readings)

@@ -76,7 +76,7 @@ def run_team(size: int, steps: int, seed: int, out: Path) -> dict:
     rtt("plan-build", str(scen))
     mem = out / f"mem{size}"
     rtt("run", str(scen), "--transport", "memory", "--steps", str(steps), "--out", str(mem),
-        "--quiet", "--no-report", "--seed", str(seed))
+        "--quiet", "--no-report", "--seed", str(seed), "--force")
     run_dir = out / f"wall{size}"
     # A repeat of a size reuses the directory: an old pids.json would be sampled instead.
     shutil.rmtree(run_dir, ignore_errors=True)

@@ -21,10 +21,18 @@ class HeardView:
     robot: int
     window: int
     last: dict[int, int] = field(default_factory=dict)  # teammate → newest step heard
+    # The newest two steps this robot took part in with its own radio up: a robot that was
+    # jammed, frozen or skipped steps has heard nobody since, through no fault of theirs.
+    listened: list[int] = field(default_factory=list)
 
     def heard(self, robot: int, step: int) -> None:
         if robot != self.robot and step >= self.last.get(robot, -1):
             self.last[robot] = step
+
+    def own_radio(self, step: int, up: bool) -> None:
+        """This robot took part in `step`, its radio up or not (jammed, cut)."""
+        if up and (not self.listened or step > self.listened[-1]):
+            self.listened = (self.listened + [step])[-2:]
 
     def view(self, step: int, alive: Collection[int]) -> tuple[int, ...]:
         """This robot and every live teammate heard within the window."""
@@ -39,5 +47,10 @@ class HeardView:
 
     def expected(self, step: int, alive: Collection[int]) -> set[int]:
         """Teammates a coordinator waits for at `step`: alive and heard at the step before
-        (one that missed a step is taken if it comes in time, not waited for)."""
-        return {r for r, s in self.last.items() if s >= step - 1 and r in alive}
+        (one that missed a step is taken if it comes in time, not waited for). "Before" is
+        the last step this robot listened: a coordinator back from a jam (or a freeze, or
+        a skipped step) had heard nobody at step − 1, waited for nobody and planned alone,
+        which left every member without a plan for that step too."""
+        before = [s for s in self.listened if s < step]
+        since = before[-1] if before else step - 1
+        return {r for r, s in self.last.items() if s >= since and r in alive}

@@ -62,6 +62,8 @@ class MetricsRecorder:
     per_robot_mode: dict[int, list[str]] = field(default_factory=dict)
     per_robot_leader: dict[int, list[int]] = field(default_factory=dict)
     per_robot_term: dict[int, list[int]] = field(default_factory=dict)
+    # its own solve per step, ms (0: it did not plan; None: no report): which solve was slow when
+    per_robot_solve: dict[int, list] = field(default_factory=dict)
     positions: dict[int, list[list[float]]] = field(default_factory=dict)
     targets: list[list[list[float]]] = field(default_factory=list)
     estimates: list[list[list[float]]] = field(default_factory=list)
@@ -108,6 +110,7 @@ class MetricsRecorder:
             self.per_robot_mode.setdefault(i, []).append(r.mode if r else "dead")
             self.per_robot_leader.setdefault(i, []).append(r.leader if r else -1)
             self.per_robot_term.setdefault(i, []).append(r.term if r else -1)
+            self.per_robot_solve.setdefault(i, []).append(round(r.solve_ms, 2) if r else None)
             if i in positions:
                 self.positions.setdefault(i, []).append(np.asarray(positions[i]).tolist())
             if r:
@@ -144,6 +147,7 @@ class MetricsRecorder:
                                    "mode": self.per_robot_mode.get(i, []),
                                    "leader": self.per_robot_leader.get(i, []),
                                    "term": self.per_robot_term.get(i, []),
+                                   "solve_ms": self.per_robot_solve.get(i, []),
                                    "position": self.positions.get(i, [])}
                           for i in self.robots},
             "team_leader": self.team_leader,

@@ -110,6 +110,30 @@ def test_the_coordinator_waits_only_for_those_heard_last_step():
     assert v.expected(5, alive={1, 2}) == {1}
 
 
+def test_a_coordinator_back_from_a_jam_waits_for_those_it_heard_before_it():
+    """Jammed at step 5 it heard nobody there; at step 6 it used to wait for nobody and
+    plan alone, every member left without a plan for a second step."""
+    v = HeardView(0, window=5)
+    for s in range(5):
+        v.own_radio(s, True)
+        v.heard(1, s)
+        v.heard(2, s)
+    v.own_radio(5, False)
+    assert v.expected(6, alive={1, 2}) == {1, 2}
+    assert v.coordinator(6, alive={1, 2}) == 0
+    v.own_radio(6, True)
+    assert v.expected(7, alive={1, 2}) == set()  # heard nobody at 6 with its radio up
+
+
+def test_a_member_that_listened_still_passes_over_a_silent_coordinator():
+    v = HeardView(1, window=5)
+    for s in range(7):
+        v.own_radio(s, True)
+    for s in range(5):
+        v.heard(0, s)
+    assert v.coordinator(6, alive={0, 1}) == 1
+
+
 # ---- the robot core when a plan is late --------------------------------------------------
 
 @pytest.fixture

@@ -254,6 +254,33 @@ def test_fallback_on_nan_keeps_last_command_and_escapes_zones(pair):
     assert res.fallback and res.u.shape == (2, 2) and np.all(np.isfinite(res.u))
 
 
+def test_a_held_command_never_carries_a_robot_into_a_known_zone():
+    """The 32 × 32 livelock: the coordinator's solves failed, the fallback held the command
+    that had taken it into a comm zone, and it went back in every step after escaping."""
+    from tracking.planner import fallback_command
+    from tracking.zones import chance_residual
+
+    zone = CommZone(mean=(0.0, 0.0), cov=(0.05, 0.05), ratio=0.5)
+    kappa = margin_coefficient(EPS_C)
+    # Robot 0 just outside the zone's margin, heading for its centre; robot 1 far away.
+    x0 = next(np.array([x, 0.0]) for x in np.arange(-0.3, -3.0, -0.01)
+              if chance_residual(-x, 0.0, zone.cov, 0.0, kappa) > 0)
+    inp = make_input([x0, [1.5, 1.5]], [[1.0, 1.0]], comm=[zone])
+    last = np.array([[1.0, 0.0], [0.0, -1.0]])
+    u = fallback_command(inp, last, None, None, DT)
+    np.testing.assert_array_equal(u[0], [0.0, 0.0])
+    np.testing.assert_array_equal(u[1], last[1])
+    inp.comm_zones = []  # an unknown zone is no reason to stop
+    np.testing.assert_array_equal(fallback_command(inp, last, None, None, DT), last)
+    # Nor is a sensing zone ahead (it costs the robot its readings, not the team its radio).
+    k_s = margin_coefficient(EPS_S)
+    ahead = next(SensingZone((x0[0] + d, 0.0), zone.cov, 0.0) for d in np.arange(3.0, 0.0, -0.01)
+                 if chance_residual(d, 0.0, zone.cov, 0.0, k_s) > 0
+                 and chance_residual(d - DT, 0.0, zone.cov, 0.0, k_s) < 0)
+    inp.sensing_zones = [ahead]
+    np.testing.assert_array_equal(fallback_command(inp, last, None, None, DT)[0], last[0])
+
+
 def test_solver_stopped_early_is_not_ok_and_stays_in_bounds():
     tiny = Planner(PlanShape(2, 2, 1, 1), DT, SENSOR, compiled=False, max_iter=1)
     inp = make_input([[-2.0, 0.6], [-2.0, -0.6]], [[1.0, 0.4], [1.0, -0.4]],
@@ -336,6 +363,15 @@ def test_compiled_planner_matches_interpreter_and_is_cached(tmp_path, single):
     assert a.ok and b.ok
     np.testing.assert_allclose(a.u, b.u, atol=1e-6)
     shutil.rmtree(tmp_path, ignore_errors=True)
+
+
+@pytest.mark.skipif(build._compiler() is None, reason="no C compiler")
+def test_compiling_a_shape_prints_no_qpoases_banner(tmp_path, capfd):
+    """`rtt plan-build` printed qpOASES' licence banner (C++, file descriptor 1) twice per
+    shape into its own output: making the solver to generate code from must be silenced
+    like making the one that solves."""
+    assert build.ensure_compiled(PlanShape(1, 1, 0, 0), DT, SENSOR, cache_dir=str(tmp_path))
+    assert "qpOASES" not in capfd.readouterr().out
 
 
 def test_broken_compiler_falls_back_to_interpreter(tmp_path, monkeypatch):

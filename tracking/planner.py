@@ -358,7 +358,15 @@ class Planner:
 
 def fallback_command(inp: PlanInput, last_u: np.ndarray, lo, hi, dt: float) -> np.ndarray:
     """Per robot: the last command, or full speed away from the centre of a known zone it
-    is inside; clipped to the current box. Input too broken to read gives zero."""
+    is inside, or a stop where the last command would carry it into a known comm zone;
+    clipped to the current box. Input too broken to read gives zero.
+
+    The stop: a 32 × 32 coordinator (wall clock) whose solves kept failing held the command
+    that had taken it into a comm zone, so it re-entered the zone every step after it
+    escaped: jammed every other step for 130 steps, its team without a plan each time.
+    Comm zones only: stopping at sensing zones too (which cost a robot its own readings,
+    not its team's radio) kept robots parked at margins while the solves failed, and the
+    16 × 16 and 32 × 32 memory runs tracked 2.6× and 3.6× worse."""
     m = last_u.shape[0]
     try:
         pos = np.nan_to_num(np.asarray(inp.positions, float).reshape(m, 2))
@@ -375,13 +383,18 @@ def fallback_command(inp: PlanInput, last_u: np.ndarray, lo, hi, dt: float) -> n
         away = _escape_direction(pos[i], inp)
         if away is not None:
             u[i] = away * u_max[i]
+        elif _escape_direction(pos[i] + dt * u[i], inp, sensing=False) is not None:
+            u[i] = 0.0
     return np.clip(u, lo, hi)
 
 
-def _escape_direction(x: np.ndarray, inp: PlanInput) -> np.ndarray | None:
-    """Unit vector away from the centre of the known zone whose margin x violates most."""
+def _escape_direction(x: np.ndarray, inp: PlanInput,
+                      sensing: bool = True) -> np.ndarray | None:
+    """Unit vector away from the centre of the known zone whose margin x violates most
+    (`sensing` False: comm zones only)."""
     worst, centre = 0.0, None
-    for zones, eps in ((inp.sensing_zones, inp.eps_sensing), (inp.comm_zones, inp.eps_comm)):
+    kinds = [(inp.sensing_zones, inp.eps_sensing)] if sensing else []
+    for zones, eps in kinds + [(inp.comm_zones, inp.eps_comm)]:
         try:
             kappa = margin_coefficient(eps)
         except ValueError:

@@ -8,9 +8,11 @@ recompiles in every process; the cache key covers everything the generated code 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import dataclasses
 import fcntl
 import hashlib
+import io
 import json
 import logging
 import os
@@ -65,16 +67,24 @@ QP_MAX_ITER = 50
 
 @contextlib.contextmanager
 def quiet_native_stdout():
-    """qpOASES prints its licence banner from C++ to file descriptor 1 whenever a solver
-    (and each of its memories) is made; `rtt run` prints results there. Silenced at the
-    descriptor, since the banner bypasses sys.stdout."""
+    """qpOASES prints its licence banner whenever a solver (and each of its memories) is
+    made; `rtt run` and `rtt plan-build` print results on stdout. It comes out by two
+    roads, both closed here: C's stdout (file descriptor 1), and Python's sys.stdout, to
+    which CasADi's Python module sends its C++ output (the road it took under pytest)."""
     sys.stdout.flush()
     saved = os.dup(1)
     try:
         with open(os.devnull, "wb") as null:
             os.dup2(null.fileno(), 1)
-        yield
+        with contextlib.redirect_stdout(io.StringIO()):
+            yield
     finally:
+        # Where stdout is a pipe or a file, C's stdout is block-buffered: flush what it
+        # holds into /dev/null before the descriptor is restored.
+        try:
+            ctypes.CDLL(None).fflush(None)
+        except (OSError, AttributeError):  # no C library to ask
+            pass
         os.dup2(saved, 1)
         os.close(saved)
 
@@ -327,7 +337,8 @@ def _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob, cache_d
             with _Ticker(progress, f"compiling planner {shape.robots}x{shape.targets} "
                          f"(zones {shape.sensing_slots}+{shape.comm_slots}) into {root}"):
                 with tempfile.TemporaryDirectory(dir=root) as tmp:
-                    _generate(Path(tmp), name, opts, nlp, hess, prob)
+                    with quiet_native_stdout():  # making the solver prints qpOASES' banner
+                        _generate(Path(tmp), name, opts, nlp, hess, prob)
                     for stem in ("nlp", "plan_hess"):
                         _compile(cc, Path(tmp) / f"{stem}.c", Path(tmp) / f"{stem}.so")
                     # rename is atomic: a concurrent reader sees nothing or a whole library
