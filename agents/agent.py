@@ -23,8 +23,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from coordinator.election import elect
+from coordinator.election import deputy_of, elect
 from coordinator.group_step import MemberInput
+from coordinator.terms import owner_of, plan_rank
 from coordinator.view import HeardView
 from tracking.methods import Method
 from tracking.scenario import Scenario
@@ -245,30 +246,76 @@ class Agent:
         else:
             members, leader = [mine], None  # a plain member: the plan names its coordinator
         if leader == self.id:
-            out = self.core.lead(k, members, self._lost(status))
-            ids = [m.robot for m in members]
-            term = self.core.term
-            self.bus.publish(keys.group_plan(run, self.id),
-                             wire.plan(term, k, ids, out.commands, out.plan.solve_ms,
-                                       out.plan.ok, status.t, out.handed))
-            self.bus.publish(keys.group_estimate(run, self.id),
-                             wire.group_estimate(sc, term, ids, out.state, status.t))
-            self._followed = (k, self.id, ids)
+            out, term = self._plan_for(status, members)
+            self._followed = (k, self.id, [m.robot for m in members])
             return self.core.follow(out.state, out.commands[self.id], term,
                                     out.handed.get(self.id, ()))
+        stand_in = None
+        if self.cfg.clock == "wall" and leader is not None:
+            stand_in = self._stand_in(status, mine, leader)
         got = self._await_plan(leader, k)
+        if got is None and stand_in is not None:  # its own is the plan (it never hears it)
+            out, term, ids = stand_in
+            self._followed = (k, leader, ids)
+            return self.core.follow(out.state, out.commands[self.id], term,
+                                    out.handed.get(self.id, ()))
         if got is None:
             late = self._late_command(k)
             if self.cfg.clock == "wall" and (late is not None
                                              or k - self._followed[0] <= self.window):
                 return self.core.late(k, late)  # its coordinator is there, only late
             return self.core.alone(k, LOCAL, late)
-        coordinator, plan, est = got
+        _, plan, est = got
+        coordinator = owner_of(plan.term)  # a stand-in speaks for its term's coordinator
         self._followed = (k, coordinator, list(plan.members))
         if leader is None:
             self.core.join(coordinator, plan.members)
         return self.core.follow(wire.group_state(est), plan.commands[self.id], plan.term,
                                 plan.handed.get(self.id, ()))
+
+    def _plan_for(self, status: RobotStatus, members: list[MemberInput]):
+        """Run the group step for `members` under this robot's current term and send the
+        plan and the group estimate; (the group output, the term)."""
+        run, k = self.cfg.run, status.step
+        out = self.core.lead(k, members, self._lost(status))
+        ids = [m.robot for m in members]
+        term = self.core.term
+        self.bus.publish(keys.group_plan(run, self.id),
+                         wire.plan(term, k, ids, out.commands, out.plan.solve_ms, out.plan.ok,
+                                   status.t, out.handed))
+        self.bus.publish(keys.group_estimate(run, self.id),
+                         wire.group_estimate(self.sc, term, ids, out.state, status.t))
+        return out, term
+
+    def _stand_in(self, status: RobotStatus, mine: MemberInput, coordinator: int):
+        """Wall clock, the deputy: when its coordinator's measurement of this step has not
+        come by the coordinators' deadline (it is jammed, cut, frozen or dead, or only late),
+        the deputy plans the members it heard, under the coordinator's term, and sends that
+        plan too. Members apply it only when the coordinator's own does not come in time
+        (`plan_rank`), and it opens no term, so nobody's leader or fence changes. Returns
+        (group output, term, member ids) when it stood in, else None.
+
+        Why: every step a coordinator was jammed cost each member its plan, since nobody
+        else planned until the coordinator had been silent for TAKEOVER_STEPS (needed so
+        that a merely busy coordinator is not taken over): 9 such steps were nearly all the
+        plans an 8 × 8 team beside a CPU-bound process lost (97.3 % on time)."""
+        k = status.step
+        if (self._followed[1] != coordinator or deputy_of(*self._followed[1:]) != self.id
+                or owner_of(self.core.term) != coordinator):
+            return None
+        deadline = self._tick_mono + MEAS_DEADLINE * self.sc.dt
+        silent = lambda: self._heard("meas", coordinator, k) is None  # noqa: E731
+        gone = lambda: coordinator not in self.watcher.alive_ids("robot")  # noqa: E731
+        self.box.wait(lambda: not silent(), deadline, gone)
+        if not silent():
+            return None  # it speaks, so it plans (a dead one is stood in for this step)
+        alive = self.watcher.alive_ids("robot")
+        expected = self.heard.expected(k, alive) - {self.id, coordinator}
+        heard = self._gather(k, expected, deadline,
+                             among=set(self.heard.view(k, alive)) - {coordinator})
+        members = sorted([mine] + heard, key=lambda m: m.robot)
+        out, term = self._plan_for(status, members)
+        return out, term, [m.robot for m in members]
 
     def _lockstep_leader(self, k: int, mine: MemberInput, expected: set[int]) -> int:
         """Lockstep: the coordinator elected from every measurement that reached this
@@ -303,7 +350,8 @@ class Agent:
             for c in self.ids:
                 p = self.box.get("plan", c, s)
                 if p is not None and self.id in p.commands and self.core.accepts(p.term):
-                    self._followed = (max(self._followed[0], s), c, list(p.members))
+                    self._followed = (max(self._followed[0], s), owner_of(p.term),
+                                      list(p.members))
                     return p.commands[self.id]
         return None
 
@@ -317,8 +365,7 @@ class Agent:
         reason = k - f[0] > 2 * self.window  # orphaned: nobody has coordinated it lately
         if not reason:
             _, coordinator, members = f
-            others = sorted(set(members) - {coordinator})
-            reason = coordinator == self.id or (others and others[0] == self.id)
+            reason = self.id in (coordinator, deputy_of(coordinator, members))
         if reason:
             self._candidate_until = k + self.window
         on = k <= self._candidate_until
@@ -401,25 +448,35 @@ class Agent:
         the newest term first. None when none came in time or its term is fenced off."""
         if self.cfg.clock == "sim":
             deadline = time.monotonic() + LOCKSTEP_PATIENCE_S
+            senders = [leader]
         else:
             deadline = self._tick_mono + PLAN_DEADLINE * self.sc.dt
-        senders = self.ids if leader is None else [leader]
+            # in wall clock also the deputy's stand-in for the coordinator (`_stand_in`)
+            deputy = deputy_of(*self._followed[1:])
+            senders = (self.ids if leader is None
+                       else [leader] + ([deputy] if deputy is not None else []))
 
-        def best():
+        def best(with_estimate: bool = False):
             plans = []
             for c in senders:
                 p = self._heard("plan", c, k)
                 if p is None or self.id not in p.commands:
                     continue
+                if with_estimate and self._heard("estimate", c, k) is None:
+                    continue
+                if leader is not None and owner_of(p.term) != leader:
+                    continue  # a plan of another coordinator than the one it elected
                 if not self.core.accepts(p.term):
                     self._stale(p, c)
                     continue
-                plans.append((p.term, c, p))
-            return max(plans, key=lambda x: x[:2]) if plans else None
+                plans.append((plan_rank(p.term, c), c, p))
+            return max(plans, key=lambda x: x[0]) if plans else None
 
         def ready() -> bool:
+            # A stand-in is kept until the deadline: the coordinator's own may still come.
             b = best()
-            return b is not None and self._heard("estimate", b[1], k) is not None
+            return (b is not None and b[0][1]
+                    and self._heard("estimate", b[1], k) is not None)
 
         def gone() -> bool:
             # Never past the next step's status: waiting on made a robot late for every
@@ -431,9 +488,8 @@ class Agent:
             return leader is not None and leader not in self.watcher.alive_ids("robot")
 
         self.box.wait(ready, deadline, gone)
-        b = best()
-        est = None if b is None else self._heard("estimate", b[1], k)
-        return None if est is None else (b[1], b[2], est)
+        b = best(with_estimate=True)
+        return None if b is None else (b[1], b[2], self._heard("estimate", b[1], k))
 
     def _stale(self, msg, sender: int) -> None:
         """A plan of an older term than this robot's view: dropped, counted, never applied."""

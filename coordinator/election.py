@@ -12,3 +12,10 @@ def elect(reachable: list[int], state_steps: dict[int, int]) -> int:
     """
     freshest = max(state_steps[i] for i in reachable)
     return min(i for i in reachable if state_steps[i] == freshest)
+
+
+def deputy_of(coordinator: int, members) -> int | None:
+    """The member that stands in for `coordinator` (wall clock): the lowest other id of the
+    plan the team follows, None when the coordinator is alone."""
+    others = [m for m in members if m != coordinator]
+    return min(others) if others else None

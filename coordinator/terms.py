@@ -30,6 +30,18 @@ def epoch_of(term: int) -> int:
     return term >> TERM_ID_BITS
 
 
+def owner_of(term: int) -> int:
+    """The coordinator that opened `term`."""
+    return int(term) & ((1 << TERM_ID_BITS) - 1)
+
+
+def plan_rank(term: int, sender: int) -> tuple[int, bool, int]:
+    """Which of several plans for one step a member applies: the newest term; within a
+    term, its own coordinator's over a deputy's stand-in (sent under the same term while
+    the coordinator is silent); then the higher sender id, so every member picks alike."""
+    return int(term), owner_of(term) == sender, sender
+
+
 def next_term(above: int, coordinator: int) -> int:
     """The first term of `coordinator` that outranks `above`."""
     return ((epoch_of(above) + 1) << TERM_ID_BITS) | coordinator

@@ -21,18 +21,33 @@ if TYPE_CHECKING:
 
 def team_report(reports: dict[int, "StepReport"]) -> "StepReport":
     """The report holding the estimate of the largest communication group (the paper's
-    R^c): its coordinator's. A jammed robot planning alone is outside every group, as in
-    the paper; its own estimate is in per_robot. Ties between groups (a partition) go to
-    the best-informed estimate (lowest trace), then the lowest id; with no group at all,
-    the best-informed lone robot stands for the team."""
-    sizes: dict[int, int] = {}
-    for r in reports.values():
+    R^c): its coordinator's, or a member's when the coordinator itself was outside its
+    group this step (wall clock: jammed while its deputy stood in for it, or its report
+    late). A jammed robot planning alone is outside every group, as in the paper; its own
+    estimate is in per_robot. Ties between groups (a partition) go to the best-informed
+    estimate (lowest trace), then the lowest id; with no group at all, the best-informed
+    lone robot stands for the team.
+
+    (Counting only groups whose coordinator reported leading itself took the jammed
+    coordinator's lone estimate for its 15 members' at 16 × 16: a trace of 2.28 for 1.08.)"""
+    groups: dict[int, list[int]] = {}
+    for i, r in reports.items():
         if r.leader >= 0:
-            sizes[r.leader] = sizes.get(r.leader, 0) + 1
-    heads = [h for h in sizes if h in reports and reports[h].leader == h]
-    pool = heads or list(reports)
-    best = min(pool, key=lambda h: (-sizes.get(h, 1), reports[h].estimate.total_trace(), h))
-    return reports[best]
+            groups.setdefault(r.leader, []).append(i)
+
+    def trace(i: int) -> float:
+        return reports[i].estimate.total_trace()
+
+    def holder(h: int) -> int:
+        """Who speaks for group h: its coordinator, else its best-informed member."""
+        if h in reports and reports[h].leader == h:
+            return h
+        return min(groups[h], key=lambda i: (trace(i), i))
+
+    if not groups:
+        return reports[min(reports, key=lambda i: (trace(i), i))]
+    best = min(groups, key=lambda h: (-len(groups[h]), trace(holder(h)), h))
+    return reports[holder(best)]
 
 
 def _stats(values) -> dict:

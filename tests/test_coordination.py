@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from agents.robot_core import HOLD_STEPS, LOCAL, Condition, RobotCore
-from coordinator.terms import TERM_ID_BITS, Terms, epoch_of, next_term
+from coordinator.election import deputy_of
+from coordinator.terms import TERM_ID_BITS, Terms, epoch_of, next_term, owner_of, plan_rank
 from coordinator.view import HeardView
 from tracking.scenario import load_scenario
 
@@ -132,6 +133,26 @@ def test_a_member_that_listened_still_passes_over_a_silent_coordinator():
     for s in range(5):
         v.heard(0, s)
     assert v.coordinator(6, alive={0, 1}) == 1
+
+
+# ---- the deputy's stand-in -----------------------------------------------------------------
+
+def test_the_deputy_is_the_lowest_other_member_and_a_lone_coordinator_has_none():
+    assert deputy_of(3, [5, 3, 4]) == 4
+    assert deputy_of(0, [0, 1, 2]) == 1
+    assert deputy_of(2, [2]) is None
+
+
+def test_a_member_prefers_its_coordinators_plan_over_a_stand_in_of_the_same_term():
+    """A stand-in (the deputy's plan under the coordinator's term) is only a stand-in: a
+    member that had both took the higher sender id, the deputy's, and the team split its
+    commands between two planners."""
+    t = next_term(0, 0)  # robot 0's term
+    assert owner_of(t) == 0 and owner_of(next_term(t, 7)) == 7
+    assert max([(plan_rank(t, 1), 1), (plan_rank(t, 0), 0)])[1] == 0
+    # a newer term wins whoever sent it (the deputy that took over)
+    t1 = next_term(t, 1)
+    assert max([(plan_rank(t, 0), 0), (plan_rank(t1, 1), 1)])[1] == 1
 
 
 # ---- the robot core when a plan is late --------------------------------------------------

@@ -78,3 +78,24 @@ def test_a_three_way_partition_of_six_robots_heals_into_one_group(tmp_path, gene
     # The two other sides' estimates were merged back into the healed group.
     merged = {e["robot"] for e in m["events"] if e["kind"] == "merge" and e["step"] >= 50}
     assert merged & {2, 3} and merged & {4, 5}, merged
+
+
+# Wall clock: the steps while a coordinator is silent. Before the deputy's stand-in every
+# member was without a plan for each of them (until the deputy took over, 3 steps later).
+@pytest.mark.parametrize("fault,silent", [("cut:robot0@3+0.2", 2), ("kill:leader@3", 1)])
+def test_members_keep_a_plan_while_their_coordinator_is_silent(tmp_path, generated, fault,
+                                                               silent):
+    m = rtt_run(str(generated["m4"]), tmp_path / "run", "--steps", "60", "--clock", "wall",
+                "--fault", fault, "--no-report", "--no-rerun")
+    fired = m["faults_fired"][0]["step"]
+    pr = {i: m["per_robot"][str(i)] for i in (1, 2, 3)}
+    before = {pr[i]["term"][fired - 1] for i in pr}
+    assert len(before) == 1 and before != {-1}, before
+    planned = [(i, s) for s in range(fired, fired + silent) for i in pr
+               if pr[i]["mode"][s] in ("nominal", "sensing_attacked")]
+    # All of them in a quiet run; a busy machine may make one late.
+    assert len(planned) >= 3 * silent - 1, [[pr[i]["mode"][s] for i in pr]
+                                            for s in range(fired, fired + silent)]
+    # ...by robot 0's stand-in: no new leader, no new term
+    for i, s in planned:
+        assert (pr[i]["leader"][s], pr[i]["term"][s]) == (0, *before), (i, s)

@@ -207,18 +207,22 @@ def test_partition_gives_two_coordinators_then_one_after_heal(tmp_path, four_rob
     assert len(traces) == 1
 
 
-def test_a_coordinator_late_for_a_step_costs_a_local_step_not_a_death(tmp_path):
+def test_a_coordinator_late_for_a_step_is_neither_dead_nor_taken_over(tmp_path):
     """Wall clock: the coordinator stalls for less than a step (a busy ground laptop). Its
-    member plans alone for that step and is back on its plans right after; nobody is
-    declared dead, nobody takes over, and the run says deadlines were missed."""
+    member loses at most that step: it coasts (`local`), or, when the stall came before the
+    coordinator's measurement, it stands in as the deputy (plans that step under the
+    coordinator's term, `test_healing` checks that one). Nobody is declared dead, nobody
+    takes over, and the run says a deadline was missed."""
     m = rtt_run("sensing", tmp_path / "run", "--clock", "wall", "--steps", "60",
                 "--fault", "freeze:leader@3+0.08")
     freeze = next(e for e in m["events"] if e["kind"] == "fault")
     stalled, k = freeze["robot"], freeze["step"]
-    member = 1 - stalled
-    modes = m["per_robot"][str(member)]["mode"]
+    member = m["per_robot"][str(1 - stalled)]
+    modes = member["mode"]
     assert "dead" not in modes[k - 5:k + 10], modes[k - 5:k + 10]
-    assert "local" in modes[k:k + 3], modes[k - 2:k + 6]
+    felt = [s for s in range(k, k + 3) if modes[s] == "local"
+            or (member["solve_ms"][s] > 0 and member["leader"][s] == stalled)]
+    assert felt, (modes[k:k + 3], member["solve_ms"][k:k + 3], member["leader"][k:k + 3])
     assert all(x != "local" for x in modes[k + 4:k + 10]), modes[k:k + 10]
     assert all(l == stalled for l in m["team_leader"][k + 4:k + 10])
-    assert m["deadlines_missed"][str(member)] >= 1
+    assert sum(m["deadlines_missed"].values()) >= 1
