@@ -119,8 +119,8 @@ def run(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     if not args.no_report:
         _write_report(out)
-    if not args.quiet:
-        sys.stderr.write("\n")
+    if not args.quiet and sys.stderr.isatty():
+        sys.stderr.write("\n")  # ends the progress line
     metrics = json.loads((out / "metrics.json").read_text())
     metrics["run"] = {"transport": args.transport, "clock": args.clock if args.transport ==
                       "zenoh" else "memory", "backend": args.backend,
@@ -246,6 +246,13 @@ def summary_line(m: dict, wall: float, out: Path) -> str:
 
 
 def _progress_line(done: int, total: int) -> None:
-    if done == total or done % 10 == 0:
-        sys.stderr.write(f"\rstep {done}/{total}")
+    """`step K/N` over itself on a terminal; into a log or a pipe (CI, `2> run.log`), a
+    line a tenth of the way, since carriage returns there ran every update into one line
+    ("step 10/50step 20/50")."""
+    if sys.stderr.isatty():
+        if done == total or done % 10 == 0:
+            sys.stderr.write(f"\rstep {done}/{total}")
+            sys.stderr.flush()
+    elif done == total or done % max(1, total // 10) == 0:
+        sys.stderr.write(f"step {done}/{total}\n")
         sys.stderr.flush()

@@ -128,3 +128,13 @@ def test_a_run_that_fell_behind_says_so_with_the_worst_robots_and_the_clock_slip
     assert "slipped up to 1.2 s" in line
     assert behind_line(m, "sim") is None  # lockstep has no deadlines
     assert behind_line(dict(m, deadlines_missed={"0": 0, "1": 0}), "wall") is None
+
+
+def test_progress_into_a_log_is_lines_not_carriage_returns(tmp_path):
+    """stderr to a file or a pipe (CI): every update ran into one line, "step 10/50step 20/50"."""
+    proc = rtt("run", "sensing", "--transport", "memory", "--steps", "20", "--out",
+               str(tmp_path / "run"), "--no-report")
+    assert proc.returncode == 0, proc.stderr
+    assert "\r" not in proc.stderr
+    lines = [x for x in proc.stderr.splitlines() if x.startswith("step ")]
+    assert lines[-1] == "step 20/20" and len(lines) == 10, lines

@@ -366,7 +366,7 @@ def fallback_command(inp: PlanInput, last_u: np.ndarray, lo, hi, dt: float) -> n
     escaped: jammed every other step for 130 steps, its team without a plan each time.
     Comm zones only: stopping at sensing zones too (which cost a robot its own readings,
     not its team's radio) kept robots parked at margins while the solves failed, and the
-    16 × 16 and 32 × 32 memory runs tracked 2.6× and 3.6× worse."""
+    16 × 16 and 32 × 32 memory runs (seed 0) tracked 2.6× and 3.6× worse."""
     m = last_u.shape[0]
     try:
         pos = np.nan_to_num(np.asarray(inp.positions, float).reshape(m, 2))
