@@ -441,3 +441,26 @@ def test_make_scenario_repeatable_per_seed():
     assert make_scenario(6, 4, 0, sensing_zones=0, comm_zones=5)["zones"]["sensing"] == []
     with pytest.raises(ValueError):
         make_scenario(0, 3, 0)
+
+
+def test_a_plain_install_runs_a_shipped_scenario_from_another_directory(tmp_path):
+    """The shipped scenarios lay beside the packages, not in one, so only an editable
+    install found them: a plain install said "sensing: scenario: unknown scenario
+    (shipped: )" and exited 2. (A copy installed with --target stands for a fresh venv:
+    it is what such a venv's site-packages would hold.)"""
+    site = tmp_path / "site"
+    build = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
+                            "--target", str(site), str(REPO)],
+                           capture_output=True, text=True, timeout=300)
+    assert build.returncode == 0, build.stderr
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    env = dict(os.environ, PYTHONPATH=str(site))  # the copy, ahead of the editable install
+    run = subprocess.run([sys.executable, "-c", "import tracking; print(tracking.__file__)"],
+                         capture_output=True, text=True, cwd=elsewhere, env=env)
+    assert run.stdout.startswith(str(site)), run.stdout + run.stderr
+    run = subprocess.run([sys.executable, "-m", "rtt.cli", "run", "sensing", "--transport",
+                          "memory", "--steps", "5", "--out", "out", "--quiet", "--no-report"],
+                         capture_output=True, text=True, cwd=elsewhere, env=env, timeout=300)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert (elsewhere / "out" / "metrics.json").is_file()

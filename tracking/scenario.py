@@ -21,12 +21,12 @@ from typing import Any
 import numpy as np
 import yaml
 
-import tracking
 from tracking.sensor import Channel, SensorModel
 from tracking.weights import Weights
 from tracking.zones import CommZone, SensingZone
 
-SCENARIO_DIR = Path(tracking.__file__).resolve().parent.parent / "scenarios"
+# Package data, so a plain (not editable) install ships them too.
+SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 MOTIONS = ("linear", "random_walk")
 DEFAULT_TARGET_SIGMA = 0.1
 
