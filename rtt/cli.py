@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+
+import rtt
 
 # Modules that add a subcommand: each has `register(subparsers)` which adds its parser and
 # sets `func` (a callable taking the parsed args and returning an exit status).
@@ -29,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Resilient multi-robot target tracking with sensing and communication "
         "danger zones.",
     )
+    parser.add_argument("--version", action="version", version=f"rtt {rtt.version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in _COMMANDS:
         # Every module is there: one that failed to import used to vanish from `--help`
@@ -38,6 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from rtt.zygote import DIE_WITH_ENV, die_with_parent
+
+    parent = os.environ.pop(DIE_WITH_ENV, "")  # popped: its own children are not its parent's
+    if parent.isdigit():
+        die_with_parent(int(parent))
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

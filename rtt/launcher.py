@@ -16,7 +16,6 @@ import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
-from functools import partial
 from pathlib import Path
 
 from transport import keys
@@ -25,7 +24,7 @@ from transport.config import free_tcp_port, settings_to_args, star_settings
 from transport.gate import Fault
 from transport.messages import FaultOrder, Tick
 
-from .zygote import Zygote, die_with_parent
+from .zygote import DIE_WITH_ENV, Zygote
 
 EXIT_GRACE_S = 5.0
 
@@ -68,11 +67,14 @@ def _child_env(extra_env: dict[str, str] | None) -> dict[str, str]:
 
 
 def _spawn(args: list[str], log, extra_env: dict[str, str] | None = None) -> subprocess.Popen:
-    """A child as a new Python process (the flight processes; the team without a zygote)."""
+    """A child as a new Python process (the flight processes; the team without a zygote).
+
+    It arms its own death with this process (`rtt.cli` reads DIE_WITH_ENV) instead of a
+    `preexec_fn`: Python code between fork and exec can deadlock the child when the parent
+    has threads, and the launcher's Zenoh session has several by then."""
+    env = dict(os.environ, **_child_env(extra_env), **{DIE_WITH_ENV: str(os.getpid())})
     return subprocess.Popen([sys.executable, "-m", "rtt.cli", *args], stdin=subprocess.DEVNULL,
-                            stdout=log, stderr=subprocess.STDOUT,
-                            env=dict(os.environ, **_child_env(extra_env)),
-                            preexec_fn=partial(die_with_parent, os.getpid()))
+                            stdout=log, stderr=subprocess.STDOUT, env=env)
 
 
 def _start_zygote() -> Zygote | None:

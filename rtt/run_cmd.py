@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import rtt
 from tracking.methods import Method
 
 
@@ -124,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     metrics = json.loads((out / "metrics.json").read_text())
     metrics["run"] = {"transport": args.transport, "clock": args.clock if args.transport ==
                       "zenoh" else "memory", "backend": args.backend,
-                      "faults": [f.spec for f in faults], "rtt_version": _version()}
+                      "faults": [f.spec for f in faults], "rtt_version": rtt.version()}
     (out / "metrics.json").write_text(json.dumps(metrics))
     print(summary_line(metrics, wall, out))
     behind = behind_line(metrics, args.clock if args.transport == "zenoh" else "memory")
@@ -171,15 +172,6 @@ def default_out(name: str, args: argparse.Namespace, seed: int, faults) -> Path:
         n += 1
         out = base.with_name(f"{base.name}-{n}")
     return out
-
-
-def _version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("rtt")
-    except PackageNotFoundError:
-        return "unknown"
 
 
 # What a run writes into its directory: a directory holding any of these holds a run.

@@ -37,6 +37,10 @@ PRELOAD = ("numpy", "casadi", "zenoh", "msgspec", "yaml", "setproctitle", "agent
            "coordinator.group_step")
 
 
+# Set by the launcher for a child it spawns as a new process: the pid it must not outlive.
+DIE_WITH_ENV = "RTT_DIE_WITH"
+
+
 def die_with_parent(parent: int) -> None:
     """SIGKILL when `parent` dies, including if it died before this call (the signal is
     only armed for a death after it: a zygote killed right after a fork left its child)."""

@@ -138,3 +138,9 @@ def test_progress_into_a_log_is_lines_not_carriage_returns(tmp_path):
     assert "\r" not in proc.stderr
     lines = [x for x in proc.stderr.splitlines() if x.startswith("step ")]
     assert lines[-1] == "step 20/20" and len(lines) == 10, lines
+
+
+def test_rtt_says_its_version():
+    proc = rtt("--version")
+    assert proc.returncode == 0 and proc.stdout.startswith("rtt "), proc.stdout + proc.stderr
+    assert proc.stdout.split()[1] not in ("", "unknown")  # the installed distribution's

@@ -84,3 +84,33 @@ def test_children_die_with_the_zygote(tmp_path):
     z.proc.wait()
     assert _gone(child.pid, 10.0), f"robot {child.pid} outlived its zygote"
     assert child.wait(10) == -signal.SIGKILL
+
+
+SPAWNING_PARENT = """
+import sys
+from rtt.launcher import _spawn
+child = _spawn(["agent", "--scenario", "sensing", "--run", "spawned-r", "--id", "1"],
+               open(sys.argv[1], "w"), {"RTT_RERUN": "off"})
+print(child.pid, flush=True)
+sys.stdin.read()  # until the test kills this process
+"""
+
+
+def test_a_spawned_child_arms_its_own_death_with_its_launcher(tmp_path, monkeypatch):
+    """`rtt.launcher._spawn` armed the child's death in a preexec_fn: Python run between
+    fork and exec, which can deadlock the child of a parent with threads (the launcher
+    holds a Zenoh session by then). The child now arms it itself, from its environment."""
+    import rtt.launcher as launcher
+
+    seen = {}
+    monkeypatch.setattr(launcher.subprocess, "Popen", lambda *a, **kw: seen.update(kw))
+    launcher._spawn(["scenarios"], None)
+    assert "preexec_fn" not in seen and seen["env"]["RTT_DIE_WITH"] == str(os.getpid())
+    monkeypatch.undo()
+
+    parent = subprocess.Popen([sys.executable, "-c", SPAWNING_PARENT, str(tmp_path / "r.log")],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    child = int(parent.stdout.readline())
+    parent.kill()
+    parent.wait()
+    assert _gone(child, 10.0), f"spawned robot {child} outlived its launcher"
