@@ -254,6 +254,10 @@ class Agent:
         if self.cfg.clock == "wall" and leader is not None:
             stand_in = self._stand_in(status, mine, leader)
         got = self._await_plan(leader, k)
+        if (got is None and stand_in is None and self.cfg.clock == "wall"
+                and leader is not None and leader not in self.watcher.alive_ids("robot")):
+            # It died after its measurement went out, before its plan did.
+            stand_in = self._stand_in(status, mine, leader)
         if got is None and stand_in is not None:  # its own is the plan (it never hears it)
             out, term, ids = stand_in
             self._followed = (k, leader, ids)
@@ -289,8 +293,9 @@ class Agent:
 
     def _stand_in(self, status: RobotStatus, mine: MemberInput, coordinator: int):
         """Wall clock, the deputy: when its coordinator's measurement of this step has not
-        come by the coordinators' deadline (it is jammed, cut, frozen or dead, or only late),
-        the deputy plans the members it heard, under the coordinator's term, and sends that
+        come by the coordinators' deadline (it is jammed, cut or frozen, or only late), or
+        the coordinator is dead, the deputy plans the members it heard, under the
+        coordinator's term, and sends that
         plan too. Members apply it only when the coordinator's own does not come in time
         (`plan_rank`), and it opens no term, so nobody's leader or fence changes. Returns
         (group output, term, member ids) when it stood in, else None.
@@ -307,8 +312,8 @@ class Agent:
         silent = lambda: self._heard("meas", coordinator, k) is None  # noqa: E731
         gone = lambda: coordinator not in self.watcher.alive_ids("robot")  # noqa: E731
         self.box.wait(lambda: not silent(), deadline, gone)
-        if not silent():
-            return None  # it speaks, so it plans (a dead one is stood in for this step)
+        if not silent() and not gone():
+            return None  # it speaks, so it plans
         alive = self.watcher.alive_ids("robot")
         expected = self.heard.expected(k, alive) - {self.id, coordinator}
         heard = self._gather(k, expected, deadline,
