@@ -295,10 +295,10 @@ class Agent:
         """Wall clock, the deputy: when its coordinator's measurement of this step has not
         come by the coordinators' deadline (it is jammed, cut or frozen, or only late), or
         the coordinator is dead, the deputy plans the members it heard, under the
-        coordinator's term, and sends that
-        plan too. Members apply it only when the coordinator's own does not come in time
-        (`plan_rank`), and it opens no term, so nobody's leader or fence changes. Returns
-        (group output, term, member ids) when it stood in, else None.
+        coordinator's term, and sends that plan too. Members apply it only when the
+        coordinator's own does not come in time (`plan_rank`), and it opens no term, so
+        nobody's leader or fence changes. Returns (group output, term, member ids) when it
+        stood in, else None.
 
         Why: every step a coordinator was jammed cost each member its plan, since nobody
         else planned until the coordinator had been silent for TAKEOVER_STEPS (needed so
