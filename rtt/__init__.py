@@ -9,3 +9,7 @@ def version() -> str:
         return dist_version("rtt")
     except PackageNotFoundError:
         return "unknown"
+
+
+# Exit status of a command stopped by Ctrl-C (the shell's 128 + SIGINT).
+INTERRUPTED = 130

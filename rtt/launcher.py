@@ -18,6 +18,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import rtt
 from transport import keys
 from transport.bus import Bus
 from transport.config import free_tcp_port, settings_to_args, star_settings
@@ -172,7 +173,7 @@ def launch(spec: LaunchSpec, progress=None) -> int:
                  "robots": {str(i): p.pid for i, p in robots.items()}}))
             return _supervise(spec, bus, children, progress)
     except KeyboardInterrupt:
-        return 130
+        return rtt.INTERRUPTED
     finally:
         if children is not None:
             stop_all(children.all())

@@ -100,7 +100,13 @@ def run(args: argparse.Namespace) -> int:
             return 2
         from rtt.memory_run import run_memory
 
-        run_memory(scenario, args.method, seed, args.steps, progress).write(out)
+        try:
+            run_memory(scenario, args.method, seed, args.steps, progress).write(out)
+        except KeyboardInterrupt:
+            _end_progress_line()
+            print("rtt run: interrupted; an in-memory run writes nothing until it ends",
+                  file=sys.stderr)
+            return rtt.INTERRUPTED
     else:
         import viz
         from rtt.launcher import LaunchSpec, launch
@@ -115,13 +121,15 @@ def run(args: argparse.Namespace) -> int:
             viz.finish(out, args.rrd)  # a failed run's recording is the one most worth seeing
         except viz.MergeError as exc:
             print(f"rtt run: {exc}", file=sys.stderr)
+        if code == rtt.INTERRUPTED:
+            _say_interrupted(out)
         if code != 0:
             return code
     wall = time.perf_counter() - t0
     if not args.no_report:
         _write_report(out)
-    if not args.quiet and sys.stderr.isatty():
-        sys.stderr.write("\n")  # ends the progress line
+    if not args.quiet:
+        _end_progress_line()
     metrics = json.loads((out / "metrics.json").read_text())
     metrics["run"] = {"transport": args.transport, "clock": args.clock if args.transport ==
                       "zenoh" else "memory", "backend": args.backend,
@@ -235,6 +243,23 @@ def summary_line(m: dict, wall: float, out: Path) -> str:
             f"mean mse {sum(mse) / max(1, len(mse)):.4f}, solve median "
             f"{solve if solve is None else round(solve, 2)} ms, leader changes "
             f"{m['leader_changes']} -> {out / 'metrics.json'}")
+
+
+def _end_progress_line() -> None:
+    if sys.stderr.isatty():
+        sys.stderr.write("\n")
+
+
+def _say_interrupted(out: Path) -> None:
+    """Ctrl-C: the processes were stopped and the world wrote what it had; say so, and how
+    much (the progress line used to be left dangling, with no word of partial results)."""
+    try:
+        m = json.loads((out / "metrics.json").read_text())
+        done = f"{m['steps_completed']} of {m['steps']} steps"
+    except (OSError, ValueError, KeyError):
+        done = "no metrics.json"
+    _end_progress_line()
+    print(f"rtt run: interrupted; partial results in {out} ({done})", file=sys.stderr)
 
 
 def _progress_line(done: int, total: int) -> None:

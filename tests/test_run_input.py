@@ -6,13 +6,16 @@ left beside a second run's numbers."""
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
 
 import pytest
 
 from rtt.run_cmd import prepare_out, stopped_early
 from transport.gate import cannot_fire, parse_fault
 
-from runtime_util import rtt
+from runtime_util import ENV, rtt
 
 
 def _one_line_exit_2(proc, *words):
@@ -144,3 +147,27 @@ def test_rtt_says_its_version():
     proc = rtt("--version")
     assert proc.returncode == 0 and proc.stdout.startswith("rtt "), proc.stdout + proc.stderr
     assert proc.stdout.split()[1] not in ("", "unknown")  # the installed distribution's
+
+
+def test_ctrl_c_says_where_the_partial_results_are(tmp_path):
+    """Ctrl-C left the progress line dangling and said nothing of what was written."""
+    out = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "rtt.cli", "run", "sensing", "--clock",
+                             "wall", "--steps", "300", "--out", str(out), "--no-report",
+                             "--no-rerun"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=ENV)
+    try:
+        for line in proc.stderr:  # the progress lines: a tenth of the run is behind it
+            if line.startswith("step 30/300"):
+                break
+        proc.send_signal(signal.SIGINT)
+        rest = proc.stderr.read()
+        assert proc.wait(60) == 130, rest
+    finally:
+        proc.kill()
+        proc.wait()
+    said = [x for x in rest.splitlines() if x.startswith("rtt run: interrupted")]
+    assert said and f"partial results in {out}" in said[0], rest
+    if (out / "metrics.json").exists():  # written by the world as it stopped
+        done = json.loads((out / "metrics.json").read_text())["steps_completed"]
+        assert f"({done} of 300 steps)" in said[0], said
