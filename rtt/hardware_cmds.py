@@ -92,7 +92,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     _zenoh_args(e)
     e.set_defaults(func=estop_main)
 
-    c = sub.add_parser("cfsim", help="simulated Crazyflies on UDP (for the gateway)",
+    c = sub.add_parser("cfsim", help="(started by rtt run --backend crazyflie-sim) simulated "
+                       "Crazyflies on UDP for the gateway",
                        description="Simulated Crazyflies speaking CRTP over UDP, one per robot "
                        "of SCENARIO, on the ground at the robots' starts; connect the gateway "
                        "to udp://127.0.0.1:PORT.")

@@ -33,14 +33,16 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    a = sub.add_parser("agent", help="one robot process",
+    a = sub.add_parser("agent", help="(one process of a team; rtt run and rtt launch start it) "
+                       "one robot",
                        description="Run one robot: sense, talk to its group over Zenoh, plan.")
     _common(a)
     a.add_argument("--id", type=int, required=True, help="robot id in the scenario")
     a.add_argument("--backend", choices=["sim", "crazyflie"], default="sim",
                    help="sim: simulated physics; crazyflie: a drone flown by `rtt gateway`")
     a.set_defaults(func=agent_main)
-    w = sub.add_parser("world", help="the simulated world and referee process",
+    w = sub.add_parser("world", help="(one process of a team; rtt run and rtt launch start it) "
+                       "the simulated world and referee",
                        description="Simulate targets, hidden danger zones and attacks; record "
                        "the metrics into OUT/metrics.json.")
     _common(w)
