@@ -8,7 +8,6 @@ recompiles in every process; the cache key covers everything the generated code 
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import dataclasses
 import fcntl
 import hashlib
@@ -68,25 +67,11 @@ QP_MAX_ITER = 50
 @contextlib.contextmanager
 def quiet_native_stdout():
     """qpOASES prints its licence banner whenever a solver (and each of its memories) is
-    made; `rtt run` and `rtt plan-build` print results on stdout. It comes out by two
-    roads, both closed here: C's stdout (file descriptor 1), and Python's sys.stdout, to
-    which CasADi's Python module sends its C++ output (the road it took under pytest)."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        with open(os.devnull, "wb") as null:
-            os.dup2(null.fileno(), 1)
-        with contextlib.redirect_stdout(io.StringIO()):
-            yield
-    finally:
-        # Where stdout is a pipe or a file, C's stdout is block-buffered: flush what it
-        # holds into /dev/null before the descriptor is restored.
-        try:
-            ctypes.CDLL(None).fflush(None)
-        except (OSError, AttributeError):  # no C library to ask
-            pass
-        os.dup2(saved, 1)
-        os.close(saved)
+    made, and `rtt run` and `rtt plan-build` print results on stdout. CasADi's Python
+    module sends its C++ output to Python's sys.stdout, so that is where it is caught
+    (measured: silencing file descriptor 1 as well changed nothing, piped or not)."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        yield
 
 
 def _options(kind: str, max_iter: int) -> tuple[str, dict]:
