@@ -250,13 +250,10 @@ class Agent:
             self._followed = (k, self.id, [m.robot for m in members])
             return self.core.follow(out.state, out.commands[self.id], term,
                                     out.handed.get(self.id, ()))
-        stand_in = None
-        if self.cfg.clock == "wall" and leader is not None:
-            stand_in = self._stand_in(status, mine, leader)
+        stand_in = self._stand_in(status, mine, leader)
         got = self._await_plan(leader, k)
-        if (got is None and stand_in is None and self.cfg.clock == "wall"
-                and leader is not None and leader not in self.watcher.alive_ids("robot")):
-            # It died after its measurement went out, before its plan did.
+        if got is None and stand_in is None:
+            # It may have died after its measurement went out, before its plan did.
             stand_in = self._stand_in(status, mine, leader)
         if got is None and stand_in is not None:  # its own is the plan (it never hears it)
             out, term, ids = stand_in
@@ -291,7 +288,12 @@ class Agent:
                          wire.group_estimate(self.sc, term, ids, out.state, status.t))
         return out, term
 
-    def _stand_in(self, status: RobotStatus, mine: MemberInput, coordinator: int):
+    def _deputy(self) -> int | None:
+        """The deputy of the plan this robot follows (wall clock)."""
+        _, coordinator, members = self._followed
+        return deputy_of(coordinator, members)
+
+    def _stand_in(self, status: RobotStatus, mine: MemberInput, coordinator: int | None):
         """Wall clock, the deputy: when its coordinator's measurement of this step has not
         come by the coordinators' deadline (it is jammed, cut or frozen, or only late), or
         the coordinator is dead, the deputy plans the members it heard, under the
@@ -305,8 +307,8 @@ class Agent:
         that a merely busy coordinator is not taken over): 9 such steps were nearly all the
         plans an 8 × 8 team beside a CPU-bound process lost (97.3 % on time)."""
         k = status.step
-        if (self._followed[1] != coordinator or deputy_of(*self._followed[1:]) != self.id
-                or owner_of(self.core.term) != coordinator):
+        if (self.cfg.clock != "wall" or coordinator is None or self._followed[1] != coordinator
+                or self._deputy() != self.id or owner_of(self.core.term) != coordinator):
             return None
         deadline = self._tick_mono + MEAS_DEADLINE * self.sc.dt
         silent = lambda: self._heard("meas", coordinator, k) is None  # noqa: E731
@@ -369,8 +371,7 @@ class Agent:
         f = self._followed
         reason = k - f[0] > 2 * self.window  # orphaned: nobody has coordinated it lately
         if not reason:
-            _, coordinator, members = f
-            reason = self.id in (coordinator, deputy_of(coordinator, members))
+            reason = self.id in (f[1], self._deputy())
         if reason:
             self._candidate_until = k + self.window
         on = k <= self._candidate_until
@@ -457,7 +458,7 @@ class Agent:
         else:
             deadline = self._tick_mono + PLAN_DEADLINE * self.sc.dt
             # in wall clock also the deputy's stand-in for the coordinator (`_stand_in`)
-            deputy = deputy_of(*self._followed[1:])
+            deputy = self._deputy()
             senders = (self.ids if leader is None
                        else [leader] + ([deputy] if deputy is not None else []))
 
@@ -479,9 +480,8 @@ class Agent:
 
         def ready() -> bool:
             # A stand-in is kept until the deadline: the coordinator's own may still come.
-            b = best()
-            return (b is not None and b[0][1]
-                    and self._heard("estimate", b[1], k) is not None)
+            b = best(with_estimate=True)
+            return b is not None and owner_of(b[2].term) == b[1]
 
         def gone() -> bool:
             # Never past the next step's status: waiting on made a robot late for every

@@ -9,6 +9,7 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 
 import pytest
 
@@ -156,14 +157,17 @@ def test_ctrl_c_says_where_the_partial_results_are(tmp_path):
                              "wall", "--steps", "300", "--out", str(out), "--no-report",
                              "--no-rerun"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, env=ENV)
+    hung = threading.Timer(120, proc.kill)  # a run that hangs ends the wait below
+    hung.start()
     try:
         for line in proc.stderr:  # the progress lines: a tenth of the run is behind it
             if line.startswith("step 30/300"):
                 break
         proc.send_signal(signal.SIGINT)
         rest = proc.stderr.read()
-        assert proc.wait(60) == 130, rest
+        assert proc.wait() == 130, rest
     finally:
+        hung.cancel()
         proc.kill()
         proc.wait()
     said = [x for x in rest.splitlines() if x.startswith("rtt run: interrupted")]
