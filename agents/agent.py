@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from coordinator.election import deputy_of, elect
+from coordinator.election import TAKEOVER_STEPS, Choice, choose, deputy_of
 from coordinator.group_step import MemberInput
 from coordinator.terms import owner_of, plan_rank
 from coordinator.view import HeardView
@@ -55,9 +55,6 @@ PLAN_DEADLINE = 0.9
 LOCKSTEP_PATIENCE_S = 3.0
 # Generous: 16 robot processes building their planners on 2 cores take over a minute.
 BARRIER_TIMEOUT_S = 300.0
-# Wall clock: a coordinator whose plans (late or not) stopped for this many steps is taken
-# over by the next lowest id (a jammed or frozen one; a dead one goes at once).
-TAKEOVER_STEPS = 3
 # Start-up heartbeat. Every robot hears every other's: 16 robots at 10 Hz were 2 560
 # deliveries a second while the team was still starting.
 HEALTH_PERIOD_S = 0.25
@@ -240,18 +237,20 @@ class Agent:
             members = sorted([mine] + self._gather(k, expected,
                                                    time.monotonic() + LOCKSTEP_PATIENCE_S),
                              key=lambda m: m.robot)
-            leader = self.core.elect(k, members, leader=self._lockstep_leader(k, mine, expected))
+            choice = self.core.elect(k, members,
+                                     choice=self._lockstep_choice(k, mine, expected, status))
         elif self._candidate(k):
-            members, leader = self._elect_wall(k, mine)
+            members, choice = self._elect_wall(k, mine)
         else:
-            members, leader = [mine], None  # a plain member: the plan names its coordinator
-        if leader == self.id:
+            members, choice = [mine], None  # a plain member: the plan names its coordinator
+        if choice is not None and choice.planner == self.id:
             out, term = self._plan_for(status, members)
-            self._followed = (k, self.id, [m.robot for m in members])
+            self._followed = (k, choice.owner, [m.robot for m in members])
             return self.core.follow(out.state, out.commands[self.id], term,
                                     out.handed.get(self.id, ()))
+        leader = None if choice is None else choice.owner
         stand_in = self._stand_in(status, mine, leader)
-        got = self._await_plan(leader, k)
+        got = self._await_plan(choice, k)
         if got is None and stand_in is None:
             # It may have died after its measurement went out, before its plan did.
             stand_in = self._stand_in(status, mine, leader)
@@ -314,29 +313,39 @@ class Agent:
         silent = lambda: self._heard("meas", coordinator, k) is None  # noqa: E731
         gone = lambda: coordinator not in self.watcher.alive_ids("robot")  # noqa: E731
         self.box.wait(lambda: not silent(), deadline, gone)
-        if not silent() and not gone():
-            return None  # it speaks, so it plans
+        behind = not silent() and not gone() and self._behind(coordinator, mine, k)
+        if not silent() and not gone() and not behind:
+            return None  # it speaks, and its state is current, so it plans
         alive = self.watcher.alive_ids("robot")
-        expected = self.heard.expected(k, alive) - {self.id, coordinator}
+        away = set() if behind else {coordinator}  # one that is behind is planned for
+        expected = self.heard.expected(k, alive) - {self.id} - away
         heard = self._gather(k, expected, deadline,
-                             among=set(self.heard.view(k, alive)) - {coordinator})
+                             among=set(self.heard.view(k, alive)) - away)
         members = sorted([mine] + heard, key=lambda m: m.robot)
         out, term = self._plan_for(status, members)
         return out, term, [m.robot for m in members]
 
-    def _lockstep_leader(self, k: int, mine: MemberInput, expected: set[int]) -> int:
-        """Lockstep: the coordinator elected from every measurement that reached this
-        robot's process, those its radio then lost included. The election is the one
-        control decision every member must make alike: judged on the measurements that got
-        through, a member that lost its coordinator's measurement elected another robot and
-        waited out the lockstep patience for a plan that robot never sent. (The data of a
-        lost measurement is still lost: its sender is left out of the plan.)"""
-        steps = {mine.robot: mine.state_step}
+    def _lockstep_choice(self, k: int, mine: MemberInput, expected: set[int],
+                         status: RobotStatus) -> Choice:
+        """Lockstep: who plans, judged from every measurement that reached this robot's
+        process, those its radio then lost included. It is the one control decision every
+        member must make alike: judged on the measurements that got through, a member that
+        lost its coordinator's measurement chose another planner and waited out the
+        lockstep patience for a plan that robot never sent. (The data of a lost measurement
+        is still lost: its sender is left out of the plan.)"""
+        claims = {mine.robot: mine.claim()}
         for i in expected:
             m = self.box.get("meas", i, k)
             if m is not None:
-                steps[i] = m.state_step
-        return elect(sorted(steps), steps)
+                claims[i] = wire.member_input(m, None).claim()
+        return choose(k, claims, set(status.lost))
+
+    def _behind(self, coordinator: int, mine: MemberInput, k: int) -> bool:
+        """Wall clock: the coordinator's measurement of step k holds an older group state
+        than this robot's (it is back from a jam or a freeze): its deputy stands in once
+        more, as coordinator.election.choose has it, and merges what it brings."""
+        m = self._heard("meas", coordinator, k)
+        return m is not None and m.state_step < mine.state_step
 
     def _lost(self, status: RobotStatus) -> set[int]:
         """Teammates that are dead (killed). Lockstep: those the world's status names, so
@@ -345,6 +354,10 @@ class Agent:
         lost: at step 0 a token may still be on its way)."""
         if self.cfg.clock == "sim":
             return set(status.lost) - {self.id}
+        return self._lost_ids()
+
+    def _lost_ids(self) -> set[int]:
+        """Wall clock: see `_lost`."""
         return self._seen_alive - self.watcher.alive_ids("robot") - {self.id}
 
     def _late_command(self, k: int):
@@ -399,12 +412,23 @@ class Agent:
             # coordinator on a busy machine, and the two split the team.
             leader = current
         members = [mine]
+        choice = Choice(leader, leader)
         if leader == self.id:
             deadline = self._tick_mono + MEAS_DEADLINE * self.sc.dt
             members += self._gather(k, self.heard.expected(k, alive) - {self.id}, deadline,
                                     among=set(view))
             members.sort(key=lambda m: m.robot)
-        return members, self.core.elect(k, members, view=view, leader=leader)
+            if any(m.state_step > mine.state_step for m in members):
+                # Back from a jam or a freeze with a stale state, and its deputy has stood
+                # in for it meanwhile: it serves this step as a member of that stand-in
+                # (the deputy sees it behind too, `_behind`). Taken over already, it leads
+                # again at once, as the lowest id its view holds: the robot that took over
+                # defers to that view, not to this rule, so deferring to the rule here left
+                # each waiting for the other's plan for good.
+                judged = choose(k, {m.robot: m.claim() for m in members}, self._lost_ids())
+                if judged.stand_in and judged.owner == self.id:
+                    choice = judged
+        return members, self.core.elect(k, members, view=view, choice=choice)
 
     def _plans_from(self, coordinator: int, k: int) -> bool:
         """Whether a plan of `coordinator` naming this robot came for one of the last
@@ -447,14 +471,16 @@ class Agent:
                 out.append(wire.member_input(m, rj))
         return out
 
-    def _await_plan(self, leader: int | None,
+    def _await_plan(self, choice: Choice | None,
                     k: int) -> tuple[int, Plan, GroupEstimate] | None:
-        """(coordinator, plan, group estimate) for step k, the plan naming this robot: from
-        `leader`, or (None: a wall-clock member) from whichever coordinator sends one,
-        the newest term first. None when none came in time or its term is fenced off."""
+        """(planner, plan, group estimate) for step k, the plan naming this robot: under
+        `choice.owner`'s term from its planner, or (None: a wall-clock member) from whichever
+        coordinator sends one, the newest term first. None when none came in time or its
+        term is fenced off."""
+        leader = None if choice is None else choice.owner
         if self.cfg.clock == "sim":
             deadline = time.monotonic() + LOCKSTEP_PATIENCE_S
-            senders = [leader]
+            senders = [choice.planner]
         else:
             deadline = self._tick_mono + PLAN_DEADLINE * self.sc.dt
             # in wall clock also the deputy's stand-in for the coordinator (`_stand_in`)
@@ -479,18 +505,22 @@ class Agent:
             return max(plans, key=lambda x: x[0]) if plans else None
 
         def ready() -> bool:
-            # A stand-in is kept until the deadline: the coordinator's own may still come.
+            # A stand-in is kept until the deadline (the coordinator's own may still come),
+            # unless the rule named it (lockstep, or a coordinator that knows it is behind).
             b = best(with_estimate=True)
-            return b is not None and owner_of(b[2].term) == b[1]
+            return b is not None and (owner_of(b[2].term) == b[1]
+                                      or (choice is not None and b[1] == choice.planner))
 
         def gone() -> bool:
             # Never past the next step's status: waiting on made a robot late for every
             # step after (its measurement missed the next plan, so it waited again).
             if self.cfg.clock != "sim" and self.box.get("status", self.id, k + 1) is not None:
                 return True
-            if leader is not None and self._left_out(leader, k):
+            if choice is None:
+                return False
+            if self._left_out(choice.planner, k):
                 return True
-            return leader is not None and leader not in self.watcher.alive_ids("robot")
+            return choice.planner not in self.watcher.alive_ids("robot")
 
         self.box.wait(ready, deadline, gone)
         b = best(with_estimate=True)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from coordinator.election import elect
+from coordinator.election import Choice, choose
 from coordinator.terms import Terms
 from coordinator.group_step import (INITIAL_TAG, GroupOutput, GroupState, GroupStep,
                                     MemberInput, Tag)
@@ -146,7 +146,8 @@ class RobotCore:
         self.pending = None
         self._rejoin_tag = tag
         return MemberInput(self.id, self._position, cond.sensing_ok, self._readings,
-                           self.knowledge, rejoin, tag, self.terms.heard, self.group_state.step)
+                           self.knowledge, rejoin, tag, self.terms.heard, self.group_state.step,
+                           self.group_state.tag[1], self.group_state.owner_step)
 
     def _learn(self, step: int, cond: Condition) -> list[Event]:
         """An attack reveals its zone to the attacked robot; the group hears of it through
@@ -166,21 +167,23 @@ class RobotCore:
 
     # 2 ---------------------------------------------------------------------------------
     def elect(self, step: int, members: list[MemberInput], view: tuple[int, ...] | None = None,
-              leader: int | None = None) -> int:
-        """The coordinator of `view` (default: the members heard this step, itself
-        included): the lowest id of the freshest group state (lockstep, every member's
-        input at hand), or `leader` as the caller judged it (wall clock, HeardView)."""
+              choice: Choice | None = None, lost=()) -> Choice:
+        """Who plans `view` (default: the members heard this step, itself included): by
+        coordinator.election.choose on the members' claims (lockstep and in memory, every
+        member's input at hand), or `choice` as the caller judged it (wall clock). Only a
+        coordinator in its own name opens a term; a deputy standing in plans under the
+        absent coordinator's, which every member keeps as its leader."""
         for m in members:
             self.terms.hear(m.term)
         self.view = tuple(sorted(view if view is not None else (m.robot for m in members)))
-        if leader is None:
-            leader = elect(list(self.view), {m.robot: m.state_step for m in members})
-        if leader == self.id:
+        if choice is None:
+            choice = choose(step, {m.robot: m.claim() for m in members}, lost)
+        if choice.planner == self.id and not choice.stand_in:
             term, _ = self.terms.coordinate(self.view)
             if self.leader != self.id:
                 self._events.append(Event(step, self.id, "leader", value=term))
-        self.leader = leader
-        return leader
+        self.leader = choice.owner
+        return choice
 
     def join(self, leader: int, view) -> None:
         """Wall clock, a plain member: it did not elect; the plan it got names the leader
@@ -236,7 +239,7 @@ class RobotCore:
             # estimate. A robot whose plan is merely late opens none: that made every late
             # member force a new term on its coordinator, and each new term made the
             # members' held states look like another group's, to be merged back.
-            self.terms.coordinate(self.view)
+            self.terms.solo()
         self.leader = -1
         if self.local is None:
             self.local_tag = (self.id, self.term)

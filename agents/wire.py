@@ -50,7 +50,7 @@ def measurement(scenario: Scenario, m: MemberInput, step: int, t: float) -> Meas
     return Measurement(m.robot, step, [float(m.position[0]), float(m.position[1])],
                        m.sensing_ok, [(r.target, r.z[0], r.z[1]) for r in m.readings],
                        zones_to_wire(scenario, m.knowledge), m.term, m.state_step,
-                       m.rejoin is not None, t=t)
+                       m.rejoin is not None, m.state_term, m.owner_step, t=t)
 
 
 def rejoin(scenario: Scenario, m: MemberInput, step: int, t: float) -> Rejoin:
@@ -67,7 +67,8 @@ def member_input(msg: Measurement, rejoin_msg: Rejoin | None) -> MemberInput:
         local = estimate_from_wire(rejoin_msg.means, rejoin_msg.covs)
         tag = (rejoin_msg.tag[0], rejoin_msg.tag[1])
     return MemberInput(msg.robot, np.array(msg.position, float), msg.sensing_ok, readings,
-                       zones_from_wire(msg.zones), local, tag, msg.term, msg.state_step)
+                       zones_from_wire(msg.zones), local, tag, msg.term, msg.state_step,
+                       msg.state_term, msg.owner_step)
 
 
 def plan(term: int, step: int, members: list[int], commands: dict[int, np.ndarray],
@@ -81,13 +82,13 @@ def group_estimate(scenario: Scenario, term: int, members: list[int], state: Gro
     means, covs = estimate_to_wire(state.estimate)
     return GroupEstimate(term, state.step, members, means, covs,
                          zones_to_wire(scenario, state.knowledge), list(state.tag),
-                         [list(x) for x in sorted(state.includes)], t=t)
+                         [list(x) for x in sorted(state.includes)], state.owner_step, t=t)
 
 
 def group_state(msg: GroupEstimate) -> GroupState:
     return GroupState(estimate_from_wire(msg.means, msg.covs), zones_from_wire(msg.zones),
                       msg.step, (msg.tag[0], msg.tag[1]),
-                      frozenset((a, b) for a, b in msg.includes))
+                      frozenset((a, b) for a, b in msg.includes), msg.owner_step)
 
 
 def report(r: StepReport, position: np.ndarray, command: np.ndarray, rejected: int,

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from coordinator.election import StateClaim
+from coordinator.terms import owner_of
 from tracking.assignment import reassigned
 from tracking.ekf import Estimate, Reading, predict, update
 from tracking.events import Event, comm_zone, sensing_zone
@@ -50,6 +52,9 @@ class GroupState:
     step: int = -1
     tag: Tag = INITIAL_TAG
     includes: frozenset[Tag] = frozenset({INITIAL_TAG})
+    # The last step the coordinator owning `tag`'s term planned itself (a deputy's stand-in
+    # carries it on): how long that coordinator has been away (coordinator.election).
+    owner_step: int = -1
 
 
 @dataclass
@@ -63,6 +68,11 @@ class MemberInput:
     rejoin_tag: Tag | None = None
     term: int = 0  # the highest term it has seen
     state_step: int = -1  # step of the group state it holds (for the election)
+    state_term: int = 0  # the term that state was planned under
+    owner_step: int = -1  # the state's owner_step
+
+    def claim(self) -> StateClaim:
+        return StateClaim(self.state_step, self.state_term, self.owner_step)
 
 
 @dataclass
@@ -129,7 +139,9 @@ class GroupStep:
         result = self.planner.solve(plan_input(sc, self.ids, positions, member_ids, can_sense,
                                                prior, plan_k, assignment=assignment))
         commands = {i: result.u[self.ids.index(i)].copy() for i in member_ids}
-        new_state = GroupState(est, group_k, step, (leader, term), _recent(includes))
+        owner_step = step if owner_of(term) == leader else state.owner_step
+        new_state = GroupState(est, group_k, step, (leader, term), _recent(includes),
+                               owner_step)
         return GroupOutput(commands, new_state, knowledge, result, events,
                            {} if assignment is None else handed(sc.assignment_array(),
                                                                 assignment, self.ids, member_ids))

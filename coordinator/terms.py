@@ -11,7 +11,10 @@ Rules (Raft's, with the coordinator as the leader):
   when a member reports a term at or above its own. The last rule is what heals: a robot
   that comes back from a freeze, a partition or local planning with a term from elsewhere
   is outranked by its coordinator within the step the coordinator hears it, instead of
-  rejecting that coordinator's plans for good. A lone robot coordinates a view of itself.
+  rejecting that coordinator's plans for good.
+- A lone robot (cut off) names its local estimate with a term of its own (`solo`), a view
+  of itself, but does not raise its fence: back in range it may still follow its team's
+  term, which its deputy kept while it was away (coordinator.election).
 - A member applies a plan only when its term is not older than the newest plan term it has
   applied or opened itself (`fence`): a deposed coordinator that thaws cannot steer it.
   Members never raise the fence from what teammates merely claim, so a member that hears a
@@ -69,6 +72,18 @@ class Terms:
             self.fence = max(self.fence, self.opened)
             return self.opened, True
         return self.opened, False
+
+    def solo(self) -> int:
+        """Cut off: a term of its own names its local estimate (a new one when it just
+        went alone, or heard of a newer term). The fence stays the team's: raising it made a
+        coordinator back from a one-step jam refuse the plan its deputy made for it under
+        its own term."""
+        view = (self.robot,)
+        if self.opened < 0 or self.view != view or self.heard > self.opened:
+            self.opened = next_term(max(self.heard, self.fence), self.robot)
+            self.view = view
+            self.hear(self.opened)
+        return self.opened
 
     def follow(self, term: int) -> None:
         """It applies a plan of `term` (the caller checked `accepts`); a coordinator applying

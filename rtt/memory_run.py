@@ -49,11 +49,10 @@ def run_memory(scenario: Scenario, method: Method | str = Method.RESILIENT, seed
             if not members:
                 commands[group[0]] = cores[group[0]].alone(step)
                 continue
-            leaders = {i: cores[i].elect(step, members) for i in group}
-            leader = leaders[group[0]]
-            out = cores[leader].lead(step, members)
+            planner = {i: cores[i].elect(step, members) for i in group}[group[0]].planner
+            out = cores[planner].lead(step, members)
             for i in group:
-                commands[i] = cores[i].follow(out.state, out.commands[i], cores[leader].term,
+                commands[i] = cores[i].follow(out.state, out.commands[i], cores[planner].term,
                                               out.handed.get(i, ()))
         rec.record_step(truth, {i: cores[i].report(step) for i in ids}, positions,
                         sum(world.inside_any_zone(positions[i]) for i in ids),

@@ -78,3 +78,34 @@ def test_jammed_robot_escapes_far_enough_to_recover():
                 run = run + 1 if x in ("jammed", "escaping") else 0
                 longest = max(longest, run)
             assert longest < 60, (seed, r, longest)  # under 6 s without a radio
+
+
+def test_a_coordinator_jammed_briefly_keeps_its_team_and_its_term():
+    """`comm`: robot 0 coordinates and is jammed for a few steps at a time. Each short jam
+    used to cost two leader changes; its deputy now plans those steps under robot 0's term,
+    and robot 0 leads again in its own name once it holds the team's state."""
+    from coordinator.election import TAKEOVER_STEPS
+    m = run_memory(load_scenario("comm"), "resilient", 0).to_dict()
+    mode, lead, term = ({r: m["per_robot"][r][f] for r in ("0", "1")}
+                        for f in ("mode", "leader", "term"))
+    jams = []
+    t = 1
+    while t < len(mode["0"]):
+        if mode["0"][t] in ("jammed", "escaping") and lead["0"][t - 1] == 0:
+            end = t
+            while end < len(mode["0"]) and mode["0"][end] in ("jammed", "escaping"):
+                end += 1
+            jams.append((t, end))
+            t = end
+        t += 1
+    # (jams that cut robot 1 off too leave it nobody to stand in for)
+    short = [(a, b) for a, b in jams if b - a < TAKEOVER_STEPS
+             and all(mode["1"][s] not in ("jammed", "escaping") for s in range(a, b + 1))]
+    assert short, jams
+    for a, b in short:
+        # the deputy follows robot 0's term through the jam and the step after it
+        assert all(lead["1"][s] == 0 and term["1"][s] == term["1"][a - 1]
+                   for s in range(a, b + 1)), (a, b)
+        assert lead["0"][b] == 0 and lead["0"][b + 1] == 0  # back as a member, then leads
+    leads = [e for e in m["events"] if e["kind"] == "leader" and e["robot"] == 1]
+    assert not any(a <= e["step"] <= b + 1 for e in leads for a, b in short)

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+from coordinator.election import TAKEOVER_STEPS
+
 from rtt.memory_run import run_memory
 from tracking.scenario import load_scenario, shipped_scenarios
 
@@ -193,9 +195,13 @@ def test_partition_gives_two_coordinators_then_one_after_heal(tmp_path, four_rob
     pr = m["per_robot"]
     lead = lambda s: [pr[str(i)]["leader"][s] for i in range(4)]
     term = lambda s: [pr[str(i)]["term"][s] for i in range(4)]
-    for s in range(21, 50):  # partitioned (t in [2, 5) s, dt 0.1)
-        assert lead(s)[:2] == [0, 0] and lead(s)[2:] == [2, 2], (s, lead(s))
+    # Partitioned (t in [2, 5) s, dt 0.1): for TAKEOVER_STEPS steps robot 2 stands in for
+    # its unreachable coordinator (robot 0's term, robot 0 its leader), then leads its side.
+    for s in range(20, 50):
+        far = [0, 0] if s < 20 + TAKEOVER_STEPS else [2, 2]
+        assert lead(s)[:2] == [0, 0] and lead(s)[2:] == far, (s, lead(s))
         assert term(s)[0] == term(s)[1] != term(s)[2] == term(s)[3]
+    assert all(pr["2"]["solve_ms"][s] > 0 for s in range(20, 50))
     assert lead(15) == [0, 0, 0, 0]
     for s in range(51, 70):  # healed: one coordinator, one estimate
         assert lead(s) == [0, 0, 0, 0] and len(set(term(s))) == 1

@@ -7,6 +7,7 @@ import math
 import queue
 
 import msgpack
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -451,10 +452,15 @@ def test_payloads_of_the_old_codec_decode_and_re_encode_to_the_same_map():
         # Same map, plus the fields added since (OPTIONAL_FIELDS) at their defaults; only
         # the key order differs (the header now comes last).
         for f in OPTIONAL_FIELDS.get(got.KIND, ()):
-            assert again.pop(f) in ([], {})
+            assert again.pop(f) == _default(type(got), f)
         assert again == msgpack.unpackb(payload, strict_map_key=False)
         if not OPTIONAL_FIELDS.get(got.KIND):
             assert len(encode(got)) == len(payload)
+
+
+def _default(cls, name: str):
+    info = next(f for f in msgspec.structs.fields(cls) if f.name == name)
+    return info.default_factory() if info.default is msgspec.NODEFAULT else info.default
 
 
 def old_style(msg) -> bytes:

@@ -298,6 +298,10 @@ class Measurement(Header, tag="meas"):
     term: Count = 0  # the highest term it has seen
     state_step: StateStep = -1  # step of the group state it holds (−1: the initial one)
     rejoin: bool = False  # a Rejoin with its local estimate goes with this measurement
+    # That state's term, and the last step the term's coordinator planned it itself: who
+    # plans the group (a deputy stands in for a coordinator away ≤ 3 steps).
+    state_term: Count = 0
+    owner_step: StateStep = -1
 
     def __post_init__(self):
         if _DECODING.on and not self.sensing_ok and self.readings:
@@ -372,6 +376,7 @@ class GroupEstimate(Header, tag="estimate"):
     zones: Zones = []  # every zone the group knows
     tag: Tag = msgspec.field(default_factory=lambda: [-1, 0])  # [coordinator, term]
     includes: Tags = []  # tags folded in this step
+    owner_step: StateStep = -1  # the last step the term's coordinator planned itself
 
     def __post_init__(self):
         if _DECODING.on:
@@ -430,6 +435,8 @@ OPTIONAL_FIELDS: dict[str, frozenset[str]] = {
     "report": frozenset({"known_sensing", "known_comm"}),
     "plan": frozenset({"handed"}),
     "status": frozenset({"lost"}),
+    "meas": frozenset({"state_term", "owner_step"}),
+    "estimate": frozenset({"owner_step"}),
 }
 
 Message = Union[Tick, TargetTruth, RobotStatus, Control, FaultOrder, Pose, Measurement, Health,
