@@ -12,6 +12,11 @@ in-memory run. Under `wall` only the robots that may have to coordinate listen t
 measurements (`candidate`); the others publish theirs and take the newest-term plan that
 names them. Every delivered message costs its receiver ~0.13 ms of CPU here, so "everyone
 hears everyone" (M² deliveries a step) was most of the CPU at 16 robots and all of it at 32.
+
+The module is the step's flow for both clocks, kept in one place so it reads top to
+bottom (about 460 lines); who plans, who stands in and which plan wins are decided in
+coordinator/ (`election`, `roles`, `terms`), and what came through the radio is looked up
+in `team_inbox`.
 """
 
 from __future__ import annotations
@@ -23,10 +28,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from coordinator.election import TAKEOVER_STEPS, Choice, choose, deputy_of
+from coordinator.election import Choice, choose
 from coordinator.group_step import MemberInput
 from coordinator.terms import owner_of, plan_rank
-from coordinator.view import HeardView
+from coordinator.roles import WallRoles
 from tracking.methods import Method
 from tracking.scenario import Scenario
 from transport import keys
@@ -35,11 +40,12 @@ from transport.codec import STALE_TERM, Rejected
 from transport.config import SessionSettings
 from transport.gate import Fault, LinkGate, LockstepRadio
 from transport.mailbox import Mailbox, Stopped
-from transport.messages import GroupEstimate, Health, Measurement, Plan, Rejoin, RobotStatus
+from transport.messages import GroupEstimate, Health, Plan, RobotStatus
 
 from . import wire
 from .backend import Backend
 from .runtime import quiet_gc
+from .team_inbox import TeamInbox
 from .robot_core import LOCAL, Condition, RobotCore
 
 log = logging.getLogger("rtt.agent")
@@ -89,21 +95,14 @@ class Agent:
                 self.gate.schedule(f)
         self.radio = LockstepRadio(cfg.faults, cfg.seed)
         self.ids = [r.id for r in self.sc.robots]
-        self._verdicts: dict[tuple[str, int, int], bool] = {}
         self._stale_seen: set[tuple] = set()
-        # Wall clock: teammates heard within the liveliness lease stay in the view, and a
-        # robot stays a candidate that long after its last reason to be one.
+        # Wall clock: its part in the team (candidate, coordinator, deputy), judged from
+        # what it heard and followed; the window is the liveliness lease in steps.
         self.window = max(1, math.ceil(cfg.settings.lease_ms / 1e3 / self.sc.dt))
-        self.heard = HeardView(self.id, self.window)
-        for i in self.ids:  # all passed the start-up barrier together: heard "before step 0"
-            self.heard.heard(i, -1)
+        self.roles = WallRoles(self.id, self.ids, self.window)
+        self.heard = self.roles.heard
         self._meas_subs: list = []
         self._seen_alive: set[int] = set()
-        self._candidate_until = -1  # last step it has a reason to listen to measurements
-        # (step, coordinator, members) of the last plan it applied. At the start: robot 0's
-        # team, so only the lowest ids listen to measurements (every robot listening at
-        # once is 16² deliveries a step, at the moment the planners warm up).
-        self._followed: tuple[int, int, list[int]] = (0, min(self.ids), list(self.ids))
 
     def _now(self) -> float:
         """Run time: the step's time plus what has elapsed since its status arrived."""
@@ -122,6 +121,8 @@ class Agent:
                            f"{prefix}/robot/*/health", f"{prefix}/group/**"])
             self.bus, self.box = bus, Mailbox(bus)
             self.watcher = bus.watcher()
+            self.inbox = TeamInbox(self.id, self.ids, self.box, self.watcher,
+                                   self.radio if lockstep else None)
             if lockstep:
                 self._listen(True)  # every member hears every measurement, as in memory
             else:
@@ -201,7 +202,7 @@ class Agent:
         self._t = status.t
         self._tick_mono = self.box.arrived.get(k, time.monotonic())
         self.box.advance(k)
-        self._verdicts = {key: v for key, v in self._verdicts.items() if key[2] >= k}
+        self.inbox.new_step(k, status.t)
         self._seen_alive |= self.watcher.alive_ids("robot")  # for `_lost`, every step
         cond = self._condition(status)
         self.heard.own_radio(k, cond.comm_ok)
@@ -234,9 +235,8 @@ class Agent:
         self.bus.publish(keys.robot_meas(run, self.id), wire.measurement(sc, mine, k, status.t))
         if self.cfg.clock == "sim":
             expected = set(status.group) - {self.id}
-            members = sorted([mine] + self._gather(k, expected,
-                                                   time.monotonic() + LOCKSTEP_PATIENCE_S),
-                             key=lambda m: m.robot)
+            heard = self.inbox.gather(k, expected, time.monotonic() + LOCKSTEP_PATIENCE_S)
+            members = sorted([mine] + heard, key=lambda m: m.robot)
             choice = self.core.elect(k, members,
                                      choice=self._lockstep_choice(k, mine, expected, status))
         elif self._candidate(k):
@@ -245,7 +245,7 @@ class Agent:
             members, choice = [mine], None  # a plain member: the plan names its coordinator
         if choice is not None and choice.planner == self.id:
             out, term = self._plan_for(status, members)
-            self._followed = (k, choice.owner, [m.robot for m in members])
+            self.roles.follow(k, choice.owner, [m.robot for m in members])
             return self.core.follow(out.state, out.commands[self.id], term,
                                     out.handed.get(self.id, ()))
         leader = None if choice is None else choice.owner
@@ -256,18 +256,17 @@ class Agent:
             stand_in = self._stand_in(status, mine, leader)
         if got is None and stand_in is not None:  # its own is the plan (it never hears it)
             out, term, ids = stand_in
-            self._followed = (k, leader, ids)
+            self.roles.follow(k, leader, ids)
             return self.core.follow(out.state, out.commands[self.id], term,
                                     out.handed.get(self.id, ()))
         if got is None:
             late = self._late_command(k)
-            if self.cfg.clock == "wall" and (late is not None
-                                             or k - self._followed[0] <= self.window):
+            if self.cfg.clock == "wall" and self.roles.still_led(k, late is not None):
                 return self.core.late(k, late)  # its coordinator is there, only late
             return self.core.alone(k, LOCAL, late)
         _, plan, est = got
         coordinator = owner_of(plan.term)  # a stand-in speaks for its term's coordinator
-        self._followed = (k, coordinator, list(plan.members))
+        self.roles.follow(k, coordinator, plan.members)
         if leader is None:
             self.core.join(coordinator, plan.members)
         return self.core.follow(wire.group_state(est), plan.commands[self.id], plan.term,
@@ -287,11 +286,6 @@ class Agent:
                          wire.group_estimate(self.sc, term, ids, out.state, status.t))
         return out, term
 
-    def _deputy(self) -> int | None:
-        """The deputy of the plan this robot follows (wall clock)."""
-        _, coordinator, members = self._followed
-        return deputy_of(coordinator, members)
-
     def _stand_in(self, status: RobotStatus, mine: MemberInput, coordinator: int | None):
         """Wall clock, the deputy: when its coordinator's measurement of this step has not
         come by the coordinators' deadline (it is jammed, cut or frozen, or only late), or
@@ -306,11 +300,10 @@ class Agent:
         that a merely busy coordinator is not taken over): 9 such steps were nearly all the
         plans an 8 × 8 team beside a CPU-bound process lost (97.3 % on time)."""
         k = status.step
-        if (self.cfg.clock != "wall" or coordinator is None or self._followed[1] != coordinator
-                or self._deputy() != self.id or owner_of(self.core.term) != coordinator):
+        if self.cfg.clock != "wall" or not self.roles.stands_in_for(coordinator, self.core.term):
             return None
         deadline = self._tick_mono + MEAS_DEADLINE * self.sc.dt
-        silent = lambda: self._heard("meas", coordinator, k) is None  # noqa: E731
+        silent = lambda: self.inbox.heard("meas", coordinator, k) is None  # noqa: E731
         gone = lambda: coordinator not in self.watcher.alive_ids("robot")  # noqa: E731
         self.box.wait(lambda: not silent(), deadline, gone)
         behind = not silent() and not gone() and self._behind(coordinator, mine, k)
@@ -318,9 +311,9 @@ class Agent:
             return None  # it speaks, and its state is current, so it plans
         alive = self.watcher.alive_ids("robot")
         away = set() if behind else {coordinator}  # one that is behind is planned for
-        expected = self.heard.expected(k, alive) - {self.id} - away
-        heard = self._gather(k, expected, deadline,
-                             among=set(self.heard.view(k, alive)) - away)
+        expected = self.heard.awaited(k, alive) - {self.id} - away
+        heard = self.inbox.gather(k, expected, deadline,
+                                  among=set(self.heard.view(k, alive)) - away)
         members = sorted([mine] + heard, key=lambda m: m.robot)
         out, term = self._plan_for(status, members)
         return out, term, [m.robot for m in members]
@@ -344,7 +337,7 @@ class Agent:
         """Wall clock: the coordinator's measurement of step k holds an older group state
         than this robot's (it is back from a jam or a freeze): its deputy stands in once
         more, as coordinator.election.choose has it, and merges what it brings."""
-        m = self._heard("meas", coordinator, k)
+        m = self.inbox.heard("meas", coordinator, k)
         return m is not None and m.state_step < mine.state_step
 
     def _lost(self, status: RobotStatus) -> set[int]:
@@ -364,30 +357,17 @@ class Agent:
         """Its command in the newest plan of the last two steps that named it but came too
         late to apply, if any (wall clock). Such a plan also counts as a coordinator that
         is still there: no reason to listen to measurements or to solve alone."""
-        if self.cfg.clock == "sim":
+        got = None if self.cfg.clock == "sim" else self.inbox.late_plan(k, self.core.accepts)
+        if got is None:
             return None
-        for s in (k, k - 1, k - 2):
-            for c in self.ids:
-                p = self.box.get("plan", c, s)
-                if p is not None and self.id in p.commands and self.core.accepts(p.term):
-                    self._followed = (max(self._followed[0], s), owner_of(p.term),
-                                      list(p.members))
-                    return p.commands[self.id]
-        return None
+        s, p = got
+        self.roles.saw_late(s, p.term, p.members)
+        return p.commands[self.id]
 
     # -- wall clock -------------------------------------------------------------------------
     def _candidate(self, k: int) -> bool:
-        """Whether this robot listens to measurements (it may have to coordinate): while it
-        coordinates; as the deputy (the lowest other id of the plan it follows); and while
-        no plan has reached it for two leases. It stays one for a lease after its last
-        reason, so a late plan or one missed step does not make it drop and re-subscribe."""
-        f = self._followed
-        reason = k - f[0] > 2 * self.window  # orphaned: nobody has coordinated it lately
-        if not reason:
-            reason = self.id in (f[1], self._deputy())
-        if reason:
-            self._candidate_until = k + self.window
-        on = k <= self._candidate_until
+        """Whether it listens to measurements this step (`WallRoles.candidate`)."""
+        on = self.roles.candidate(k)
         self._listen(on)
         return on
 
@@ -396,27 +376,22 @@ class Agent:
         (HeardView), so a late message changes no view, and its lowest id coordinates.
         Lockstep's freshness rule (an up-to-date robot first) needs every robot to know
         every other's state at this step, which wall clock cannot promise: judged from
-        late or missing measurements it named a different coordinator at every robot. A
-        coordinator whose state is stale gets the members' newer estimate back the next
-        step (they see their state's tag missing from its `includes` and send it)."""
+        late or missing measurements it named a different coordinator at every robot.
+        Back within TAKEOVER_STEPS, a coordinator behind its deputy serves a step as a
+        member (below); back after a takeover it leads again with its stale state, and the
+        members send their newer estimate the next step (they see their state's tag
+        missing from its `includes`)."""
         self.box.pump(0)
-        self._note_heard(k)
+        self.inbox.note_heard(k, self.heard, self.window)
         alive = self.watcher.alive_ids("robot")
         view = self.heard.view(k, alive)
-        leader = self.heard.coordinator(k, alive)
-        current = self._followed[1]
-        if (leader != current != self.id and current in alive
-                and self._plans_from(current, k)):
-            # Its coordinator is late, not gone: its plans still come. A deputy that took
-            # over whenever the coordinator's measurement was a step late opened a second
-            # coordinator on a busy machine, and the two split the team.
-            leader = current
+        leader = self.roles.coordinator(k, alive, lambda c: self.inbox.plans_from(c, k))
         members = [mine]
         choice = Choice(leader, leader)
         if leader == self.id:
             deadline = self._tick_mono + MEAS_DEADLINE * self.sc.dt
-            members += self._gather(k, self.heard.expected(k, alive) - {self.id}, deadline,
-                                    among=set(view))
+            members += self.inbox.gather(k, self.heard.awaited(k, alive) - {self.id},
+                                         deadline, among=set(view))
             members.sort(key=lambda m: m.robot)
             if any(m.state_step > mine.state_step for m in members):
                 # Back from a jam or a freeze with a stale state, and its deputy has stood
@@ -430,47 +405,7 @@ class Agent:
                     choice = judged
         return members, self.core.elect(k, members, view=view, choice=choice)
 
-    def _plans_from(self, coordinator: int, k: int) -> bool:
-        """Whether a plan of `coordinator` naming this robot came for one of the last
-        TAKEOVER_STEPS steps, in time or not."""
-        return any((p := self.box.get("plan", coordinator, s)) is not None
-                   and self.id in p.commands for s in range(k, k - TAKEOVER_STEPS - 1, -1))
-
-    def _note_heard(self, k: int) -> None:
-        for i in self.ids:
-            for s in range(k, k - self.window - 1, -1):
-                m = self.box.get("meas", i, s)
-                if m is not None:
-                    self.heard.heard(i, s)
-                    break
-
     # -- both clocks ----------------------------------------------------------------------
-    def _gather(self, k: int, expected: set[int], deadline: float,
-                among: set[int] | None = None) -> list[MemberInput]:
-        """The other members' inputs for step k: every expected one (or its sender gone, or
-        the deadline); in wall clock also whoever else of `among` came in time."""
-
-        def complete(i: int) -> bool:
-            m = self._heard("meas", i, k)
-            return m is not None and (not m.rejoin or self._heard("rejoin", i, k) is not None)
-
-        def lost_to_radio(i: int) -> bool:
-            return self._dropped("meas", i, k) or self._dropped("rejoin", i, k)
-
-        def gone() -> bool:
-            alive = self.watcher.alive_ids("robot")
-            return all(complete(i) or i not in alive or lost_to_radio(i) for i in expected)
-
-        self.box.wait(lambda: all(complete(i) for i in expected), deadline, gone)
-        pool = expected if among is None else (expected | among) - {self.id}
-        out = []
-        for i in sorted(pool):
-            if complete(i):
-                m: Measurement = self._heard("meas", i, k)
-                rj: Rejoin | None = self._heard("rejoin", i, k) if m.rejoin else None
-                out.append(wire.member_input(m, rj))
-        return out
-
     def _await_plan(self, choice: Choice | None,
                     k: int) -> tuple[int, Plan, GroupEstimate] | None:
         """(planner, plan, group estimate) for step k, the plan naming this robot: under
@@ -484,17 +419,17 @@ class Agent:
         else:
             deadline = self._tick_mono + PLAN_DEADLINE * self.sc.dt
             # in wall clock also the deputy's stand-in for the coordinator (`_stand_in`)
-            deputy = self._deputy()
+            deputy = self.roles.deputy()
             senders = (self.ids if leader is None
                        else [leader] + ([deputy] if deputy is not None else []))
 
         def best(with_estimate: bool = False):
             plans = []
             for c in senders:
-                p = self._heard("plan", c, k)
+                p = self.inbox.heard("plan", c, k)
                 if p is None or self.id not in p.commands:
                     continue
-                if with_estimate and self._heard("estimate", c, k) is None:
+                if with_estimate and self.inbox.heard("estimate", c, k) is None:
                     continue
                 if leader is not None and owner_of(p.term) != leader:
                     continue  # a plan of another coordinator than the one it elected
@@ -518,13 +453,13 @@ class Agent:
                 return True
             if choice is None:
                 return False
-            if self._left_out(choice.planner, k):
+            if self.inbox.left_out(choice.planner, k, self.core.accepts):
                 return True
             return choice.planner not in self.watcher.alive_ids("robot")
 
         self.box.wait(ready, deadline, gone)
         b = best(with_estimate=True)
-        return None if b is None else (b[1], b[2], self._heard("estimate", b[1], k))
+        return None if b is None else (b[1], b[2], self.inbox.heard("estimate", b[1], k))
 
     def _stale(self, msg, sender: int) -> None:
         """A plan of an older term than this robot's view: dropped, counted, never applied."""
@@ -533,33 +468,3 @@ class Agent:
             self._stale_seen.add(key)
             self.bus.counter.add(Rejected(STALE_TERM, f"term {msg.term} < {self.core.terms.fence}"))
             self.box.take(msg.KIND, sender, msg.step)
-
-    def _heard(self, kind: str, sender: int, k: int):
-        """A team message of step k from `sender`, if it came through this robot's radio.
-
-        Lockstep judges the radio at the step the message belongs to (once per message, so
-        a drop fault draws once), not at whatever moment it happened to arrive.
-        """
-        m = self.box.get(kind, sender, k)
-        if m is None or self.cfg.clock != "sim":
-            return m
-        return m if self._verdict(kind, sender, k) else None
-
-    def _verdict(self, kind: str, sender: int, k: int) -> bool:
-        key = (kind, sender, k)
-        if key not in self._verdicts:
-            self._verdicts[key] = self.radio.passes(sender, self.id, kind, k, self._t)
-        return self._verdicts[key]
-
-    def _left_out(self, leader: int, k: int) -> bool:
-        """Lockstep: the leader's plan of step k came, and either the radio lost it (or its
-        estimate), or it leaves this robot out (its measurement was lost on the way). A plan
-        of a fenced-off term is no answer (a stale or forged one)."""
-        p = self._heard("plan", leader, k)
-        return (self._dropped("plan", leader, k) or self._dropped("estimate", leader, k)
-                or (p is not None and self.id not in p.commands and self.core.accepts(p.term)))
-
-    def _dropped(self, kind: str, sender: int, k: int) -> bool:
-        """Lockstep: a message of step k from `sender` came, and the radio lost it."""
-        return (self.cfg.clock == "sim" and self.box.get(kind, sender, k) is not None
-                and not self._verdict(kind, sender, k))

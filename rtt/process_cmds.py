@@ -10,6 +10,7 @@ import signal
 import sys
 from pathlib import Path
 
+from rtt.flags import add_team_flags
 from tracking.methods import Method
 
 DEFAULT_RUN = "rtt"
@@ -22,14 +23,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     z = p.add_mutually_exclusive_group()
     z.add_argument("--zenoh", metavar="CONFIG", help="Zenoh JSON5 config file")
     z.add_argument("--zenoh-json", metavar="JSON", help=argparse.SUPPRESS)
-    p.add_argument("--method", choices=[m.value for m in Method], default=Method.RESILIENT.value)
-    p.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
-    p.add_argument("--clock", choices=["sim", "wall"], default="sim",
-                   help="sim: lockstep on the world's tick; wall: real time at dt")
-    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
-                   help="cut:robotN@T+D, drop:robotN=F@T+D, delay:robotN=200ms@T+D "
-                   "(kill faults are carried out by `rtt run`)")
-    p.add_argument("--log-level", default="WARNING")
+    add_team_flags(p, process=True)
+    p.add_argument("--log-level", default="WARNING",
+                   help="DEBUG, INFO, WARNING (default) or ERROR, to stderr")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import rtt
-from tracking.methods import Method
+from rtt.flags import add_team_flags
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -18,8 +18,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        description="Run SCENARIO (a shipped name or a YAML path) and write "
                        "DIR/metrics.json.")
     p.add_argument("scenario", help="shipped scenario name or path to a scenario file")
-    p.add_argument("--method", choices=[m.value for m in Method], default=Method.RESILIENT.value)
-    p.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
+    add_team_flags(p)
     p.add_argument("--steps", type=int, default=None, help="default: the scenario's steps")
     p.add_argument("--out", default=None,
                    help="output directory; one that holds a run is refused without --force "
@@ -28,12 +27,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--transport", choices=["zenoh", "memory"], default="zenoh",
                    help="zenoh: the world and one OS process per robot on loopback Zenoh; "
                    "memory: the reference run, everything in this one process")
-    p.add_argument("--clock", choices=["sim", "wall"], default="sim",
-                   help="sim: lockstep, as fast as the processes allow; wall: real time at dt")
-    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
-                   help="kill:leader@T, kill:robotN@T, freeze:leader@T+D, cut:robotN@T+D, "
-                   "drop:robotN=F@T+D, delay:robotN=200ms@T+D, partition:0,1|2,3@T+D (T, D in "
-                   "seconds of run time); repeatable; one that could never fire is refused")
     p.add_argument("--backend", choices=["sim", "crazyflie-sim"], default="sim",
                    help="sim: the simulated physics loop; crazyflie-sim: agents → gateway → "
                    "cflib → simulated Crazyflies (the code path of a flight)")

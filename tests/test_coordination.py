@@ -7,6 +7,7 @@ import pytest
 from agents.robot_core import HOLD_STEPS, LOCAL, Condition, RobotCore
 from coordinator.election import TAKEOVER_STEPS, Choice, StateClaim, choose, deputy_of
 from coordinator.terms import TERM_ID_BITS, Terms, epoch_of, next_term, owner_of, plan_rank
+from coordinator.roles import Followed, WallRoles
 from coordinator.view import HeardView
 from tracking.scenario import load_scenario
 
@@ -109,6 +110,21 @@ def test_the_coordinator_waits_only_for_those_heard_last_step():
     v.heard(1, 4)
     v.heard(2, 2)
     assert v.expected(5, alive={1, 2}) == {1}
+
+
+def test_a_member_back_from_a_one_step_jam_is_waited_for():
+    """Robot 2 was jammed at step 4. Its measurement and rejoin of step 5 came after the
+    others', the coordinator planned without it, and it coasted where memory merged it."""
+    v = HeardView(0, window=5)
+    for s in range(5):
+        v.own_radio(s, True)
+        v.heard(1, s)
+        if s != 4:
+            v.heard(2, s)
+    v.heard(3, 2)  # silent for two steps: taken if it comes, not waited for
+    assert v.awaited(5, alive={1, 2, 3}) == {1, 2}
+    assert v.expected(5, alive={1, 2, 3}) == {1}
+    assert v.coordinator(5, alive={1, 2, 3}) == 0
 
 
 def test_a_coordinator_back_from_a_jam_waits_for_those_it_heard_before_it():
@@ -218,6 +234,60 @@ def test_a_lone_robot_keeps_its_teams_fence():
     assert c.accepts(t)
     c.follow(t)  # the deputy's stand-in, under its own term
     assert c.current == t
+
+
+# ---- wall clock: one robot's part (coordinator.roles.WallRoles) --------------------------
+
+def roles(robot: int, ids=(0, 1, 2, 3), window: int = 5) -> WallRoles:
+    return WallRoles(robot, ids, window)
+
+
+def test_at_the_start_only_the_coordinator_and_its_deputy_listen():
+    assert [roles(i).candidate(0) for i in range(4)] == [True, True, False, False]
+
+
+def test_a_robot_stays_a_candidate_for_a_lease_after_its_last_reason():
+    r = roles(1)
+    assert r.candidate(0)
+    r.follow(1, 0, (0, 2, 3))  # a plan that no longer names it
+    assert r.deputy() == 2
+    assert all(r.candidate(s) for s in range(1, 6)) and not r.candidate(6)
+
+
+def test_a_robot_no_plan_reached_for_two_leases_listens_again():
+    r = roles(3)
+    assert not r.candidate(10)
+    assert r.candidate(11)  # 11 − 0 > 2 × 5: orphaned, it may have to elect its own
+
+
+def test_a_coordinator_whose_plans_still_come_is_not_taken_over():
+    r = roles(1)
+    r.follow(9, 0, (0, 1, 2))
+    r.heard.heard(2, 9)  # robot 0 not heard at step 9: jammed, or only late
+    r.heard.own_radio(9, True)
+    assert r.coordinator(10, {0, 1, 2}, plans_from=lambda c: True) == 0
+    assert r.coordinator(10, {0, 1, 2}, plans_from=lambda c: False) == 1
+    assert r.coordinator(10, {1, 2}, plans_from=lambda c: True) == 1  # dead: at once
+
+
+def test_only_the_deputy_of_the_followed_plan_stands_in_under_its_coordinators_term():
+    t0 = next_term(0, 0)
+    deputy, other = roles(1), roles(2)
+    for r in (deputy, other):
+        r.follow(9, 0, (0, 1, 2))
+    assert deputy.stands_in_for(0, t0)
+    assert not other.stands_in_for(0, t0)
+    assert not deputy.stands_in_for(0, next_term(t0, 1))  # it follows another term now
+    assert not deputy.stands_in_for(None, t0)
+
+
+def test_a_late_plan_keeps_a_member_with_its_coordinator_for_a_lease():
+    r = roles(2)
+    r.follow(10, 0, (0, 1, 2))
+    assert r.still_led(15, late_plan=False) and not r.still_led(16, late_plan=False)
+    assert r.still_led(40, late_plan=True)
+    r.saw_late(14, next_term(0, 1), (1, 2))
+    assert r.followed == Followed(14, 1, (1, 2)) and r.deputy() == 2
 
 
 # ---- the robot core when a plan is late --------------------------------------------------

@@ -1,0 +1,28 @@
+"""Command-line flags that `rtt run` and the processes it starts (`rtt agent`, `rtt world`)
+share, declared once so that the two can never drift apart."""
+
+from __future__ import annotations
+
+import argparse
+
+from tracking.methods import Method
+
+FAULT_SPECS = ("kill:leader@T, kill:robotN@T, freeze:leader@T+D, cut:robotN@T+D, "
+               "drop:robotN=F@T+D, delay:robotN=200ms@T+D, partition:0,1|2,3@T+D (T, D in "
+               "seconds of run time)")
+
+
+def add_team_flags(p: argparse.ArgumentParser, *, process: bool = False) -> None:
+    """--method, --seed, --clock and --fault. `process`: the help of a process that
+    `rtt run` (or `rtt launch`) starts, which carries out no process fault itself."""
+    p.add_argument("--method", choices=[m.value for m in Method], default=Method.RESILIENT.value,
+                   help="resilient: the paper's method (default); the others are its "
+                   "baselines (see README)")
+    p.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
+    p.add_argument("--clock", choices=["sim", "wall"], default="sim",
+                   help="sim: lockstep on the world's tick, as fast as the processes allow; "
+                   "wall: real time at dt")
+    where = ("; kill and freeze are carried out by the launcher (`rtt run`, `rtt launch`)"
+             if process else "; repeatable; one that could never fire is refused")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help=FAULT_SPECS + where)
