@@ -18,6 +18,7 @@ from transport.codec import Decoder, Limits, Rejected, decode, encode
 from transport.config import SessionSettings, load_settings, loopback_settings, mesh_settings
 from transport.gate import HOLD, IN, OUT, PASS, LinkGate, parse_duration, parse_fault
 from transport.messages import (
+    COMMANDS,
     EVENT_KINDS,
     FAULT_ACTIONS,
     MESSAGE_TYPES,
@@ -88,7 +89,10 @@ def any_message(draw):
     r = draw(robot_id)
     h = {k: draw(v) for k, v in header("world" if kind in ("tick", "truth", "status", "control", "fault") else f"robot/{r}").items()}
     if kind == "tick":
-        return keys.world_tick(RUN), Tick(draw(step), [[x] for x in draw(ids)], **h)
+        members = draw(ids)  # distinct ids, cut into radio groups of any sizes
+        cuts = sorted(draw(st.sets(st.integers(1, max(1, len(members) - 1)), max_size=3)))
+        groups = [members[a:b] for a, b in zip([0, *cuts], [*cuts, len(members)]) if members[a:b]]
+        return keys.world_tick(RUN), Tick(draw(step), groups, **h)
     if kind == "truth":
         return keys.world_truth(RUN), TargetTruth(draw(step), draw(st.lists(vec2, max_size=8)), **h)
     if kind == "status":
@@ -96,7 +100,8 @@ def any_message(draw):
                           draw(zones), **h)
         return keys.world_status(RUN, r), msg
     if kind == "control":
-        return keys.world_control(RUN), Control("stop", draw(st.text(max_size=20)), **h)
+        return keys.world_control(RUN), Control(draw(st.sampled_from(COMMANDS)),
+                                                draw(st.text(max_size=20)), **h)
     if kind == "fault":
         return keys.world_fault(RUN), FaultOrder(draw(step), draw(st.sampled_from(FAULT_ACTIONS)),
                                                  r, **h)
@@ -110,7 +115,8 @@ def any_message(draw):
         return keys.robot_meas(RUN, r), Measurement(r, draw(step), draw(vec2), ok, readings,
                                                     draw(zones), draw(step),
                                                     draw(st.integers(-1, 10**6)),
-                                                    draw(st.booleans()), **h)
+                                                    draw(st.booleans()), draw(step),
+                                                    draw(st.integers(-1, 10**6)), **h)
     if kind == "health":
         msg = Health(r, draw(step), draw(mode), draw(st.integers(0, 10**6)), draw(ids), draw(step), **h)
         return keys.robot_health(RUN, r), msg
@@ -138,7 +144,7 @@ def any_message(draw):
     means, covs = draw(estimate_arrays())
     tag = st.tuples(st.integers(-1, 255), st.integers(0, 10**6)).map(list)
     msg = GroupEstimate(draw(step), draw(step), draw(ids), means, covs, draw(zones), draw(tag),
-                        draw(st.lists(tag, max_size=3)), **h)
+                        draw(st.lists(tag, max_size=3)), draw(st.integers(-1, 10**6)), **h)
     return keys.group_estimate(RUN, r), msg
 
 

@@ -1,5 +1,7 @@
 """The world's attack, jamming and recovery rules."""
 
+import dataclasses
+
 import numpy as np
 
 from sim_backend.world import World
@@ -7,17 +9,23 @@ from tracking.scenario import load_scenario
 
 
 def test_ratio_jamming_needs_a_far_teammate():
+    """Two ways to be jammed (ALGORITHM.md): outright by the distance ratio, else by the
+    random draw on the attack field. Seeds only change the draw."""
     sc = load_scenario("comm")  # comm zone at [0.1, 0], ratio 0.1
     zone = sc.comm_zones[0]
     near_centre = np.array(zone.mean) + [0.05, 0.0]
-    # Teammate 2 m away: 0.05 < 0.1 * 2 → jammed outright, whatever the draw.
-    world = World(sc, 0)
-    status = world.attack(np.array([near_centre, near_centre + [2.0, 0.0]]))
-    assert status[0].comm_jammed and 0 in status[0].new_comm
-    # Teammate 0.1 m away: 0.05 > 0.01, only the random draw can jam; far robot never is.
-    world = World(sc, 0)
-    far = np.array([[-2.0, 2.0], [-2.0, 1.9]])
-    assert not any(s.comm_jammed for s in world.attack(far))
+    seeds = range(200)
+
+    def jammed(positions, seed):
+        return World(sc, seed).attack(np.array(positions))[0].comm_jammed
+
+    # Teammate 2 m away: 0.05 < 0.1 × 2, jammed outright, whatever the draw.
+    assert all(jammed([near_centre, near_centre + [2.0, 0.0]], s) for s in seeds)
+    # Teammate 1 cm away: 0.05 > 0.1 × 0.01, so only the draw can jam: at some seeds.
+    drawn = sum(jammed([near_centre, near_centre + [0.01, 0.0]], s) for s in seeds)
+    assert 0 < drawn < len(seeds) / 2
+    # Far from the zone: never.
+    assert not any(jammed([[-2.0, 2.0], [-2.0, 1.9]], s) for s in seeds)
 
 
 def test_recovery_only_after_leaving_the_field():
@@ -47,3 +55,21 @@ def test_targets_move_linearly_and_random_walk_is_seeded():
     for _ in range(10):
         world.advance_targets()
     assert np.allclose(world.targets - start, [[0.1, 0.0], [0.1, 0.0]])
+    # Target 1 on a random walk: the same seed walks the same path, another seed another,
+    # and the drift stays the linear one (target 0 is untouched).
+    walk = dataclasses.replace(sc.targets[1], motion="random_walk", sigma=0.25)
+    sc = dataclasses.replace(sc, targets=(sc.targets[0], walk))
+
+    def path(seed):
+        w = World(sc, seed)
+        out = []
+        for _ in range(50):
+            w.advance_targets()
+            out.append(w.targets.copy())
+        return np.array(out)
+
+    a, b, c = path(3), path(3), path(4)
+    assert np.array_equal(a, b) and not np.allclose(a[:, 1], c[:, 1])
+    assert np.allclose(a[:, 0], c[:, 0])  # the linear target walks no noise
+    steps = np.diff(a[:, 1], axis=0) - sc.dt * np.array(walk.velocity)
+    assert 0.5 < np.std(steps) / (np.sqrt(sc.dt) * 0.25) < 1.5
