@@ -24,6 +24,9 @@ setpoints pre-empt the high-level commander until notify-setpoint-stop; the comm
 watchdog levels the drone 0.5 s after the last low-level setpoint and cuts the motors at 2 s;
 an emergency stop cuts the motors and locks the drone; the high-level commander has no
 watchdog. Every received setpoint and safety-relevant event is time-stamped for tests.
+
+Its size (about 640 lines): one drone's firmware, port by port as in the table; split
+by port, the link, watchdog and supervisor state every port shares would be scattered.
 """
 
 from __future__ import annotations

@@ -34,6 +34,10 @@ Invariants (a violation names the run and the one-line `rtt run` that reproduces
   0.1 m, #14), and one step at 303 made a run's mean 7.5 against 2.1 fault-free while its
   median was 1.65 against 1.49. A recovery gone wrong (an estimate merged twice, a stale
   one kept) is wrong for many steps, and moves the median.
+
+Its size (about 600 lines): the draw, the judge and the runner of a campaign share
+`ChaosRun` and `Verdict` and are read together; the command line and the report are
+`chaos_cmd` and `chaos_report`.
 """
 
 from __future__ import annotations

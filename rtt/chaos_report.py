@@ -61,7 +61,7 @@ def parse_kind(spec: str) -> str:
 
 
 def markdown(s: dict, verdicts: list[Verdict], command: str) -> str:
-    lines = [f"# Chaos campaign", "", f"`{command}`", "",
+    lines = ["# Chaos campaign", "", f"`{command}`", "",
              f"{s['runs']} runs ({s['lockstep']} lockstep, {s['wall']} wall clock), teams of "
              f"{', '.join(map(str, s['robots']))} robots, fault kinds: "
              f"{', '.join(s['fault_kinds'])}. **{s['violations']} violations**"

@@ -13,11 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from rtt.figures import LOG_SPREAD, new_figure
+from rtt.figures import new_figure
+from viz.palette import COMM_RGB, SENSING_RGB, TARGET_RGB, hex_of, robot_rgb
 
-SENSING_COLOR = "#d62728"  # red, as the sensing-attack markers
-COMM_COLOR = "#1f77b4"  # blue, as the comm-attack markers
-ROBOT_COLORS = ("#9467bd", "#2ca02c", "#8c564b", "#e377c2", "#17becf", "#bcbd22")
+SENSING_COLOR = hex_of(SENSING_RGB)  # the zone and its attack markers, as in Rerun
+COMM_COLOR = hex_of(COMM_RGB)
 ZONE_CAPTION = ("zones drawn where the attack field φ ≥ recover ε (attacks recur, no "
                 "recovery; the region time_in_zones counts); dashed: hidden, filled: revealed")
 
@@ -80,32 +80,79 @@ def write_report(run_dir: str | Path) -> Path:
     return path
 
 
+# Figure layout: the map, a legend column beside it (a legend on the map hid the starts of
+# a 16-robot team), the two time plots.
+FIG_SIZE = (15.0, 6.6)
+LEGEND_ROWS = 16  # robot entries per legend column
+LEGEND_COL_IN = 2.3  # inches a legend column takes
+FAULT_COLOR = "#000000"
+
+
 def report_figure(m: dict, scenario):
-    """The figure of metrics `m`; axes[0] is the map. `scenario` None: no bounds or zones."""
-    fig = new_figure(12, 5.6)
-    grid = fig.add_gridspec(2, 2, width_ratios=(1.05, 1.0))
+    """The figure of metrics `m`; axes[0] is the map, axes[1] the legend column, axes[2]
+    and axes[3] the trace and MSE. `scenario` None: no bounds or zones."""
+    cols = legend_columns(len(m["per_robot"]))
+    # each legend column past the first widens the figure by its own width
+    fig = new_figure(FIG_SIZE[0] + LEGEND_COL_IN * (cols - 1), FIG_SIZE[1])
+    grid = fig.add_gridspec(2, 3, width_ratios=(1.0, 0.36 * cols, 0.95))
     ax_map = fig.add_subplot(grid[:, 0])
-    ax_tr = fig.add_subplot(grid[0, 1])
-    ax_mse = fig.add_subplot(grid[1, 1], sharex=ax_tr)
-    _draw_map(ax_map, m, scenario)
+    ax_leg = fig.add_subplot(grid[:, 1])
+    ax_tr = fig.add_subplot(grid[0, 2])
+    ax_mse = fig.add_subplot(grid[1, 2], sharex=ax_tr)
+    marks = run_marks(m)
+    handles = _draw_map(ax_map, m, scenario, marks)
     dt = float(m["dt"])
-    attacks = [(e["step"] * dt, e["kind"]) for e in m["events"]
-               if e["kind"] in ("sensing_attack", "comm_attack")]
-    _draw_series(ax_tr, m["trace"], dt, "trace Σ tr(P) [m²]", attacks)
-    _draw_series(ax_mse, m["mse"], dt, "MSE [m²]", attacks)
+    _draw_series(ax_tr, m["trace"], dt, "trace Σ tr(P) [m², log]", marks, m)
+    _draw_series(ax_mse, m["mse"], dt, "MSE [m², log]", marks, m)
     ax_mse.set_xlabel("time [s]")
     ax_tr.tick_params(labelbottom=False)
+    _draw_legend(ax_leg, handles, len(m["per_robot"]))
     fig.suptitle(f"{m['scenario']} · {m['method']} · seed {m['seed']} · "
-                 f"{m['steps_completed']}/{m['steps']} steps", fontsize=12)
-    fig.text(0.01, 0.01, ZONE_CAPTION + "; ticks under the curves: attacks", fontsize=7.5,
-             color="#444444")
-    fig.subplots_adjust(left=0.06, right=0.98, top=0.91, bottom=0.1, wspace=0.22, hspace=0.12)
+                 f"{m['steps_completed']}/{m['steps']} steps · {len(m['per_robot'])} robots",
+                 fontsize=13)
+    fig.text(0.01, 0.008, ZONE_CAPTION + ".\nTime plots on a log axis; ticks at the foot: "
+             "attacks; ▼ at the top: a new coordinator; ◆: a merge; dashed line: an injected "
+             "fault.", fontsize=8.5, color="#444444", va="bottom")
+    fig.subplots_adjust(left=0.05, right=0.985, top=0.92, bottom=0.12, wspace=0.12,
+                        hspace=0.1)
     return fig
 
 
-def _draw_map(ax, m: dict, scenario) -> None:
-    from matplotlib.patches import Ellipse, Rectangle
+@dataclass(frozen=True)
+class Mark:
+    step: int
+    robot: int
+    kind: str  # "fault", "leader", "merge", "sensing_attack", "comm_attack"
+    text: str = ""
 
+
+def run_marks(m: dict) -> list[Mark]:
+    """The events a reader looks for, in step order: attacks, injected faults, a robot that
+    starts coordinating (not the first coordinator at step 0), and merges."""
+    out = []
+    for e in m["events"]:
+        kind, step, robot = e["kind"], int(e["step"]), int(e["robot"])
+        if kind in ("sensing_attack", "comm_attack"):
+            out.append(Mark(step, robot, kind))
+        elif kind == "fault":
+            out.append(Mark(step, robot, kind, f"{e.get('fault', 'fault')} r{robot}"))
+        elif kind == "leader" and step > 0:
+            out.append(Mark(step, robot, kind, f"r{robot} leads"))
+        elif kind == "merge":
+            out.append(Mark(step, robot, kind))
+    return out
+
+
+def _robot_color(n: int) -> str:
+    return hex_of(robot_rgb(n))
+
+
+def _draw_map(ax, m: dict, scenario, marks: list[Mark]) -> list:
+    """Draw the map; the legend handles, in order."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Ellipse, Patch, Rectangle
+
+    handles = []
     if scenario is not None:
         (x0, x1), (y0, y1) = scenario.bounds.x, scenario.bounds.y
         ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, edgecolor="#888888",
@@ -115,6 +162,7 @@ def _draw_map(ax, m: dict, scenario) -> None:
         ax.set_ylim(y0 - pad, y1 + pad)
         known = first_known(m["events"])
         dt = float(m["dt"])
+        placed: list[tuple[float, float, float, float]] = []
         for z in zone_shapes(scenario):
             step = known.get(z.key)
             w, h = (2 * z.semi_axes[0], 2 * z.semi_axes[1])
@@ -125,57 +173,136 @@ def _draw_map(ax, m: dict, scenario) -> None:
                                      gid=z.key, **style))
             ax.plot(*z.center, marker="x", color=z.color, markersize=5, linewidth=0)
             text = z.label if step is None else f"{z.label} seen step {step} ({step * dt:.0f} s)"
-            ax.text(z.center[0], z.center[1] + h / 2 + 0.05, text, fontsize=8, color=z.color,
-                    ha="center", va="bottom")
+            x, y = _free_spot(ax, placed, z.center[0], z.center[1] + h / 2 + 0.05, text)
+            ax.text(x, y, text, fontsize=8, color=z.color, ha="center", va="bottom",
+                    gid=f"label:{z.key}",
+                    bbox=dict(boxstyle="round,pad=0.15", facecolor="white", alpha=0.7,
+                              edgecolor="none"))
+        handles += [Patch(facecolor="none", edgecolor="#555555", linestyle="--",
+                          label="zone, hidden"),
+                    Patch(facecolor="#bbbbbb", edgecolor="#555555", label="zone, revealed")]
     targets = np.array(m["targets"], float)  # steps × targets × 2
     for j in range(targets.shape[1] if targets.ndim == 3 else 0):
-        ax.plot(targets[:, j, 0], targets[:, j, 1], color="black", linewidth=1.4,
+        ax.plot(targets[:, j, 0], targets[:, j, 1], color=hex_of(TARGET_RGB), linewidth=1.2,
                 label="target truth" if j == 0 else None)
-        ax.plot(*targets[0, j], marker="o", color="black", markersize=4)
-        ax.plot(*targets[-1, j], marker=">", color="black", markersize=5)
-    for n, (rid, r) in enumerate(sorted(m["per_robot"].items(), key=lambda kv: int(kv[0]))):
+        ax.plot(*targets[0, j], marker="o", color=hex_of(TARGET_RGB), markersize=3.5)
+        ax.plot(*targets[-1, j], marker=">", color=hex_of(TARGET_RGB), markersize=4.5)
+    if targets.ndim == 3 and targets.shape[1]:
+        handles.append(Line2D([], [], color=hex_of(TARGET_RGB), linewidth=1.2,
+                              label="target (o start, > end)"))
+    robots = sorted(m["per_robot"].items(), key=lambda kv: int(kv[0]))
+    many = len(robots) > 8
+    for n, (rid, r) in enumerate(robots):
         pos = np.array(r["position"], float)
         if pos.size == 0:
             continue
-        c = ROBOT_COLORS[n % len(ROBOT_COLORS)]
-        ax.plot(pos[:, 0], pos[:, 1], color=c, linewidth=1.2, label=f"robot {rid}")
+        c = _robot_color(int(rid))
+        ax.plot(pos[:, 0], pos[:, 1], color=c, linewidth=0.9 if many else 1.2,
+                gid=f"robot{rid}")
         ax.plot(*pos[0], marker="o", color=c, markersize=4)
         ax.plot(*pos[-1], marker="s", color=c, markersize=4)
-    _draw_attacks(ax, m)
+        handles.append(Line2D([], [], color=c, linewidth=2.0, label=f"robot {rid}"))
+    handles.append(Line2D([], [], color="#666666", marker="o", linestyle="none",
+                          markersize=4, label="robot: o start, ■ end"))
+    handles += _draw_map_marks(ax, m, marks)
     ax.set_aspect("equal", adjustable="box")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.legend(loc="lower left", fontsize=7.5, framealpha=0.8)
+    ax.set_xlabel("x [m] →")
+    ax.set_ylabel("y [m] ↑")
+    return handles
 
 
-def _draw_attacks(ax, m: dict) -> None:
-    pts: dict[str, list] = {"sensing_attack": [], "comm_attack": []}
-    for e in m["events"]:
-        if e["kind"] in pts:
-            pos = m["per_robot"].get(str(e["robot"]), {}).get("position", [])
-            if e["step"] < len(pos):
-                pts[e["kind"]].append(pos[e["step"]])
-    for kind, color, label in (("sensing_attack", SENSING_COLOR, "sensing attack"),
-                               ("comm_attack", COMM_COLOR, "comm attack")):
-        if pts[kind]:
-            p = np.array(pts[kind], float)
-            ax.plot(p[:, 0], p[:, 1], linestyle="none", marker="+", color=color,
-                    markersize=8, markeredgewidth=1.6, label=f"{label} ({len(p)})", gid=kind)
+def _free_spot(ax, placed: list, x: float, y: float, text: str) -> tuple[float, float]:
+    """A label position near (x, y) whose box overlaps none already placed (data units,
+    from the font size and the axes' size), moved up a line at a time."""
+    fig = ax.figure
+    w_in, h_in = (ax.get_position().width * fig.get_figwidth(),
+                  ax.get_position().height * fig.get_figheight())
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    line = 8 / 72 * 1.5 * (y1 - y0) / max(h_in, 1e-6)
+    half_w = 0.5 * len(text) * 8 / 72 * 0.6 * (x1 - x0) / max(w_in, 1e-6)
+    for _ in range(8):
+        if not any(abs(x - px) < half_w + pw and abs(y - py) < line for px, py, pw, _ in placed):
+            break
+        y += line
+    placed.append((x, y, half_w, line))
+    return x, y
 
 
-def _draw_series(ax, values: list, dt: float, ylabel: str, attacks) -> None:
+def _positions_at(m: dict, robot: int, step: int):
+    pos = m["per_robot"].get(str(robot), {}).get("position", [])
+    return pos[step] if 0 <= step < len(pos) else None
+
+
+def _draw_map_marks(ax, m: dict, marks: list[Mark]) -> list:
+    """Attacks (+), injected faults (X), new coordinators (★) and merges (◆), each where the
+    robot was at that step; the legend handles of those drawn."""
+    from matplotlib.lines import Line2D
+
+    styles = {
+        "sensing_attack": dict(marker="+", color=SENSING_COLOR, markersize=8,
+                               markeredgewidth=1.6, label="sensing attack"),
+        "comm_attack": dict(marker="+", color=COMM_COLOR, markersize=8, markeredgewidth=1.6,
+                            label="comm attack"),
+        "fault": dict(marker="X", color=FAULT_COLOR, markersize=10, markeredgecolor="white",
+                      label="injected fault"),
+        "leader": dict(marker="*", color="#ffd700", markersize=12, markeredgecolor="black",
+                       label="new coordinator"),
+        "merge": dict(marker="D", color="white", markersize=5.5, markeredgecolor="black",
+                      label="merge (CI)"),
+    }
+    handles = []
+    for kind, style in styles.items():
+        pts = [p for mk in marks if mk.kind == kind
+               if (p := _positions_at(m, mk.robot, mk.step)) is not None]
+        if not pts:
+            continue
+        p = np.array(pts, float)
+        label = f"{style['label']} ({len(p)})"
+        kw = {k: v for k, v in style.items() if k != "label"}
+        ax.plot(p[:, 0], p[:, 1], linestyle="none", gid=kind, zorder=5, **kw)
+        handles.append(Line2D([], [], linestyle="none", label=label, **kw))
+    return handles
+
+
+def legend_columns(robots: int) -> int:
+    return max(1, math.ceil(robots / LEGEND_ROWS))
+
+
+def _draw_legend(ax, handles: list, robots: int) -> None:
+    ax.axis("off")
+    cols = legend_columns(robots)
+    ax.legend(handles=handles, loc="upper left", ncol=cols, frameon=False, fontsize=8,
+              handlelength=1.6, columnspacing=0.8, borderaxespad=0.0)
+
+
+def _draw_series(ax, values: list, dt: float, ylabel: str, marks: list[Mark], m: dict) -> None:
+    """One curve on a log axis (always: a scale that changed from run to run could not be
+    compared), the attacks as ticks at its foot, new coordinators and merges at its top
+    and injected faults as dashed lines."""
     y = np.array([np.nan if v is None else v for v in values], float)
     t = np.arange(len(y)) * dt
-    ax.plot(t, y, color="#333333", linewidth=1.3)
-    pos = y[np.isfinite(y) & (y > 0)]
-    if pos.size and pos.max() / pos.min() > LOG_SPREAD:
-        ax.set_yscale("log")
+    y_plot = np.where(y > 0, y, np.nan)
+    ax.plot(t, y_plot, color="#333333", linewidth=1.3)
+    ax.set_yscale("log")
     ax.set_ylabel(ylabel)
-    ax.grid(True, alpha=0.3)
+    ax.grid(True, which="both", alpha=0.25)
     if len(t):
         ax.set_xlim(t[0], t[-1])
+    axis = ax.get_xaxis_transform()
     for kind, color in (("sensing_attack", SENSING_COLOR), ("comm_attack", COMM_COLOR)):
-        ts = [t_ for t_, k in attacks if k == kind]
+        ts = [mk.step * dt for mk in marks if mk.kind == kind]
         if ts:  # one collection, not a line per attack: this figure is drawn on every run
-            ax.vlines(ts, 0, 0.05, transform=ax.get_xaxis_transform(), color=color,
-                      linewidth=1.0)
+            ax.vlines(ts, 0, 0.05, transform=axis, color=color, linewidth=1.0)
+    leads = [mk for mk in marks if mk.kind == "leader"]
+    if leads:
+        ax.scatter([mk.step * dt for mk in leads], [0.96] * len(leads), transform=axis,
+                   marker="v", s=28, c=[_robot_color(mk.robot) for mk in leads],
+                   edgecolors="black", linewidths=0.5, zorder=5, clip_on=False, gid="leader")
+    merges = [mk.step * dt for mk in marks if mk.kind == "merge"]
+    if merges:
+        ax.scatter(merges, [0.90] * len(merges), transform=axis, marker="D", s=14,
+                   c="white", edgecolors="black", linewidths=0.6, zorder=5, gid="merge")
+    for mk in (mk for mk in marks if mk.kind == "fault"):
+        ax.axvline(mk.step * dt, color=FAULT_COLOR, linestyle="--", linewidth=1.0, gid="fault")
+        ax.text(mk.step * dt, 0.80, f" {mk.text}", transform=axis, fontsize=7.5,
+                color=FAULT_COLOR, va="top")

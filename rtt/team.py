@@ -16,6 +16,9 @@ A host may have a second network for the world's traffic (`world_address`): in
 simulation the world is physics and referee, not radio, so a team whose radio network goes
 down still gets its truth and ticks over it, the way a lab's motion-capture feed keeps
 working when a robot's radio is jammed.
+
+Its size (about 430 lines): one file format's validation and the configs derived from
+it, read together; I/O is `rtt.deploy_cmds`'.
 """
 
 from __future__ import annotations

@@ -6,8 +6,6 @@ from __future__ import annotations
 import json
 import random
 
-import pytest
-
 from rtt import chaos
 from transport.gate import cannot_fire, parse_fault
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -65,6 +66,63 @@ def test_hidden_zones_dashed_and_attacks_at_the_robots_position():
     assert marks["comm_attack"].get_xydata().tolist() == [pos["1"][2]]
     assert marks["sensing_attack"].get_xydata().tolist() == [pos["0"][3]]
     assert marks["comm_attack"].get_marker() == "+"
+
+
+def synthetic_run(robots: int, steps: int = 6, events=()) -> dict:
+    """A metrics dict of `robots` robots on the `mixed` map, each on its own row."""
+    ys = np.linspace(-2.5, 2.5, robots)
+    return {"scenario": "mixed", "method": "resilient", "seed": 0, "dt": 0.2, "steps": steps,
+            "steps_completed": steps, "trace": [0.3 / (k + 1) for k in range(steps)],
+            "mse": [0.05] * steps, "targets": [[[-2.5, -0.7], [-2.5, 0.7]]] * steps,
+            "per_robot": {str(i): {"position": [[-3.5 + 0.2 * k, float(y)] for k in range(steps)]}
+                          for i, y in enumerate(ys)},
+            "events": list(events)}
+
+
+@pytest.mark.parametrize("robots", [2, 6, 16, 32])
+def test_the_legend_stays_off_the_map_and_every_robot_has_its_own_colour(robots):
+    """At 16 robots the legend covered the starts, and colours repeated from the seventh."""
+    fig = report_figure(synthetic_run(robots), load_scenario("mixed"))
+    ax_map, ax_leg = fig.axes[0], fig.axes[1]
+    assert ax_map.get_legend() is None
+    labels = [t.get_text() for t in ax_leg.get_legend().get_texts()]
+    assert [f"robot {i}" for i in range(robots)] == [x for x in labels if re.fullmatch(r"robot \d+", x)]
+    colours = {ln.get_color() for ln in ax_map.lines if (ln.get_gid() or "").startswith("robot")}
+    assert len(colours) == robots
+    fig.canvas.draw()  # the legend's columns fit beside the map, not over it
+    leg_box = ax_leg.get_legend().get_window_extent()
+    assert leg_box.x0 >= ax_map.get_window_extent().x1 - 1
+    assert leg_box.x1 <= fig.axes[2].get_window_extent().x0 + 1
+
+
+def test_faults_coordinators_and_merges_are_marked_on_the_map_and_in_time():
+    events = [{"step": 0, "robot": 0, "kind": "leader", "term": 256},
+              {"step": 2, "robot": 0, "kind": "fault", "fault": "kill"},
+              {"step": 3, "robot": 1, "kind": "leader", "term": 513},
+              {"step": 4, "robot": 2, "kind": "merge", "leader": 1}]
+    m = synthetic_run(3, events=events)
+    fig = report_figure(m, load_scenario("mixed"))
+    ax_map, ax_tr = fig.axes[0], fig.axes[2]
+    marks = {ln.get_gid(): ln.get_xydata().tolist() for ln in ax_map.lines if ln.get_gid()}
+    pos = lambda r, s: m["per_robot"][str(r)]["position"][s]  # noqa: E731
+    assert marks["fault"] == [pos(0, 2)]
+    assert marks["leader"] == [pos(1, 3)]  # the first coordinator at step 0 is no news
+    assert marks["merge"] == [pos(2, 4)]
+    faults = [ln for ln in ax_tr.lines if ln.get_gid() == "fault"]
+    assert [ln.get_xdata()[0] for ln in faults] == [pytest.approx(0.4)]
+    assert any("kill r0" in t.get_text() for t in ax_tr.texts)
+    (leader,) = [c for c in ax_tr.collections if c.get_gid() == "leader"]
+    assert leader.get_offsets()[:, 0].tolist() == [pytest.approx(0.6)]
+
+
+@pytest.mark.parametrize("spread", [1.5, 1e4])
+def test_the_time_plots_keep_one_stated_scale_whatever_the_spread(spread):
+    """The trace axis switched between linear and log from run to run."""
+    m = synthetic_run(2)
+    m["trace"] = list(np.geomspace(1.0, 1.0 / spread, m["steps"]))
+    fig = report_figure(m, load_scenario("mixed"))
+    for ax in fig.axes[2:]:
+        assert ax.get_yscale() == "log" and "log" in ax.get_ylabel()
 
 
 def test_danger_region_is_where_the_field_reaches_recover_eps():

@@ -1,4 +1,5 @@
-"""Scenario schema, the five shipped scenarios, the generator and `rtt scenarios`."""
+"""Scenario schema, the five shipped scenarios, the generator and `rtt scenarios`. (About 470
+lines: one case per rule of SCENARIOS.md.)"""
 
 from __future__ import annotations
 

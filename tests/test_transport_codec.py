@@ -1,4 +1,5 @@
-"""Codec, keys, gate and fault parsing: no network."""
+"""Codec, keys, gate and fault parsing: no network. (About 800 lines: one table of cases per
+rejection reason and one strategy per message kind, read side by side with transport/.)"""
 
 from __future__ import annotations
 

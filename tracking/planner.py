@@ -7,6 +7,10 @@ structure (see `planner_model`) and eigenvalue clipping: a warm-started step usu
 1–2 SQP iterations, where IPOPT, which must re-centre from a warm start, needs ~5 and is
 3× slower here. The problem's functions are compiled to C once per shape and cached on
 disk (see `planner_build`).
+
+Its size (about 490 lines) is one solve loop and its recovery rules (warm start, the
+multiplier re-solve, the cold start, the fallback), kept together because each rule answers
+another's failure; the model is `planner_model`, the build `planner_build`.
 """
 
 from __future__ import annotations

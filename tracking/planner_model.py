@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
-import numpy as np
 
 from tracking.sensor import SensorModel, information_entries
 from tracking.zones import chance_residual

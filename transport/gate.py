@@ -6,6 +6,9 @@ Comm-zone jamming (`set_jammed`, driven by the world's RobotStatus) and injected
 an injected cut are the same mechanism. Time is injected (`now`), so the gate works in
 lockstep sim time and in wall time alike; nothing runs in the background: the owner calls
 `poll()` to release delayed messages.
+
+Its size (about 410 lines): `LinkGate` and `LockstepRadio` are one radio model for the
+two clocks, kept side by side so that they cannot drift apart.
 """
 
 from __future__ import annotations

@@ -16,6 +16,9 @@ constraint; `codec` maps msgspec's errors onto its rejection reasons.
 Wire form (tagged union, `tag_field="type"`): a msgpack map
 `{"type": KIND, <fields>, "v": 1, "src": ..., "seq": ..., "t": ...}`; ZoneInfo and EventInfo
 are nested maps, `Plan.commands` a map with int keys.
+
+Its size (about 450 lines) is deliberate: the whole wire schema in one file, the one
+place to read what any message may hold.
 """
 
 # No `from __future__ import annotations`: msgspec reads the annotations as objects, and the

@@ -60,6 +60,9 @@ A live viewer is best effort: the spool file is the record. Connecting to an add
 nobody listens blocks Rerun's `set_sinks` for ~5 s and, with the file on the same stream,
 loses the file's tail at exit (measured on 0.41), so live data goes through a second stream
 that a background thread attaches only once a TCP probe of the viewer succeeds.
+
+Its size (about 770 lines): one `Recorder`, whose entity paths, batching and blueprint
+must be read together; the pure parts are `viz.geometry`, `viz.palette` and `viz.files`.
 """
 
 from __future__ import annotations
@@ -83,6 +86,7 @@ from ._lazy import rr
 from tracking.events import Event, comm_zone, sensing_zone
 
 from . import geometry
+from .palette import COMM_RGB, SENSING_RGB, TARGET_RGB, robot_rgb
 
 log = logging.getLogger("rtt.viz")
 
@@ -102,9 +106,9 @@ MODE_COLORS = {
     "dead": (127, 140, 141),
 }
 UNKNOWN_MODE_COLOR = (255, 255, 255)
-SENSING_COLOR = (231, 76, 60)
-COMM_COLOR = (52, 120, 219)
-TARGET_COLOR = (40, 40, 40)
+SENSING_COLOR = SENSING_RGB
+COMM_COLOR = COMM_RGB
+TARGET_COLOR = TARGET_RGB
 TEAM_ESTIMATE_COLOR = (255, 105, 180)
 ROBOT_ESTIMATE_TINT = 0.55  # opaque tints: alpha renders dark on the light map
 LINK_COLOR = (150, 150, 150)
@@ -732,17 +736,13 @@ _LEVELS = {"sensing_attack": "WARN", "comm_attack": "WARN", "fault": "ERROR",
            "sensing_recover": "INFO", "comm_recover": "INFO", "zone_known": "INFO",
            "leader": "DEBUG", "merge": "INFO"}
 
-_ROBOT_PALETTE = [(26, 188, 156), (230, 126, 34), (155, 89, 182), (52, 152, 219),
-                  (241, 196, 15), (231, 76, 60), (149, 165, 166), (46, 204, 113)]
-
-
 def _mix(rgb, amount: float) -> tuple[int, int, int]:
     """`amount` of the colour on white: an opaque pale tint."""
     return tuple(int(round(255 - amount * (255 - c))) for c in rgb[:3])
 
 
 def _robot_color(i: int):
-    return _ROBOT_PALETTE[i % len(_ROBOT_PALETTE)]
+    return robot_rgb(i)
 
 
 def _as_event(e, step: int) -> Event:
