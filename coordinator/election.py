@@ -51,12 +51,6 @@ class Choice:
         return self.planner != self.owner
 
 
-def elect(reachable: list[int], state_steps: dict[int, int]) -> int:
-    """The lowest id among the reachable robots whose group state is the freshest."""
-    freshest = max(state_steps[i] for i in reachable)
-    return min(i for i in reachable if state_steps[i] == freshest)
-
-
 def choose(step: int, claims: Mapping[int, StateClaim], lost: Collection[int] = (),
            takeover_steps: int = TAKEOVER_STEPS) -> Choice:
     """Who plans the group of `claims` (member id → its claim) at `step`; see the module."""
