@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from rtt.figures import new_figure
+from tracking.zones import danger_semi_axes
 from viz.palette import COMM_RGB, SENSING_RGB, TARGET_RGB, hex_of, robot_rgb
 
 SENSING_COLOR = hex_of(SENSING_RGB)  # the zone and its attack markers, as in Rerun
@@ -31,20 +32,11 @@ class ZoneShape:
     color: str
 
 
-def danger_region(mean, cov, eps: float) -> tuple[float, float]:
-    """Semi-axes of {x: φ(x) ≥ eps} for the Gaussian pdf φ with diagonal cov."""
-    # φ = exp(-q/2) / (2π sqrt|Σ|) ≥ eps  ⇔  q ≤ -2 ln(2π sqrt|Σ| eps)
-    level = -2.0 * math.log(2.0 * math.pi * math.sqrt(cov[0] * cov[1]) * eps)
-    if level <= 0:
-        return (0.0, 0.0)
-    return (math.sqrt(cov[0] * level), math.sqrt(cov[1] * level))
-
-
 def zone_shapes(scenario) -> list[ZoneShape]:
     eps = scenario.attack.recover_eps
-    out = [ZoneShape(f"S{i}", f"sensing{i}", tuple(z.mean), danger_region(z.mean, z.cov, eps),
+    out = [ZoneShape(f"S{i}", f"sensing{i}", tuple(z.mean), danger_semi_axes(z.mean, z.cov, eps),
                      SENSING_COLOR) for i, z in enumerate(scenario.sensing_zones)]
-    out += [ZoneShape(f"C{i}", f"comm{i}", tuple(z.mean), danger_region(z.mean, z.cov, eps),
+    out += [ZoneShape(f"C{i}", f"comm{i}", tuple(z.mean), danger_semi_axes(z.mean, z.cov, eps),
                       COMM_COLOR) for i, z in enumerate(scenario.comm_zones)]
     return out
 

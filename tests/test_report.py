@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from rtt.figures import LOG_SPREAD, trace_mse_figure
-from rtt.report import danger_region, first_known, report_figure, write_report
+from rtt.report import first_known, report_figure, write_report
 from tracking.scenario import load_scenario
-from tracking.zones import attack_field
+from tracking.zones import attack_field, danger_semi_axes as danger_region
 
 
 @pytest.fixture(scope="module")

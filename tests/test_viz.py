@@ -231,3 +231,28 @@ def test_view_web_serves_on_loopback(tmp_path):
     finally:
         from rtt.view_cmd import stop
         stop(proc)
+
+
+def test_the_recording_and_the_report_draw_every_zone_alike(tmp_path):
+    """The Rerun map drew zones at 1σ and 2σ, about twice the region report.png draws (where
+    the attack field reaches recover ε), so a user holding one beside the other could not
+    tell which was right. Both now draw that region: same centres, same semi-axes."""
+    from rtt.report import zone_shapes
+    from tracking.scenario import load_scenario
+
+    sc = load_scenario("mixed")
+    rec = Recorder("world", "file", spool_dir=tmp_path / ".rerun-spool",
+                   zones=viz.zone_table(sc), primary=True)
+    rec.static_scene(sc.bounds)
+    rec.close()
+    strips = viz.read_summary(viz.finish(tmp_path))["strips"]
+    shapes = zone_shapes(sc)
+    assert len(shapes) == len(sc.sensing_zones) + len(sc.comm_zones) == 5
+    for z in shapes:
+        (ring,) = strips[f"world/zones_truth/{z.key}/outline"]
+        ring = np.array(ring, float)
+        centre = (ring.max(axis=0) + ring.min(axis=0)) / 2
+        assert centre == pytest.approx(z.center, abs=1e-4)
+        half = (ring.max(axis=0) - ring.min(axis=0)) / 2
+        assert half == pytest.approx(z.semi_axes, rel=1e-4), z.key
+

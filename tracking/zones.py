@@ -88,3 +88,13 @@ def recovery_coefficient(cov, eps_recover: float) -> float:
 def risk_for_coefficient(kappa: float) -> float:
     """The ε whose margin coefficient is κ (inverse of `margin_coefficient`)."""
     return 1.0 - NormalDist().cdf(kappa)
+
+
+def danger_semi_axes(mean, cov, eps: float) -> tuple[float, float]:
+    """Semi-axes of {x: φ(x) ≥ eps} for the zone's Gaussian field φ (diagonal cov): where
+    attacks recur, the region `time_in_zones` counts and every picture draws the zone."""
+    # φ = exp(-q/2) / (2π sqrt|Σ|) ≥ eps  ⇔  q ≤ -2 ln(2π sqrt|Σ| eps)
+    level = -2.0 * math.log(2.0 * math.pi * math.sqrt(cov[0] * cov[1]) * eps)
+    if level <= 0:
+        return (0.0, 0.0)
+    return (math.sqrt(cov[0] * level), math.sqrt(cov[1] * level))

@@ -63,12 +63,14 @@ def read_summary(rrd) -> dict:
     static       sorted paths with static data
     scalars      {path: [(step, value)] sorted by step}
     text         [{process, step, level, text}] from events/<process>, by step
+    strips       {path: [strip, ...]} of static LineStrips2D, each strip [[x, y], ...]
     """
     reader = rr.chunk.RrdReader(str(rrd))
     entities: set[str] = set()
     static: set[str] = set()
     scalars: dict[str, list[tuple[int, float]]] = defaultdict(list)
     text: list[dict] = []
+    strips: dict[str, list] = {}
     stores = reader.recordings()
     for store in stores:
         for chunk in reader.stream(store=store):
@@ -85,6 +87,10 @@ def read_summary(rrd) -> dict:
                 for s, v in zip(steps, rb.column("Scalars:scalars").to_pylist()):
                     if v:
                         scalars[path].append((s, float(v[0])))
+            if chunk.is_static and "LineStrips2D:strips" in names:
+                for row in rb.column("LineStrips2D:strips").to_pylist():
+                    if row:
+                        strips[path] = row
             if "TextLog:text" in names and path.startswith("events/"):
                 levels = (rb.column("TextLog:level").to_pylist() if "TextLog:level" in names
                           else [None] * rb.num_rows)
@@ -97,4 +103,5 @@ def read_summary(rrd) -> dict:
     text.sort(key=lambda r: (r["step"] is None, r["step"] or 0, r["process"]))
     return {"recordings": [(s.application_id, s.recording_id) for s in stores],
             "blueprints": len(reader.blueprints()), "entities": sorted(entities),
-            "static": sorted(static), "scalars": dict(scalars), "text": text}
+            "static": sorted(static), "scalars": dict(scalars), "text": text,
+            "strips": strips}

@@ -68,6 +68,7 @@ must be read together; the pure parts are `viz.geometry`, `viz.palette` and `viz
 from __future__ import annotations
 
 import functools
+import math
 import logging
 import os
 import re
@@ -76,6 +77,7 @@ import threading
 import time
 import uuid
 from collections import deque
+from dataclasses import dataclass
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from urllib.parse import urlsplit
@@ -84,6 +86,7 @@ import numpy as np
 from ._lazy import rr
 
 from tracking.events import Event, comm_zone, sensing_zone
+from tracking.zones import danger_semi_axes
 
 from . import geometry
 from .palette import COMM_RGB, SENSING_RGB, TARGET_RGB, robot_rgb
@@ -192,13 +195,24 @@ def launch_env(out_dir, mode: str = "file", connect: str | None = None,
     return env
 
 
-def zone_table(scenario) -> dict[str, object]:
-    """Zone name ("sensing0", "comm1", as in events) → the scenario's zone."""
-    out: dict[str, object] = {}
-    for l, z in enumerate(scenario.sensing_zones):
-        out[sensing_zone(l)] = z
-    for k, z in enumerate(scenario.comm_zones):
-        out[comm_zone(k)] = z
+@dataclass(frozen=True)
+class ZoneLook:
+    """A zone as every picture draws it: its centre and the semi-axes of its danger region
+    {φ ≥ recover ε} (tracking.zones.danger_semi_axes), as report.png does."""
+
+    mean: tuple[float, float]
+    cov: tuple[float, float]
+    semi_axes: tuple[float, float]
+
+
+def zone_table(scenario) -> dict[str, ZoneLook]:
+    """Zone name ("sensing0", "comm1", as in events) → how the scenario's zone is drawn."""
+    eps = scenario.attack.recover_eps
+    out: dict[str, ZoneLook] = {}
+    named = ([(sensing_zone(l), z) for l, z in enumerate(scenario.sensing_zones)]
+             + [(comm_zone(k), z) for k, z in enumerate(scenario.comm_zones)])
+    for name, z in named:
+        out[name] = ZoneLook(tuple(z.mean), tuple(z.cov), danger_semi_axes(z.mean, z.cov, eps))
     return out
 
 
@@ -408,23 +422,28 @@ class Recorder:
             self._file.send_recording_name(title)
 
     def _zone_archetypes(self, name: str, zone, truth: bool):
+        """The danger region's outline (as report.png draws it: dashed there when hidden,
+        here dimmed), and for a known zone a pale disc of the same area under everything.
+        A zone given as a bare (mean, cov) is drawn at 2σ."""
         mean, cov = (zone.mean, zone.cov) if hasattr(zone, "mean") else zone
+        semi = getattr(zone, "semi_axes", None)
+        if semi is None:
+            semi = (2.0 * math.sqrt(float(cov[0])), 2.0 * math.sqrt(float(cov[1])))
+        ring = geometry.axis_ellipse(mean, (semi[0] ** 2, semi[1] ** 2), 1.0)
         color = COMM_COLOR if name.startswith("comm") else SENSING_COLOR
-        sigma = float(np.sqrt(np.sqrt(float(cov[0]) * float(cov[1]))))  # geometric mean
         if truth:
-            # Dimmed rings at 1σ and 2σ, no fill: the hidden truth must not hide the map.
-            # Translucent point fills render dark in Rerun's 2D view, so none are used.
+            # A dimmed ring, no fill: the hidden truth must not hide the map. (Translucent
+            # point fills render dark in Rerun's 2D view, so none are used.)
             fill = rr.Points2D([mean], radii=[0.03], colors=[_mix(color, 0.45)],
                                labels=[name], show_labels=False, draw_order=1.0)
-            outline = rr.LineStrips2D([geometry.axis_ellipse(mean, cov, 1.0),
-                                       geometry.axis_ellipse(mean, cov, 2.0)],
-                                      colors=[_mix(color, 0.45)], radii=[0.008], draw_order=1.0)
+            outline = rr.LineStrips2D([ring], colors=[_mix(color, 0.45)], radii=[0.008],
+                                      draw_order=1.0)
         else:
-            # Known: an opaque pale disc out to 2σ under everything, a strong 2σ ring.
-            fill = rr.Points2D([mean], radii=[2.0 * sigma], colors=[_mix(color, 0.22)],
-                               labels=[name], show_labels=True, draw_order=0.5)
-            outline = rr.LineStrips2D([geometry.axis_ellipse(mean, cov, 2.0)],
-                                      colors=[_rgba(color, 255)], radii=[0.02], draw_order=2.0)
+            fill = rr.Points2D([mean], radii=[math.sqrt(semi[0] * semi[1])],
+                               colors=[_mix(color, 0.22)], labels=[name], show_labels=True,
+                               draw_order=0.5)
+            outline = rr.LineStrips2D([ring], colors=[_rgba(color, 255)], radii=[0.02],
+                                      draw_order=2.0)
         return fill, outline
 
     # -- the world / referee -------------------------------------------------------------
