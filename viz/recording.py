@@ -68,8 +68,8 @@ must be read together; the pure parts are `viz.geometry`, `viz.palette` and `viz
 from __future__ import annotations
 
 import functools
-import math
 import logging
+import math
 import os
 import re
 import socket
@@ -77,8 +77,8 @@ import threading
 import time
 import uuid
 from collections import deque
-from dataclasses import dataclass
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import urlsplit
 
