@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import pytest
 
+from coordinator.terms import owner_of
 from rtt.chaos import group_split, settled
 
 from runtime_util import rtt, rtt_run
@@ -96,6 +97,13 @@ def test_members_keep_a_plan_while_their_coordinator_is_silent(tmp_path, generat
     # All of them in a quiet run; a busy machine may make one late.
     assert len(planned) >= 3 * silent - 1, [[pr[i]["mode"][s] for i in pr]
                                             for s in range(fired, fired + silent)]
-    # ...by robot 0's stand-in: no new leader, no new term
+    # ...by robot 0's deputy: standing in under robot 0's term (no new leader, no new
+    # term), or, for a kill robot 1 had already seen by the liveliness token when the step
+    # began, leading at once in its own name, as a dead coordinator is replaced (both were
+    # seen in CI: it is a race between the kill and the step). Nobody else plans.
     for i, s in planned:
-        assert (pr[i]["leader"][s], pr[i]["term"][s]) == (0, *before), (i, s)
+        lead, term = pr[i]["leader"][s], pr[i]["term"][s]
+        stood_in = (lead, term) == (0, *before)
+        took_over = (fault.startswith("kill") and lead == 1 and owner_of(term) == 1
+                     and term > max(before))
+        assert stood_in or took_over, (i, s, lead, term)
