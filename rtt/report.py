@@ -94,8 +94,8 @@ def report_figure(m: dict, scenario):
     marks = run_marks(m)
     handles = _draw_map(ax_map, m, scenario, marks)
     dt = float(m["dt"])
-    _draw_series(ax_tr, m["trace"], dt, "trace Σ tr(P) [m², log]", marks, m)
-    _draw_series(ax_mse, m["mse"], dt, "MSE [m², log]", marks, m)
+    _draw_series(ax_tr, m["trace"], dt, "trace Σ tr(P) [m², log]", marks)
+    _draw_series(ax_mse, m["mse"], dt, "MSE [m², log]", marks)
     ax_mse.set_xlabel("time [s]")
     ax_tr.tick_params(labelbottom=False)
     _draw_legend(ax_leg, handles, len(m["per_robot"]))
@@ -267,7 +267,7 @@ def _draw_legend(ax, handles: list, robots: int) -> None:
               handlelength=1.6, columnspacing=0.8, borderaxespad=0.0)
 
 
-def _draw_series(ax, values: list, dt: float, ylabel: str, marks: list[Mark], m: dict) -> None:
+def _draw_series(ax, values: list, dt: float, ylabel: str, marks: list[Mark]) -> None:
     """One curve on a log axis (always: a scale that changed from run to run could not be
     compared), the attacks as ticks at its foot, new coordinators and merges at its top
     and injected faults as dashed lines."""
