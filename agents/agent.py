@@ -306,11 +306,11 @@ class Agent:
         silent = lambda: self.inbox.heard("meas", coordinator, k) is None  # noqa: E731
         gone = lambda: coordinator not in self.watcher.alive_ids("robot")  # noqa: E731
         self.box.wait(lambda: not silent(), deadline, gone)
-        behind = not silent() and not gone() and self._behind(coordinator, mine, k)
-        if not silent() and not gone() and not behind:
+        speaks = not silent() and not gone()
+        if speaks and not self._behind(coordinator, mine, k):
             return None  # it speaks, and its state is current, so it plans
         alive = self.watcher.alive_ids("robot")
-        away = set() if behind else {coordinator}  # one that is behind is planned for
+        away = set() if speaks else {coordinator}  # one that speaks is behind: planned for
         expected = self.heard.awaited(k, alive) - {self.id} - away
         heard = self.inbox.gather(k, expected, deadline,
                                   among=set(self.heard.view(k, alive)) - away)
@@ -330,7 +330,7 @@ class Agent:
         for i in expected:
             m = self.box.get("meas", i, k)
             if m is not None:
-                claims[i] = wire.member_input(m, None).claim()
+                claims[i] = wire.claim(m)
         return choose(k, claims, set(status.lost))
 
     def _behind(self, coordinator: int, mine: MemberInput, k: int) -> bool:

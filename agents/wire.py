@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from coordinator.election import StateClaim
 from coordinator.group_step import GroupState, MemberInput
 from tracking.ekf import Estimate, Reading
 from tracking.events import Event
@@ -69,6 +70,12 @@ def member_input(msg: Measurement, rejoin_msg: Rejoin | None) -> MemberInput:
     return MemberInput(msg.robot, np.array(msg.position, float), msg.sensing_ok, readings,
                        zones_from_wire(msg.zones), local, tag, msg.term, msg.state_step,
                        msg.state_term, msg.owner_step)
+
+
+def claim(msg: Measurement) -> StateClaim:
+    """The claim on the group state a measurement carries (what `choose` reads), without
+    converting the rest of it."""
+    return StateClaim(msg.state_step, msg.state_term, msg.owner_step)
 
 
 def plan(term: int, step: int, members: list[int], commands: dict[int, np.ndarray],

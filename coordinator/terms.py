@@ -63,26 +63,28 @@ class Terms:
     def hear(self, term: int) -> None:
         self.heard = max(self.heard, int(term))
 
+    def _open(self, view: tuple[int, ...]) -> bool:
+        """A new term for `view` when it has none, its view changed, or it heard a newer
+        term; whether it opened one."""
+        if self.opened >= 0 and view == self.view and self.heard <= self.opened:
+            return False
+        self.opened = next_term(max(self.heard, self.fence), self.robot)
+        self.view = view
+        self.hear(self.opened)
+        return True
+
     def coordinate(self, view: tuple[int, ...]) -> tuple[int, bool]:
         """This robot coordinates `view` this step: its term, and whether it is new."""
-        if self.opened < 0 or view != self.view or self.heard > self.opened:
-            self.opened = next_term(max(self.heard, self.fence), self.robot)
-            self.view = view
-            self.hear(self.opened)
+        new = self._open(view)
+        if new:
             self.fence = max(self.fence, self.opened)
-            return self.opened, True
-        return self.opened, False
+        return self.opened, new
 
     def solo(self) -> int:
-        """Cut off: a term of its own names its local estimate (a new one when it just
-        went alone, or heard of a newer term). The fence stays the team's: raising it made a
-        coordinator back from a one-step jam refuse the plan its deputy made for it under
-        its own term."""
-        view = (self.robot,)
-        if self.opened < 0 or self.view != view or self.heard > self.opened:
-            self.opened = next_term(max(self.heard, self.fence), self.robot)
-            self.view = view
-            self.hear(self.opened)
+        """Cut off: a term of its own names its local estimate. The fence stays the team's:
+        raising it made a coordinator back from a one-step jam refuse the plan its deputy
+        made for it under its own term."""
+        self._open((self.robot,))
         return self.opened
 
     def follow(self, term: int) -> None:

@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from agents.robot_core import Condition, RobotCore
+from coordinator.election import choose
 from sim_backend.metrics import MetricsRecorder
 from sim_backend.physics import SimRobot
 from sim_backend.radio import groups as radio_groups
@@ -49,7 +50,12 @@ def run_memory(scenario: Scenario, method: Method | str = Method.RESILIENT, seed
             if not members:
                 commands[group[0]] = cores[group[0]].alone(step)
                 continue
-            planner = {i: cores[i].elect(step, members) for i in group}[group[0]].planner
+            # One choice for the group (every member's input is at hand); each core still
+            # takes it in, for its terms, view and leader.
+            choice = choose(step, {m.robot: m.claim() for m in members})
+            for i in group:
+                cores[i].elect(step, members, choice=choice)
+            planner = choice.planner
             out = cores[planner].lead(step, members)
             for i in group:
                 commands[i] = cores[i].follow(out.state, out.commands[i], cores[planner].term,
