@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from rtt.figures import new_figure
-from tracking.zones import danger_semi_axes
 from viz.palette import COMM_RGB, SENSING_RGB, TARGET_RGB, hex_of, robot_rgb
+from viz.recording import zone_table
 
 SENSING_COLOR = hex_of(SENSING_RGB)  # the zone and its attack markers, as in Rerun
 COMM_COLOR = hex_of(COMM_RGB)
@@ -33,11 +33,13 @@ class ZoneShape:
 
 
 def zone_shapes(scenario) -> list[ZoneShape]:
-    eps = scenario.attack.recover_eps
-    out = [ZoneShape(f"S{i}", f"sensing{i}", tuple(z.mean), danger_semi_axes(z.mean, z.cov, eps),
-                     SENSING_COLOR) for i, z in enumerate(scenario.sensing_zones)]
-    out += [ZoneShape(f"C{i}", f"comm{i}", tuple(z.mean), danger_semi_axes(z.mean, z.cov, eps),
-                      COMM_COLOR) for i, z in enumerate(scenario.comm_zones)]
+    """Every zone as the Rerun recording draws it too (`viz.zone_table`), labelled."""
+    out = []
+    for key, look in zone_table(scenario).items():
+        sensing = key.startswith("sensing")
+        label = ("S" if sensing else "C") + key.removeprefix("sensing").removeprefix("comm")
+        out.append(ZoneShape(label, key, look.mean, look.semi_axes,
+                             SENSING_COLOR if sensing else COMM_COLOR))
     return out
 
 
@@ -115,7 +117,7 @@ class Mark:
     step: int
     robot: int
     kind: str  # "fault", "leader", "merge", "sensing_attack", "comm_attack"
-    text: str = ""
+    text: str = ""  # a fault's label on the time plots
 
 
 def run_marks(m: dict) -> list[Mark]:
@@ -129,7 +131,7 @@ def run_marks(m: dict) -> list[Mark]:
         elif kind == "fault":
             out.append(Mark(step, robot, kind, f"{e.get('fault', 'fault')} r{robot}"))
         elif kind == "leader" and step > 0:
-            out.append(Mark(step, robot, kind, f"r{robot} leads"))
+            out.append(Mark(step, robot, kind))
         elif kind == "merge":
             out.append(Mark(step, robot, kind))
     return out
@@ -175,8 +177,7 @@ def _draw_map(ax, m: dict, scenario, marks: list[Mark]) -> list:
                     Patch(facecolor="#bbbbbb", edgecolor="#555555", label="zone, revealed")]
     targets = np.array(m["targets"], float)  # steps × targets × 2
     for j in range(targets.shape[1] if targets.ndim == 3 else 0):
-        ax.plot(targets[:, j, 0], targets[:, j, 1], color=hex_of(TARGET_RGB), linewidth=1.2,
-                label="target truth" if j == 0 else None)
+        ax.plot(targets[:, j, 0], targets[:, j, 1], color=hex_of(TARGET_RGB), linewidth=1.2)
         ax.plot(*targets[0, j], marker="o", color=hex_of(TARGET_RGB), markersize=3.5)
         ax.plot(*targets[-1, j], marker=">", color=hex_of(TARGET_RGB), markersize=4.5)
     if targets.ndim == 3 and targets.shape[1]:
@@ -184,7 +185,7 @@ def _draw_map(ax, m: dict, scenario, marks: list[Mark]) -> list:
                               label="target (o start, > end)"))
     robots = sorted(m["per_robot"].items(), key=lambda kv: int(kv[0]))
     many = len(robots) > 8
-    for n, (rid, r) in enumerate(robots):
+    for rid, r in robots:
         pos = np.array(r["position"], float)
         if pos.size == 0:
             continue

@@ -201,7 +201,6 @@ class ZoneLook:
     {φ ≥ recover ε} (tracking.zones.danger_semi_axes), as report.png does."""
 
     mean: tuple[float, float]
-    cov: tuple[float, float]
     semi_axes: tuple[float, float]
 
 
@@ -212,7 +211,7 @@ def zone_table(scenario) -> dict[str, ZoneLook]:
     named = ([(sensing_zone(l), z) for l, z in enumerate(scenario.sensing_zones)]
              + [(comm_zone(k), z) for k, z in enumerate(scenario.comm_zones)])
     for name, z in named:
-        out[name] = ZoneLook(tuple(z.mean), tuple(z.cov), danger_semi_axes(z.mean, z.cov, eps))
+        out[name] = ZoneLook(tuple(z.mean), danger_semi_axes(z.mean, z.cov, eps))
     return out
 
 
@@ -398,7 +397,7 @@ class Recorder:
     def static_scene(self, bounds, zones_truth: Mapping[str, object] | None = None,
                      title: str | None = None) -> None:
         """Map outline and every zone's truth, dimmed. `bounds` is a scenario `Bounds` or
-        ((x0, x1), (y0, y1)); `zones_truth` maps zone name → zone (mean, cov)."""
+        ((x0, x1), (y0, y1)); `zones_truth` maps zone name → `ZoneLook` (`zone_table`)."""
         bx, by = (bounds.x, bounds.y) if hasattr(bounds, "x") else bounds
         self._bounds = (tuple(map(float, bx)), tuple(map(float, by)))
         if self.primary and not self._blueprint_sent:
@@ -421,14 +420,10 @@ class Recorder:
         if title and self._file is not None:
             self._file.send_recording_name(title)
 
-    def _zone_archetypes(self, name: str, zone, truth: bool):
+    def _zone_archetypes(self, name: str, zone: ZoneLook, truth: bool):
         """The danger region's outline (as report.png draws it: dashed there when hidden,
-        here dimmed), and for a known zone a pale disc of the same area under everything.
-        A zone given as a bare (mean, cov) is drawn at 2σ."""
-        mean, cov = (zone.mean, zone.cov) if hasattr(zone, "mean") else zone
-        semi = getattr(zone, "semi_axes", None)
-        if semi is None:
-            semi = (2.0 * math.sqrt(float(cov[0])), 2.0 * math.sqrt(float(cov[1])))
+        here dimmed), and for a known zone a pale disc of the same area under everything."""
+        mean, semi = zone.mean, zone.semi_axes
         ring = geometry.axis_ellipse(mean, (semi[0] ** 2, semi[1] ** 2), 1.0)
         color = COMM_COLOR if name.startswith("comm") else SENSING_COLOR
         if truth:
