@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from tracking.scenario_parse import _is_int, _Loader, _yaml_problem, parse_scenario
+from tracking.scenario_parse import is_int, parse_scenario, parse_yaml
 from tracking.scenario_spec import (DEFAULT_TARGET_SIGMA, MOTIONS, AttackSpec, Bounds,
                                     EstimatorSpec, PlannerSpec, RobotSpec, Scenario,
                                     ScenarioError, TargetSpec)
@@ -68,13 +68,7 @@ def load_scenario(name_or_path: str) -> Scenario:
         raise ScenarioError(label, "file", "not UTF-8 text") from None
     except OSError as exc:
         raise ScenarioError(label, "file", f"cannot read ({exc.strerror or exc})") from None
-    try:
-        data = yaml.load(text, Loader=_Loader)  # noqa: S506 — _Loader is a SafeLoader
-    except yaml.YAMLError as exc:
-        raise ScenarioError(label, "yaml", _yaml_problem(exc)) from None
-    if data is None:
-        raise ScenarioError(label, "scenario", "empty file, expected a mapping")
-    return parse_scenario(data, label)
+    return parse_yaml(text, label)
 
 
 def shipped_scenarios() -> list[tuple[str, str]]:
@@ -164,9 +158,9 @@ def make_scenario(robots: int, targets: int, seed: int, sensing_zones: int = 3,
     """
     for label, value, low in (("robots", robots, 1), ("targets", targets, 1),
                               ("sensing_zones", sensing_zones, 0), ("comm_zones", comm_zones, 0)):
-        if not _is_int(value) or value < low:
+        if not is_int(value) or value < low:
             raise ValueError(f"{label} must be an integer >= {low}, got {value!r}")
-    if not _is_int(seed) or seed < 0:
+    if not is_int(seed) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     m, n = int(robots), int(targets)
     rng = np.random.default_rng(int(seed))

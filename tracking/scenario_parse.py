@@ -110,7 +110,7 @@ def _is_number(v) -> bool:
     return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
 
 
-def _is_int(v) -> bool:
+def is_int(v) -> bool:
     return isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_))
 
 
@@ -157,7 +157,7 @@ class _Checker:
         return x
 
     def integer(self, v, path, *, positive=False, nonneg=False) -> int:
-        if not _is_int(v):
+        if not is_int(v):
             self.fail(path, f"expected an integer, got {_describe(v)}")
         n = int(v)
         if positive and n <= 0:
@@ -284,7 +284,7 @@ def parse_scenario(data: dict, source: str) -> Scenario:
         if len(row) != n:
             c.fail(p, f"expected {n} columns (one per target), got {len(row)}")
         for j, a in enumerate(row):
-            if not _is_int(a) or a not in (0, 1):
+            if not is_int(a) or a not in (0, 1):
                 c.fail(f"{p}[{j}]", f"expected 0 or 1, got {_describe(a)}")
         assignment.append(tuple(int(a) for a in row))
 
@@ -371,3 +371,15 @@ def _parse_planner(c: _Checker, v) -> PlannerSpec:
     if not isinstance(reassign, bool):
         c.fail("planner.reassign_lost", f"must be true or false, got {reassign!r}")
     return PlannerSpec(weights=weights, max_iter=max_iter, reassign_lost=reassign, **eps)
+
+
+def parse_yaml(text: str, label: str) -> Scenario:
+    """A scenario file's text → `Scenario`; every problem a one-line `ScenarioError`
+    naming `label` (the file as the user wrote it)."""
+    try:
+        data = yaml.load(text, Loader=_Loader)  # noqa: S506 — _Loader is a SafeLoader
+    except yaml.YAMLError as exc:
+        raise ScenarioError(label, "yaml", _yaml_problem(exc)) from None
+    if data is None:
+        raise ScenarioError(label, "scenario", "empty file, expected a mapping")
+    return parse_scenario(data, label)
