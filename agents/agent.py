@@ -274,16 +274,21 @@ class Agent:
 
     def _plan_for(self, status: RobotStatus, members: list[MemberInput]):
         """Run the group step for `members` under this robot's current term and send the
-        plan and the group estimate; (the group output, the term)."""
+        plan and the group estimate; (the group output, the term). The estimate goes out
+        before the solve (it does not depend on the plan): a member then has it by the time
+        the plan comes, which took one message's delay off every lockstep step."""
         run, k = self.cfg.run, status.step
-        out = self.core.lead(k, members, self._lost(status))
         ids = [m.robot for m in members]
         term = self.core.term
+
+        def send_estimate(state) -> None:
+            self.bus.publish(keys.group_estimate(run, self.id),
+                             wire.group_estimate(self.sc, term, ids, state, status.t))
+
+        out = self.core.lead(k, members, self._lost(status), send_estimate)
         self.bus.publish(keys.group_plan(run, self.id),
                          wire.plan(term, k, ids, out.commands, out.plan.solve_ms, out.plan.ok,
                                    status.t, out.handed))
-        self.bus.publish(keys.group_estimate(run, self.id),
-                         wire.group_estimate(self.sc, term, ids, out.state, status.t))
         return out, term
 
     def _stand_in(self, status: RobotStatus, mine: MemberInput, coordinator: int | None):

@@ -201,9 +201,12 @@ class RobotCore:
         return self.terms.accepts(plan_term)
 
     # 3 ---------------------------------------------------------------------------------
-    def lead(self, step: int, members: list[MemberInput], lost=()) -> GroupOutput:
-        """Coordinate `members`; `lost` robots are dead and their targets are the group's."""
-        out = self.group_step.step(self.group_state, step, members, self.id, self.term, lost)
+    def lead(self, step: int, members: list[MemberInput], lost=(),
+             on_state=None) -> GroupOutput:
+        """Coordinate `members`; `lost` robots are dead and their targets are the group's.
+        `on_state`: see GroupStep.step (the new group state, before the solve)."""
+        out = self.group_step.step(self.group_state, step, members, self.id, self.term, lost,
+                                   on_state)
         self._events.extend(out.events)
         self._solve_ms = out.plan.solve_ms
         return out

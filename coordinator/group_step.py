@@ -8,7 +8,7 @@ data that every member keeps, so whoever coordinates next continues from it.
 
 from __future__ import annotations
 
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -98,9 +98,13 @@ class GroupStep:
                                    scenario.sensor, scenario.planner.max_iter)
 
     def step(self, state: GroupState, step: int, members: list[MemberInput],
-             leader: int, term: int, lost: Collection[int] = ()) -> GroupOutput:
+             leader: int, term: int, lost: Collection[int] = (),
+             on_state: Callable[[GroupState], None] | None = None) -> GroupOutput:
         """`lost`: robots known dead (their liveliness gone); their targets go to this
-        group (tracking.assignment) unless the scenario keeps the fixed assignment."""
+        group (tracking.assignment) unless the scenario keeps the fixed assignment.
+        `on_state`: called with the step's new group state as soon as it is known, before
+        the solve (the state does not depend on the plan), so a coordinator can send its
+        estimate while it solves: its members then wait only for the plan."""
         sc, pol = self.sc, self.policy
         events: list[Event] = []
         est = predict(state.estimate, sc.estimator.Q)
@@ -125,6 +129,11 @@ class GroupStep:
                 group_k = group_k | m.knowledge
         est = update(est, [r for m in members if m.sensing_ok for r in m.readings], sc.sensor)
         knowledge = {m.robot: pol.knows(group_k, m.knowledge) for m in members}
+        owner_step = step if owner_of(term) == leader else state.owner_step
+        new_state = GroupState(est, group_k, step, (leader, term), _recent(includes),
+                               owner_step)
+        if on_state is not None:
+            on_state(new_state)
         prior = predict(est, sc.estimator.Q)
         member_ids = [m.robot for m in members]
         positions = {i: np.array(sc.robots[i].start, float) for i in self.ids}
@@ -139,9 +148,6 @@ class GroupStep:
         result = self.planner.solve(plan_input(sc, self.ids, positions, member_ids, can_sense,
                                                prior, plan_k, assignment=assignment))
         commands = {i: result.u[self.ids.index(i)].copy() for i in member_ids}
-        owner_step = step if owner_of(term) == leader else state.owner_step
-        new_state = GroupState(est, group_k, step, (leader, term), _recent(includes),
-                               owner_step)
         return GroupOutput(commands, new_state, knowledge, result, events,
                            {} if assignment is None else handed(sc.assignment_array(),
                                                                 assignment, self.ids, member_ids))

@@ -1,9 +1,10 @@
 """`rtt run --transport zenoh`: the world and one OS process per robot, on loopback Zenoh.
 
-The launcher hosts the team's Zenoh router, starts the children, carries out the world's
-kill, freeze and thaw orders (it owns the processes), and makes sure no child outlives the
-run: children get SIGKILL if the launcher itself dies (PR_SET_PDEATHSIG), SIGTERM at the end
-or on Ctrl-C, and SIGKILL if they are still there 5 s later.
+The launcher holds one of the team's Zenoh sessions (the router, in a large team), starts
+the children, carries out the world's kill, freeze and thaw orders (it owns the
+processes), and makes sure no child outlives the run: children get SIGKILL if the launcher
+itself dies (PR_SET_PDEATHSIG), SIGTERM at the end or on Ctrl-C, and SIGKILL if they are
+still there 5 s later.
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ from pathlib import Path
 import rtt
 from transport import keys
 from transport.bus import Bus
-from transport.config import free_tcp_port, settings_to_args, star_settings
+from transport.config import (SessionSettings, free_tcp_port, free_tcp_ports,
+                              mesh_settings, settings_to_args, star_settings)
 from transport.gate import Fault
 from transport.messages import FaultOrder, Tick
 
@@ -115,17 +117,41 @@ def wait_all(procs, grace: float = EXIT_GRACE_S) -> None:
             pass
 
 
+# Up to this many robots the team is a full mesh of peers; above it, a star.
+MESH_MAX_ROBOTS = 4
+
+
+def team_sessions(n: int, extra_connect: list[str]) -> tuple[SessionSettings,
+                                                             list[SessionSettings]]:
+    """The launcher's session and those of the world, the n robots and the gateway.
+
+    A small team is a full mesh: every message goes straight to its receivers, one
+    process and one socket hop less than through a router. That is a quarter of a
+    lockstep step's transport (`benchmarks/runtime_bench.py --only lockstep`, 2 robots:
+    3.40 against 4.03 ms a step, medians of 8 alternating runs). A mesh's links grow as
+    the square of its size, and each idle link costs keep-alives (an idle mesh of 17
+    peers: 3.5 % of a core each), so a larger team is a star: the launcher's session is
+    its router and every other process a client (`star_settings`). Extra endpoints (an
+    observer, a test's hostile peer) are dialled by the router, or in a mesh by every
+    process, since peers do not forward for each other."""
+    if n <= MESH_MAX_ROBOTS:
+        sessions = mesh_settings(free_tcp_ports(n + 3))
+        for s in sessions:
+            s.connect.extend(extra_connect)
+            s.extra.update({"connect/retry": {"period_init_ms": 50, "period_max_ms": 250,
+                                              "period_increase_factor": 1.5}})
+        return sessions[0], sessions[1:]
+    router, clients = star_settings(free_tcp_port(), n + 2)
+    router.connect.extend(extra_connect)
+    return router, clients
+
+
 def launch(spec: LaunchSpec, progress=None) -> int:
     spec.out.mkdir(parents=True, exist_ok=True)
     run = f"r{os.getpid()}-{secrets.token_hex(3)}"
     n = spec.n_robots
     flying = spec.backend == "crazyflie-sim"
-    # The launcher's own session is the team's router; the world, the robots and the
-    # gateway are its clients (transport.config.star_settings says why not a mesh).
-    # Extra endpoints (an observer, a test's hostile peer) are dialled by the router.
-    # (A mesh measured no faster in lockstep at 2 robots: 8.2 against 9.2 ms a step.)
-    router, clients = star_settings(free_tcp_port(), n + 2)
-    router.connect.extend(spec.extra_connect)
+    own_zenoh, clients = team_sessions(n, spec.extra_connect)
     world_zenoh, robot_zenoh, gateway_zenoh = clients[0], clients[1:n + 1], clients[n + 1]
     common = ["--scenario", spec.scenario_arg, "--run", run, "--method", spec.method,
               "--seed", str(spec.seed), "--clock", spec.clock, "--log-level", spec.log_level]
@@ -156,7 +182,7 @@ def launch(spec: LaunchSpec, progress=None) -> int:
         return zygote.spawn(args, log.name, _child_env(extra_env))
 
     try:
-        with Bus(router, run, "launcher") as bus:
+        with Bus(own_zenoh, run, "launcher") as bus:
             bus.subscribe([keys.world_tick(run), keys.world_fault(run)])
             if flying:
                 from hardware.launch import start_simulated_flight

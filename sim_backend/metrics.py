@@ -87,6 +87,9 @@ class MetricsRecorder:
     plan_age_max_steps: int = 0
     time_in_zones_steps: int = 0
     messages_rejected: int = 0
+    # Lockstep: reports whose position differed from where the world moved the robot by its
+    # plan (sim_backend.world_process, `_plan_moves`); 0 unless a member ignored its plan.
+    moves_corrected: int = 0
     source: str = ""  # the scenario file, for reports that need its zones
     step_ms: list[float] = field(default_factory=list)  # wall time of each step (timing only)
     # Wall clock: reports of live robots that came after the next tick, or never.
@@ -175,6 +178,7 @@ class MetricsRecorder:
             "leader_changes": self.leader_changes,
             "time_in_zones_steps": self.time_in_zones_steps,
             "messages_rejected": self.messages_rejected,
+            "moves_corrected": self.moves_corrected,
             "step_ms": dict(_stats(self.step_ms), series=self.step_ms),
             "deadlines_missed": self.deadlines_missed(),
             "clock_slip_s": {"end": round(self.clock_slip_s, 4),

@@ -1,7 +1,8 @@
 """`rtt world`: the simulated world and the referee, as their own process.
 
 It publishes target truth and each robot's attack status every step (lockstep: once every
-live robot has reported the previous step; wall clock: every dt), simulates the radio (which
+live robot has moved, by its coordinator's plan or as its report says; wall clock: every
+dt), simulates the radio (which
 robots can reach each other, from jamming and injected cuts), and records the metrics from
 the robots' reports. World keys are physics, not team radio: no link gate touches them.
 """
@@ -18,13 +19,14 @@ import numpy as np
 
 from agents import wire
 from agents.runtime import quiet_gc
+from tracking.dynamics import step_robot
 from tracking.events import Event, zone_names
 from tracking.methods import Method, ZoneKnowledge
 from tracking.scenario import Scenario
 from transport import keys
 from transport.bus import Bus
 from transport.config import SessionSettings
-from transport.gate import Fault
+from transport.gate import Fault, LockstepRadio
 from transport.mailbox import Mailbox
 from transport.messages import (Control, FaultOrder, Health, RobotStatus, TargetTruth, Tick,
                                 ZoneInfo)
@@ -67,6 +69,22 @@ def tick_time(k: int, t0: float, dt: float, last_tick: float) -> float:
     return on_time if k == 0 else max(on_time, last_tick + MIN_TICK_GAP * dt)
 
 
+def planned_command(robot: int, group, plan_of, passes) -> np.ndarray | None:
+    """Lockstep: the command `robot` applies this step by its coordinator's plan, or None
+    while that is not known. The plan is that of a robot of its radio `group` that names it
+    (`plan_of(sender)`: the sender's plan of the step, or None), and the robot's radio must
+    pass it and its estimate (`passes(sender, kind)`, the member's own LockstepRadio
+    verdict): a member that never hears its plan plans alone, and its report says so."""
+    for c in group:
+        p = plan_of(c)
+        if p is None or robot not in p.commands:
+            continue
+        if c != robot and not (passes(c, "plan") and passes(c, "estimate")):
+            return None
+        return np.asarray(p.commands[robot], float)
+    return None
+
+
 @dataclass
 class _Step:
     step: int
@@ -76,6 +94,7 @@ class _Step:
     events: list
     groups: list = field(default_factory=list)
     late: set = field(default_factory=set)  # live robots without a report by the next tick
+    live: set = field(default_factory=set)  # robots alive at the step (lockstep: its order)
 
 
 @dataclass
@@ -110,6 +129,10 @@ class WorldProcess:
         self._killed: set[int] = set()
         self._frozen: dict[int, Fault] = {}
         self.viz = cfg.observer  # the Rerun recording, when rtt passes one
+        # Lockstep: where a plan moved each robot, (step, position after it), until its
+        # report says so itself (`_plan_moves`); the radio its members judge plans by.
+        self.radio = LockstepRadio(cfg.faults, cfg.seed)
+        self._moved: dict[int, tuple[int, np.ndarray]] = {}
 
     def _active(self, kind: str, t: float):
         return [f for f in self.cfg.faults if f.kind == kind and f.at <= t + 1e-9
@@ -184,6 +207,9 @@ class WorldProcess:
         run = self.cfg.run
         with Bus(self.cfg.settings, run, keys.WORLD, alive=("world", 0)) as bus:
             bus.subscribe([keys.report_expr(run), f"{keys.prefix(run)}/robot/*/health"])
+            if self.cfg.clock == "sim":  # the plans move the robots (`_plan_moves`)
+                bus.subscribe([f"{keys.prefix(run)}/group/*/plan",
+                               f"{keys.prefix(run)}/group/*/estimate"])
             self.bus, self.box = bus, Mailbox(bus, keep_steps=WALL_KEEP_STEPS)
             self.watcher = bus.watcher()
             try:
@@ -263,7 +289,12 @@ class WorldProcess:
     def _step(self, k: int) -> None:
         t = k * self.sc.dt
         t_step = time.perf_counter()  # a lockstep thaw's wait for the robot counts too
+        lockstep = self.cfg.clock == "sim"
         self.box.advance(k)
+        if lockstep and self._hits_someone(t):
+            # A kill or a freeze stops its victim's process, and one on "leader" names the
+            # victim from the last step's reports: both need every report of that step in.
+            self._await_reports(k - 1)
         events = self._fault_events(k, t)
         alive_now = self.watcher.alive_ids("robot")
         if self.cfg.clock == "sim":
@@ -282,35 +313,93 @@ class WorldProcess:
                                    {i: self.positions[i].copy() for i in self.ids},
                                    sum(self.world.inside_any_zone(pos[i]) for i in live_ids),
                                    recovery_events(k, statuses) + events,
-                                   [list(g) for g in groups]))
+                                   [list(g) for g in groups], live=set(live_ids)))
         if self.cfg.clock == "sim":  # the dead and the frozen hear nothing
             statuses = [s for s in statuses if s.robot in alive_now]
         self._publish_step(k, t, statuses, groups, cut)
         got = self._collect(k, t, statuses, groups, cut, set(live_ids))
-        self._pending[-1].late = set(live_ids) - set(got)
+        if not lockstep:
+            self._pending[-1].late = set(live_ids) - set(got)
         self.rec.step_ms.append(1e3 * (time.perf_counter() - t_step))
-        # Lockstep records the step at once; wall clock lets late reports in for a few
-        # ticks (never closer than MIN_TICK_GAP·dt, so a few ticks are real time too).
-        # (Recording lockstep's previous step while the robots work on the next one was
-        # tried: on 2 cores it only moved the CPU, 9.1–10.3 against 9.5–10.8 ms a step.)
-        self._record_through(k if self.cfg.clock == "sim" else k - WALL_RECORD_LAG)
+        # Lockstep records a step during the next (`_collect`), once all its reports are
+        # in; wall clock lets late reports in for a few ticks (never closer than
+        # MIN_TICK_GAP·dt, so a few ticks are real time too).
+        self._record_through(k - 1 if lockstep else k - WALL_RECORD_LAG)
         self.world.advance_targets()
+
+    # -- lockstep: the plans move the robots ------------------------------------------------
+    # A lockstep step went world → robots (status) → coordinator (measurements) → members
+    # (plan) → world (reports): four hops in a row. A member applies its coordinator's plan
+    # as it comes, and its motion is the physics the world owns (tracking.dynamics), so the
+    # world moves it by the plan itself and sends the next status without waiting for its
+    # report: three hops. Reports still come, for the record and to check each move.
+
+    def _plan_moves(self, k: int, t: float, group_of: dict, live: set[int]) -> None:
+        """Move each live robot whose step-k plan has come (`planned_command`)."""
+        for i in live:
+            if self._moved.get(i, (-1,))[0] == k or self.box.get("report", i, k) is not None:
+                continue
+            u = planned_command(i, group_of.get(i, [i]),
+                                lambda c: self.box.get("plan", c, k),
+                                lambda c, kind: self.radio.passes(c, i, kind, k, t))
+            if u is not None:
+                spec = self.sc.robots[i]
+                self._moved[i] = (k, step_robot(self.positions[i], u, self.sc.dt, spec.u_max,
+                                                self.sc.bounds.as_tuple()))
+
+    def _check_moves(self, step: int, reports: dict) -> None:
+        """A report that disagrees with the move the world made for it (a member that
+        did not apply its plan, which lockstep's one rule for who plans should rule out):
+        counted and logged; the report's position holds from the next step."""
+        for i, r in reports.items():
+            moved = self._moved.get(i)
+            if r is not None and moved is not None and moved[0] == step \
+                    and not np.array_equal(np.asarray(r.position, float), moved[1]):
+                self.rec.moves_corrected += 1
+                log.warning("step %d: robot %d reports %s, its plan moved it to %s", step, i,
+                            r.position, moved[1].tolist())
+
+    def _unreported(self, step: int, alive: set) -> list[int]:
+        """Robots live at pending `step` (lockstep) and alive now whose report is not in."""
+        st = next((p for p in self._pending if p.step == step), None)
+        if st is None:
+            return []
+        return [i for i in st.live if i in alive and self.box.get("report", i, step) is None]
+
+    def _await_reports(self, step: int) -> None:
+        """Lockstep: until every report of `step` is in (or PATIENCE_S)."""
+        self.box.wait(lambda: not self._unreported(step, self.watcher.alive_ids("robot")),
+                      time.monotonic() + PATIENCE_S)
+
+    def _hits_someone(self, t: float) -> bool:
+        """A kill or freeze, or a fault on the leader, fires within the step at `t`."""
+        return any(t - 1e-9 <= f.at < t + self.sc.dt - 1e-9
+                   and (f.kind in ("kill", "freeze") or f.target == "leader")
+                   for f in self.cfg.faults)
 
     def _record_through(self, step: int) -> None:
         while self._pending and self._pending[0].step <= step:
             self._record(self._pending.pop(0))
 
     def _latest_positions(self, k: int) -> None:
-        """Where each robot is: the position in its newest report (of step k−1 in lockstep)."""
+        """Where each robot is: the position in its newest report, or (lockstep) where the
+        plan it follows moved it, if that is newer (of step k−1 in lockstep)."""
         for i in self.ids:
+            moved = self._moved.get(i)
             for s in range(k - 1, max(-1, k - 1 - self.box.keep), -1):
                 r = self.box.get("report", i, s)
                 if r is not None:
                     self.positions[i] = np.array(r.position, float)
                     break
+                if moved is not None and moved[0] == s:
+                    self.positions[i] = moved[1].copy()
+                    break
 
     def _record(self, st: "_Step") -> None:
         reports = {i: self.box.get("report", i, st.step) for i in self.ids}
+        if self.cfg.clock == "sim":
+            st.late = {i for i in st.live if reports[i] is None}
+            self._check_moves(st.step, reports)
         for i, r in reports.items():
             if r is not None:
                 self._robot_rejected[i] = max(self._robot_rejected.get(i, 0), r.rejected)
@@ -338,9 +427,11 @@ class WorldProcess:
         self.viz.events(st.step, t, st.events)
 
     def _finish(self) -> None:
-        """Wall clock: the last steps' reports, then record what is still pending."""
+        """The last steps' reports, then record what is still pending."""
         if self._pending and self.cfg.clock == "wall":
             self.box.wait(lambda: False, self._tick_at + (WALL_RECORD_LAG + 1) * self.sc.dt)
+        elif self._pending:
+            self._await_reports(self._pending[-1].step)
         while self._pending:
             self._record(self._pending.pop(0))
 
@@ -352,15 +443,23 @@ class WorldProcess:
                      max(self._t0 + (k + 1) * self.sc.dt,
                          self._tick_at + MIN_TICK_GAP * self.sc.dt))
         else:
+            group_of = {i: g for g in groups for i in g}
             start = last_send = time.monotonic()
             while True:
                 alive = self.watcher.alive_ids("robot")
-                waiting = [i for i in live if i in alive and not box.get("report", i, k)]
-                if not waiting:
+                self._plan_moves(k, t, group_of, live)
+                waiting = [i for i in live if i in alive and not box.get("report", i, k)
+                           and self._moved.get(i, (-1,))[0] != k]
+                behind = self._unreported(k - 1, alive)
+                if not behind and any(box.get("estimate", c, k) for c in self.ids):
+                    # A coordinator is solving step k: a core is free to record step k − 1.
+                    self._record_through(k - 1)
+                if not waiting and not behind:
                     break
                 now = time.monotonic()
                 if now - start > PATIENCE_S:
-                    log.warning("step %d: no report from %s; going on without", k, waiting)
+                    log.warning("step %d: no report from %s; going on without", k,
+                                sorted(set(waiting) | set(behind)))
                     break
                 if now - last_send > RESEND_S:
                     self._publish_step(k, t, statuses, groups, cut)

@@ -9,6 +9,7 @@ from coordinator.election import TAKEOVER_STEPS, Choice, StateClaim, choose, dep
 from coordinator.terms import TERM_ID_BITS, Terms, epoch_of, next_term, owner_of, plan_rank
 from coordinator.roles import Followed, WallRoles
 from coordinator.view import HeardView
+from sim_backend.physics import SimRobot
 from tracking.scenario import load_scenario
 
 
@@ -377,3 +378,20 @@ def test_the_launcher_carries_out_only_the_faults_it_was_asked_for():
     assert not o.admit(FaultOrder(31, "thaw", 0, t=3.1))  # before the freeze's end
     assert o.admit(FaultOrder(35, "thaw", 0, t=3.5))
     assert not o.admit(FaultOrder(40, "kill", 2, t=4.0))  # never asked for
+
+
+def test_the_group_estimate_is_handed_out_before_the_solve():
+    """A coordinator sends its estimate while it solves (`on_state`), so its members wait
+    only for the plan: the state must be the step's whole new state, known before the
+    planner runs, and the same one the step returns."""
+    sc = load_scenario("sensing")
+    core, robot = RobotCore(sc, "resilient", 0), SimRobot(sc, 0, seed=0)
+    truth = np.array([t.start for t in sc.targets], float)
+    mine = core.sense(0, Condition(True, True), robot.pose(), robot.measurements(truth, True))
+    core.elect(0, [mine])
+    planner, seen = core.group_step.planner, []
+    solve = planner.solve
+    planner.solve = lambda inp: (seen.append("solve"), solve(inp))[1]
+    out = core.lead(0, [mine], on_state=lambda state: seen.append(state))
+    assert seen[1] == "solve" and seen[0] is out.state
+    assert out.state.step == 0 and out.state.tag == (0, core.term)

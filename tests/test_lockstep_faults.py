@@ -74,6 +74,8 @@ def test_a_faulted_lockstep_run_is_the_same_run_on_a_busy_machine(tmp_path, scen
         for p in burners:
             p.terminate()
     assert _identity(idle) == _identity(busy)
+    # Under drops and a freeze too, the world moved every member where its report says.
+    assert idle["moves_corrected"] == busy["moves_corrected"] == 0
     if fault.startswith("freeze"):
         (fired,) = idle["faults_fired"]
         modes = idle["per_robot"][str(fired["robot"])]["mode"]

@@ -47,6 +47,11 @@ def test_zenoh_lockstep_equals_memory(lockstep_runs, scenario):
         assert max(abs(a - b) for a, b in zip(z["mse"], m["mse"])) <= 1e-9
         assert z["events"] == m["events"], (scenario, seed)
         assert z["messages_rejected"] == 0
+        # The world moves each member by the plan it follows, before its report comes:
+        # every report agreed, and every robot was where the memory run had it.
+        assert z["moves_corrected"] == 0
+        for i, r in m["per_robot"].items():
+            assert z["per_robot"][i]["position"] == r["position"], (scenario, seed, i)
 
 
 def test_comm_attack_local_mode_recovery_merge_and_shared_zone(lockstep_runs):

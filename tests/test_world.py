@@ -5,7 +5,9 @@ import dataclasses
 import numpy as np
 
 from sim_backend.world import World
+from sim_backend.world_process import planned_command
 from tracking.scenario import load_scenario
+from transport.messages import Plan
 
 
 def test_ratio_jamming_needs_a_far_teammate():
@@ -73,3 +75,25 @@ def test_targets_move_linearly_and_random_walk_is_seeded():
     assert np.allclose(a[:, 0], c[:, 0])  # the linear target walks no noise
     steps = np.diff(a[:, 1], axis=0) - sc.dt * np.array(walk.velocity)
     assert 0.5 < np.std(steps) / (np.sqrt(sc.dt) * 0.25) < 1.5
+
+def test_the_world_moves_a_member_only_by_a_plan_its_radio_delivers():
+    """Lockstep: the world sends the next status once it knows every move. A member's move
+    is its command in the plan of a robot of its radio group that names it, but only if
+    its radio passes that plan and its estimate: a member that never hears its plan plans
+    alone, and the world must wait for its report instead."""
+    plan = Plan(term=256, step=7, members=[0, 1], commands={0: [0.1, 0.0], 1: [0.0, -0.2]},
+                solve_ms=1.0, ok=True)
+    plans = {0: plan}
+    every = lambda c, kind: True  # noqa: E731
+    assert planned_command(1, [0, 1], plans.get, every).tolist() == [0.0, -0.2]
+    assert planned_command(0, [0, 1], plans.get, every).tolist() == [0.1, 0.0]
+    # its radio lost the plan, or only the estimate: not known until it reports
+    assert planned_command(1, [0, 1], plans.get, lambda c, kind: kind != "plan") is None
+    assert planned_command(1, [0, 1], plans.get, lambda c, kind: kind != "estimate") is None
+    # the coordinator's own command needs no radio
+    assert planned_command(0, [0, 1], plans.get, lambda c, kind: False).tolist() == [0.1, 0.0]
+    # a plan of a robot outside its radio group, or one that leaves it out, moves nobody
+    assert planned_command(1, [1], plans.get, every) is None
+    left_out = {0: Plan(term=256, step=7, members=[0], commands={0: [0.1, 0.0]}, solve_ms=1.0,
+                        ok=True)}
+    assert planned_command(1, [0, 1], left_out.get, every) is None
