@@ -90,7 +90,6 @@ class _Step:
     step: int
     truth: np.ndarray
     positions: dict[int, np.ndarray]
-    inside: int
     events: list
     groups: list = field(default_factory=list)
     late: set = field(default_factory=set)  # live robots without a report by the next tick
@@ -271,12 +270,13 @@ class WorldProcess:
 
     def _publish_step(self, k: int, t: float, statuses, groups, cut) -> None:
         """Each robot's status carries the step's truth and its radio group: the one world
-        message it needs. TargetTruth and Tick still go out, for observers and the launcher."""
+        message it needs. TargetTruth and Tick still go out, for observers and the launcher,
+        after the statuses. The highest id first: a group's coordinator is most often its
+        lowest id, and it waits for the others' measurements anyway."""
         run, sc = self.cfg.run, self.sc
         truth = self.world.targets.tolist()
         group_of = {i: list(g) for g in groups for i in g}
-        self.bus.publish(keys.world_truth(run), TargetTruth(k, truth, t=t))
-        for s in statuses:
+        for s in sorted(statuses, key=lambda s: -s.robot):
             revealed = ([ZoneInfo.from_zone(sc.sensing_zones[l], l) for l in s.new_sensing]
                         + [ZoneInfo.from_zone(sc.comm_zones[c], c) for c in s.new_comm])
             self.bus.publish(keys.world_status(run, s.robot),
@@ -284,6 +284,7 @@ class WorldProcess:
                                          not s.comm_jammed and s.robot not in cut, revealed,
                                          truth, group_of.get(s.robot, [s.robot]),
                                          sorted(self._killed), t=t))
+        self.bus.publish(keys.world_truth(run), TargetTruth(k, truth, t=t))
         self.bus.publish(keys.world_tick(run), Tick(k, groups, t=t))
 
     def _step(self, k: int) -> None:
@@ -311,7 +312,6 @@ class WorldProcess:
         groups = radio_groups(live_ids, jammed, cut, self.sides_at(t))
         self._pending.append(_Step(k, self.world.targets.copy(),
                                    {i: self.positions[i].copy() for i in self.ids},
-                                   sum(self.world.inside_any_zone(pos[i]) for i in live_ids),
                                    recovery_events(k, statuses) + events,
                                    [list(g) for g in groups], live=set(live_ids)))
         if self.cfg.clock == "sim":  # the dead and the frozen hear nothing
@@ -409,7 +409,8 @@ class WorldProcess:
                 self.rec.late_reports[i] = self.rec.late_reports.get(i, 0) + 1
         raw = {i: r for i, r in reports.items() if r is not None}
         reports = {i: wire.step_report(r) for i, r in raw.items()}
-        self.rec.record_step(st.truth, reports, st.positions, st.inside, st.events, st.groups)
+        inside = sum(self.world.inside_any_zone(st.positions[i]) for i in st.live)
+        self.rec.record_step(st.truth, reports, st.positions, inside, st.events, st.groups)
         t, est = st.step * self.sc.dt, team_report(reports).estimate if reports else None
         for i, r in raw.items():  # every robot is drawn from its report (agents record nothing)
             self.viz.robot_step(st.step, t, i, r.position, r.mode, reports[i].estimate.means,
