@@ -73,6 +73,26 @@ def lockstep_vs_memory(repeats: int) -> None:
           f" transport overhead median {pct(over, 50):.2f} ms p95 {pct(over, 95):.2f}")
 
 
+def lockstep16(steps: int) -> None:
+    """A generated 16 × 16 team in lockstep over Zenoh (17 processes, a star) against the
+    same run in memory: the step loop, and whether the two are still one run."""
+    with tempfile.TemporaryDirectory() as d:
+        scen = Path(d) / "m16.yaml"
+        scen.write_text(rtt("scenarios", "make", "--robots", "16", "--targets", "16", "--seed",
+                            "0").stdout)
+        m = run_memory(load_scenario(str(scen)), "resilient", 0, steps=steps).to_dict()
+        rtt("run", str(scen), "--steps", str(steps), "--out", str(Path(d) / "run"), "--quiet",
+            "--no-report", "--no-rerun")
+        z = json.loads((Path(d) / "run" / "metrics.json").read_text())
+    same = all(z["per_robot"][i]["position"] == r["position"] for i, r in m["per_robot"].items())
+    ms, zs = m["step_ms"]["series"], z["step_ms"]["series"]
+    print(f"16 robots x 16 targets, lockstep, {steps} steps: step loop memory "
+          f"{sum(ms) / 1e3:.2f} s, Zenoh {sum(zs) / 1e3:.2f} s ({sum(zs) / sum(ms):.2f}x); step "
+          f"median {pct(ms, 50):.1f} / {pct(zs, 50):.1f} ms, p95 {pct(ms, 95):.1f} / "
+          f"{pct(zs, 95):.1f} ms; positions {'identical' if same else 'DIFFER'}, "
+          f"moves corrected {z['moves_corrected']}")
+
+
 def failover(repeats: int) -> None:
     for sig in (signal.SIGKILL, signal.SIGSTOP):
         times = [failover_once(sig) for _ in range(repeats)]
@@ -138,11 +158,13 @@ def sixteen(steps: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--only", choices=["lockstep", "failover", "sixteen"])
+    ap.add_argument("--only", choices=["lockstep", "lockstep16", "failover", "sixteen"])
     ap.add_argument("--steps16", type=int, default=200)
     a = ap.parse_args()
     if a.only in (None, "lockstep"):
         lockstep_vs_memory(a.repeats)
+    if a.only in (None, "lockstep16"):
+        lockstep16(a.steps16)
     if a.only in (None, "failover"):
         failover(a.repeats)
     if a.only in (None, "sixteen"):

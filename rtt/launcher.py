@@ -119,6 +119,14 @@ def wait_all(procs, grace: float = EXIT_GRACE_S) -> None:
 
 # Up to this many robots the team is a full mesh of peers; above it, a star.
 MESH_MAX_ROBOTS = 4
+# A mesh peer's session: `open` returns at once (zenoh's peer default waits 500 ms for
+# peers that are still starting; the barrier waits for them instead: that was +0.5 s on
+# every run), and a link lost to a freeze is dialled again within 250 ms (with zenoh's
+# default back-off, 1–4 s, a thawed robot stayed `dead` 1 s longer than its freeze, and
+# in 1 of 6 runs until the end).
+MESH_EXTRA = {"scouting/delay": 0,
+              "connect/retry": {"period_init_ms": 50, "period_max_ms": 250,
+                                "period_increase_factor": 1.5}}
 
 
 def team_sessions(n: int, extra_connect: list[str]) -> tuple[SessionSettings,
@@ -138,8 +146,7 @@ def team_sessions(n: int, extra_connect: list[str]) -> tuple[SessionSettings,
         sessions = mesh_settings(free_tcp_ports(n + 3))
         for s in sessions:
             s.connect.extend(extra_connect)
-            s.extra.update({"connect/retry": {"period_init_ms": 50, "period_max_ms": 250,
-                                              "period_increase_factor": 1.5}})
+            s.extra.update(MESH_EXTRA)
         return sessions[0], sessions[1:]
     router, clients = star_settings(free_tcp_port(), n + 2)
     router.connect.extend(extra_connect)

@@ -320,12 +320,14 @@ class WorldProcess:
         got = self._collect(k, t, statuses, groups, cut, set(live_ids))
         if not lockstep:
             self._pending[-1].late = set(live_ids) - set(got)
-        self.rec.step_ms.append(1e3 * (time.perf_counter() - t_step))
         # Lockstep records a step during the next (`_collect`), once all its reports are
         # in; wall clock lets late reports in for a few ticks (never closer than
         # MIN_TICK_GAP·dt, so a few ticks are real time too).
         self._record_through(k - 1 if lockstep else k - WALL_RECORD_LAG)
         self.world.advance_targets()
+        # The whole step, its recording included (it used to leave the recording out, which
+        # made a lockstep step over Zenoh look ~0.3 ms shorter than the in-memory one's).
+        self.rec.step_ms.append(1e3 * (time.perf_counter() - t_step))
 
     # -- lockstep: the plans move the robots ------------------------------------------------
     # A lockstep step went world → robots (status) → coordinator (measurements) → members
