@@ -271,12 +271,14 @@ class WorldProcess:
     def _publish_step(self, k: int, t: float, statuses, groups, cut) -> None:
         """Each robot's status carries the step's truth and its radio group: the one world
         message it needs. TargetTruth and Tick still go out, for observers and the launcher,
-        after the statuses. The highest id first: a group's coordinator is most often its
-        lowest id, and it waits for the others' measurements anyway."""
+        after the statuses. Statuses go out in id order: sending the highest id first (the
+        coordinator, most often the lowest, waits for the others anyway) measured no faster,
+        and in wall clock it made a coordinator back from a jam the last to be heard, so
+        its deputy planned without it (4 × 4, seed 0, 1 run in 2 parted from memory)."""
         run, sc = self.cfg.run, self.sc
         truth = self.world.targets.tolist()
         group_of = {i: list(g) for g in groups for i in g}
-        for s in sorted(statuses, key=lambda s: -s.robot):
+        for s in statuses:
             revealed = ([ZoneInfo.from_zone(sc.sensing_zones[l], l) for l in s.new_sensing]
                         + [ZoneInfo.from_zone(sc.comm_zones[c], c) for c in s.new_comm])
             self.bus.publish(keys.world_status(run, s.robot),
