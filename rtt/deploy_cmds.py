@@ -146,6 +146,21 @@ def _endpoint_addr(endpoint: str) -> tuple[str, int]:
     return host.strip("[]"), int(port)
 
 
+def bindable(endpoint: str) -> str | None:
+    """None if this machine can listen on `endpoint`, else why not: a host whose address is
+    not one of this machine's used to start its processes, which died in zenoh tracebacks
+    ("Cannot assign requested address") while `rtt launch` exited 1."""
+    host, port = _endpoint_addr(endpoint)
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    try:
+        with socket.socket(family, socket.SOCK_STREAM) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind((host, port))
+    except OSError as exc:
+        return exc.strerror or str(exc) or type(exc).__name__
+    return None
+
+
 def probe(endpoint: str, timeout: float) -> str | None:
     """None if a TCP connect to `endpoint` succeeds within `timeout` s (retrying, since the
     router may be starting too), else why not."""
@@ -196,6 +211,13 @@ def launch_main(args) -> int:
         for path in configs.values():
             print(path)
         return 0
+    for p in host.processes():
+        for ep in team.listen(p):
+            why = bindable(ep)
+            if why is not None:
+                return _fail(f"host {host.name}: cannot listen on {ep} for {p.name}: {why} "
+                             "(is this machine that host? deploy/team-local.yaml runs a team "
+                             "on one machine)")
     if not host.router:
         for r in team.routers:
             ep = team.endpoint(r)

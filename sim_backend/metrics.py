@@ -88,7 +88,7 @@ class MetricsRecorder:
     time_in_zones_steps: int = 0
     messages_rejected: int = 0
     # Lockstep: reports whose position differed from where the world moved the robot by its
-    # plan (sim_backend.world_process, `_plan_moves`); 0 unless a member ignored its plan.
+    # plan (sim_backend/moves.py); 0 unless a member ignored its plan.
     moves_corrected: int = 0
     source: str = ""  # the scenario file, for reports that need its zones
     step_ms: list[float] = field(default_factory=list)  # wall time of each step (timing only)

@@ -2,9 +2,12 @@
 
 It publishes target truth and each robot's attack status every step (lockstep: once every
 live robot has moved, by its coordinator's plan or as its report says; wall clock: every
-dt), simulates the radio (which
-robots can reach each other, from jamming and injected cuts), and records the metrics from
-the robots' reports. World keys are physics, not team radio: no link gate touches them.
+dt), simulates the radio (which robots can reach each other, from jamming and injected
+cuts), and records the metrics from the robots' reports. World keys are physics, not team
+radio: no link gate touches them.
+
+(Over 400 lines: one process's loop in two clocks, barrier to stop, with its fault orders
+and recording; the lockstep moves live in `moves.py`, the metrics in `metrics.py`.)
 """
 
 from __future__ import annotations
@@ -19,7 +22,6 @@ import numpy as np
 
 from agents import wire
 from agents.runtime import quiet_gc
-from tracking.dynamics import step_robot
 from tracking.events import Event, zone_names
 from tracking.methods import Method, ZoneKnowledge
 from tracking.scenario import Scenario
@@ -32,6 +34,7 @@ from transport.messages import (Control, FaultOrder, Health, RobotStatus, Target
                                 ZoneInfo)
 
 from .metrics import MetricsRecorder, team_report
+from .moves import PlanMoves
 from .observer import NullObserver
 from .radio import groups as radio_groups
 from .world import World, recovery_events
@@ -67,22 +70,6 @@ def tick_time(k: int, t0: float, dt: float, last_tick: float) -> float:
     out (`last_tick`) if that is later."""
     on_time = t0 + k * dt
     return on_time if k == 0 else max(on_time, last_tick + MIN_TICK_GAP * dt)
-
-
-def planned_command(robot: int, group, plan_of, passes) -> np.ndarray | None:
-    """Lockstep: the command `robot` applies this step by its coordinator's plan, or None
-    while that is not known. The plan is that of a robot of its radio `group` that names it
-    (`plan_of(sender)`: the sender's plan of the step, or None), and the robot's radio must
-    pass it and its estimate (`passes(sender, kind)`, the member's own LockstepRadio
-    verdict): a member that never hears its plan plans alone, and its report says so."""
-    for c in group:
-        p = plan_of(c)
-        if p is None or robot not in p.commands:
-            continue
-        if c != robot and not (passes(c, "plan") and passes(c, "estimate")):
-            return None
-        return np.asarray(p.commands[robot], float)
-    return None
 
 
 @dataclass
@@ -128,10 +115,8 @@ class WorldProcess:
         self._killed: set[int] = set()
         self._frozen: dict[int, Fault] = {}
         self.viz = cfg.observer  # the Rerun recording, when rtt passes one
-        # Lockstep: where a plan moved each robot, (step, position after it), until its
-        # report says so itself (`_plan_moves`); the radio its members judge plans by.
-        self.radio = LockstepRadio(cfg.faults, cfg.seed)
-        self._moved: dict[int, tuple[int, np.ndarray]] = {}
+        # Lockstep: where a plan moved each robot, until its report says so itself.
+        self.moves = PlanMoves(self.sc, LockstepRadio(cfg.faults, cfg.seed))
 
     def _active(self, kind: str, t: float):
         return [f for f in self.cfg.faults if f.kind == kind and f.at <= t + 1e-9
@@ -206,7 +191,7 @@ class WorldProcess:
         run = self.cfg.run
         with Bus(self.cfg.settings, run, keys.WORLD, alive=("world", 0)) as bus:
             bus.subscribe([keys.report_expr(run), f"{keys.prefix(run)}/robot/*/health"])
-            if self.cfg.clock == "sim":  # the plans move the robots (`_plan_moves`)
+            if self.cfg.clock == "sim":  # the plans move the robots (moves.py)
                 bus.subscribe([f"{keys.prefix(run)}/group/*/plan",
                                f"{keys.prefix(run)}/group/*/estimate"])
             self.bus, self.box = bus, Mailbox(bus, keep_steps=WALL_KEEP_STEPS)
@@ -331,38 +316,6 @@ class WorldProcess:
         # made a lockstep step over Zenoh look ~0.3 ms shorter than the in-memory one's).
         self.rec.step_ms.append(1e3 * (time.perf_counter() - t_step))
 
-    # -- lockstep: the plans move the robots ------------------------------------------------
-    # A lockstep step went world → robots (status) → coordinator (measurements) → members
-    # (plan) → world (reports): four hops in a row. A member applies its coordinator's plan
-    # as it comes, and its motion is the physics the world owns (tracking.dynamics), so the
-    # world moves it by the plan itself and sends the next status without waiting for its
-    # report: three hops. Reports still come, for the record and to check each move.
-
-    def _plan_moves(self, k: int, t: float, group_of: dict, live: set[int]) -> None:
-        """Move each live robot whose step-k plan has come (`planned_command`)."""
-        for i in live:
-            if self._moved.get(i, (-1,))[0] == k or self.box.get("report", i, k) is not None:
-                continue
-            u = planned_command(i, group_of.get(i, [i]),
-                                lambda c: self.box.get("plan", c, k),
-                                lambda c, kind: self.radio.passes(c, i, kind, k, t))
-            if u is not None:
-                spec = self.sc.robots[i]
-                self._moved[i] = (k, step_robot(self.positions[i], u, self.sc.dt, spec.u_max,
-                                                self.sc.bounds.as_tuple()))
-
-    def _check_moves(self, step: int, reports: dict) -> None:
-        """A report that disagrees with the move the world made for it (a member that
-        did not apply its plan, which lockstep's one rule for who plans should rule out):
-        counted and logged; the report's position holds from the next step."""
-        for i, r in reports.items():
-            moved = self._moved.get(i)
-            if r is not None and moved is not None and moved[0] == step \
-                    and not np.array_equal(np.asarray(r.position, float), moved[1]):
-                self.rec.moves_corrected += 1
-                log.warning("step %d: robot %d reports %s, its plan moved it to %s", step, i,
-                            r.position, moved[1].tolist())
-
     def _unreported(self, step: int, alive: set) -> list[int]:
         """Robots live at pending `step` (lockstep) and alive now whose report is not in."""
         st = next((p for p in self._pending if p.step == step), None)
@@ -389,21 +342,22 @@ class WorldProcess:
         """Where each robot is: the position in its newest report, or (lockstep) where the
         plan it follows moved it, if that is newer (of step k−1 in lockstep)."""
         for i in self.ids:
-            moved = self._moved.get(i)
             for s in range(k - 1, max(-1, k - 1 - self.box.keep), -1):
                 r = self.box.get("report", i, s)
                 if r is not None:
                     self.positions[i] = np.array(r.position, float)
                     break
-                if moved is not None and moved[0] == s:
-                    self.positions[i] = moved[1].copy()
+                moved = self.moves.after(i, s)
+                if moved is not None:
+                    self.positions[i] = moved
                     break
 
     def _record(self, st: "_Step") -> None:
         reports = {i: self.box.get("report", i, st.step) for i in self.ids}
         if self.cfg.clock == "sim":
             st.late = {i for i in st.live if reports[i] is None}
-            self._check_moves(st.step, reports)
+            self.moves.check(st.step, reports)
+            self.rec.moves_corrected = self.moves.corrected
         for i, r in reports.items():
             if r is not None:
                 self._robot_rejected[i] = max(self._robot_rejected.get(i, 0), r.rejected)
@@ -452,9 +406,10 @@ class WorldProcess:
             start = last_send = time.monotonic()
             while True:
                 alive = self.watcher.alive_ids("robot")
-                self._plan_moves(k, t, group_of, live)
-                waiting = [i for i in live if i in alive and not box.get("report", i, k)
-                           and self._moved.get(i, (-1,))[0] != k]
+                unreported = [i for i in live if not box.get("report", i, k)]
+                self.moves.update(k, t, group_of, unreported, self.positions,
+                                  lambda c: box.get("plan", c, k))
+                waiting = [i for i in unreported if i in alive and not self.moves.moved(i, k)]
                 behind = self._unreported(k - 1, alive)
                 if not behind and any(box.get("estimate", c, k) for c in self.ids):
                     # A coordinator is solving step k: a core is free to record step k − 1.

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -129,6 +130,50 @@ def test_launch_errors_are_one_line_exit_2(tmp_path):
     bad["hosts"]["b"]["robots"] = [0]
     one_line_exit_2(rtt("launch", str(write(tmp_path, bad)), "--host", "w"), "robot 0 is on both")
     one_line_exit_2(rtt("launch", str(tmp_path / "missing.yaml"), "--host", "w"), "cannot read")
+
+
+def test_a_host_that_is_not_this_machine_is_one_line_exit_2(tmp_path):
+    """It started its processes, which died in zenoh tracebacks ("Cannot assign requested
+    address"), and `rtt launch` exited 1."""
+    data = base()
+    data["hosts"]["w"]["address"] = "192.0.2.1"  # TEST-NET-1: never this machine's
+    proc = rtt("launch", str(write(tmp_path, data)), "--host", "w", "--out", str(tmp_path / "o"))
+    one_line_exit_2(proc, "host w: cannot listen on tcp/192.0.2.1", "team-local.yaml")
+    assert not (tmp_path / "o" / "logs").exists()  # nothing was started
+
+
+def _free_pair() -> int:
+    """A port p such that p and p + 1 are both free just now."""
+    while True:
+        (p,) = free_tcp_ports(1)
+        try:
+            with socket.socket() as s:
+                s.bind(("127.0.0.1", p + 1))
+            return p
+        except OSError:
+            continue
+
+
+def test_the_one_machine_team_file_runs_a_team_of_two_hosts(tmp_path):
+    """deploy/team-local.yaml as its comment says to run it, in two terminals (on free
+    ports, a few steps)."""
+    data = yaml.safe_load((DEPLOY / "team-local.yaml").read_text())
+    a, b = _free_pair(), free_tcp_ports(1)[0]  # laptop-a listens on a and a + 1
+    while b in (a, a + 1):
+        b = free_tcp_ports(1)[0]
+    data["hosts"]["laptop-a"]["port"], data["hosts"]["laptop-b"]["port"] = a, b
+    data["steps"] = 20
+    team = write(tmp_path, data)
+    procs = {h: subprocess.Popen([sys.executable, "-m", "rtt.cli", "launch", str(team), "--host",
+                                  h, "--out", str(tmp_path / h)], env=ENV, text=True,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+             for h in ("laptop-a", "laptop-b")}
+    for h, p in procs.items():
+        out, err = p.communicate(timeout=120)
+        assert p.returncode == 0, (h, err)
+    m = json.loads((tmp_path / "laptop-a" / "metrics.json").read_text())
+    assert m["steps_completed"] == 20
+    assert all("dead" not in r["mode"] for r in m["per_robot"].values())
 
 
 def test_launch_refuses_an_unreachable_router(tmp_path):

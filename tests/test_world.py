@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 
 from sim_backend.world import World
-from sim_backend.world_process import planned_command
+from sim_backend.moves import planned_command
 from tracking.scenario import load_scenario
 from transport.messages import Plan
 
