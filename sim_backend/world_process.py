@@ -259,7 +259,7 @@ class WorldProcess:
         after the statuses. Statuses go out in id order: sending the highest id first (the
         coordinator, most often the lowest, waits for the others anyway) measured no faster,
         and in wall clock it made a coordinator back from a jam the last to be heard, so
-        its deputy planned without it (4 × 4, seed 0, 1 run in 2 parted from memory)."""
+        its deputy planned without it (4 × 4, seed 0: 4 runs in 5 parted from memory)."""
         run, sc = self.cfg.run, self.sc
         truth = self.world.targets.tolist()
         group_of = {i: list(g) for g in groups for i in g}
@@ -395,7 +395,10 @@ class WorldProcess:
             self._record(self._pending.pop(0))
 
     def _collect(self, k, t, statuses, groups, cut, live: set[int]) -> dict:
-        """Every live robot's report for step k (wall clock: those in by the next tick)."""
+        """Wall clock: every live robot's report for step k that is in by the next tick.
+        Lockstep: until every live robot has moved in step k (its report, or its
+        coordinator's plan, `PlanMoves`) and every report of step k − 1 is in (recorded
+        meanwhile); returns the reports of step k in so far."""
         box = self.box
         if self.cfg.clock == "wall":
             box.wait(lambda: all(box.get("report", i, k) for i in live),
