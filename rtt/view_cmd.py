@@ -109,6 +109,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"rtt view: {exc}", file=sys.stderr)
             return 1
         print(f"rtt view: serving {rrd} at {url}  (Ctrl-C to stop)", flush=True)
+        # The server has its own process group (see serve_web), so a SIGTERM to this one
+        # (`kill`, a service manager, a test) left it serving, orphaned: stop it first.
+        signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
         try:
             return proc.wait()
         except KeyboardInterrupt:

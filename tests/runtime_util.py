@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import json
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
+
+from transport.config import free_tcp_ports
 
 ENV = dict(os.environ, OPENBLAS_NUM_THREADS="1")
 
@@ -27,3 +30,16 @@ def logs(out: Path) -> str:
     if not d.is_dir():
         return ""
     return "".join(f"\n--- {p.name}\n{p.read_text()[-3000:]}" for p in sorted(d.glob("*.log")))
+
+
+def free_port_pair() -> int:
+    """A port p such that p and p + 1 are both free just now (a team-file host listens on
+    consecutive ports)."""
+    while True:
+        (p,) = free_tcp_ports(1)
+        try:
+            with socket.socket() as s:
+                s.bind(("127.0.0.1", p + 1))
+            return p
+        except OSError:
+            continue

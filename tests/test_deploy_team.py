@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -17,7 +16,7 @@ import yaml
 import zenoh
 
 from rtt.team import TeamError, check_robots, load_team, parse_team
-from runtime_util import ENV, rtt
+from runtime_util import ENV, free_port_pair, rtt
 from transport.config import free_tcp_ports
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
@@ -142,23 +141,11 @@ def test_a_host_that_is_not_this_machine_is_one_line_exit_2(tmp_path):
     assert not (tmp_path / "o" / "logs").exists()  # nothing was started
 
 
-def _free_pair() -> int:
-    """A port p such that p and p + 1 are both free just now."""
-    while True:
-        (p,) = free_tcp_ports(1)
-        try:
-            with socket.socket() as s:
-                s.bind(("127.0.0.1", p + 1))
-            return p
-        except OSError:
-            continue
-
-
 def test_the_one_machine_team_file_runs_a_team_of_two_hosts(tmp_path):
     """deploy/team-local.yaml as its comment says to run it, in two terminals (on free
     ports, a few steps)."""
     data = yaml.safe_load((DEPLOY / "team-local.yaml").read_text())
-    a, b = _free_pair(), free_tcp_ports(1)[0]  # laptop-a listens on a and a + 1
+    a, b = free_port_pair(), free_tcp_ports(1)[0]  # laptop-a listens on a and a + 1
     while b in (a, a + 1):
         b = free_tcp_ports(1)[0]
     data["hosts"]["laptop-a"]["port"], data["hosts"]["laptop-b"]["port"] = a, b
