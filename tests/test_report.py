@@ -25,10 +25,26 @@ def sensing_run(tmp_path_factory):
     return out
 
 
-def test_write_report_draws_a_png(sensing_run):
+def test_write_report_draws_the_run_into_a_png(sensing_run):
+    """Read back, not only its magic bytes: the figure's size, and the robots' colours in it
+    (a blank or a failed drawing is still a valid PNG)."""
     # Its cost (≈ 0.3 s after matplotlib's import) is measured, not asserted: see the note.
+    import matplotlib.image as mimage
+
+    from rtt.report import FIG_SIZE
+    from viz.palette import robot_rgb
+
     path = write_report(sensing_run)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    img = mimage.imread(path)[..., :3]
+    dpi = img.shape[1] / FIG_SIZE[0]
+    assert img.shape[0] == pytest.approx(FIG_SIZE[1] * dpi, abs=1)
+    assert (img < 0.95).any(axis=-1).mean() > 0.05  # far from blank
+    area = img[:, :int(0.42 * img.shape[1])]  # the map, left of the legend column
+    for i in (0, 1):  # each robot's trajectory is drawn on it in its colour (~260–320 px)
+        rgb = np.asarray(robot_rgb(i), float) / 255
+        near = np.abs(area - rgb).max(axis=-1) < 0.04
+        assert near.sum() > 150, (i, near.sum())
 
 
 def test_revealed_zone_is_filled_and_dated(sensing_run):
