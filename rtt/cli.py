@@ -42,11 +42,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from rtt.zygote import DIE_WITH_ENV, die_with_parent
+    from rtt.zygote import DIE_WITH_ENV, die_with_parent, ignore_interrupts
 
     parent = os.environ.pop(DIE_WITH_ENV, "")  # popped: its own children are not its parent's
     if parent.isdigit():
         die_with_parent(int(parent))
+        ignore_interrupts()
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

@@ -54,13 +54,21 @@ def die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
+def ignore_interrupts() -> None:
+    """A launcher's child: SIGINT is the launcher's to act on, and it stops its children
+    with SIGTERM. A terminal's Ctrl-C reaches the whole process group, and the world, hit
+    by the SIGINT and then by the launcher's SIGTERM while it wrote its metrics, left a
+    run without metrics.json."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _child(request: dict, fds: list[int], zygote: int) -> None:
     """In the forked child: become `rtt <argv>` with its log as stdout and stderr."""
     try:
         signal.set_wakeup_fd(-1)
         signal.signal(signal.SIGCHLD, signal.SIG_DFL)
-        signal.signal(signal.SIGINT, signal.default_int_handler)
         die_with_parent(zygote)
+        ignore_interrupts()
         null = os.open(os.devnull, os.O_RDONLY)
         log = os.open(request["log"], os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
         os.dup2(null, 0)  # replaces the zygote's request pipe

@@ -6,6 +6,7 @@ left beside a second run's numbers."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -150,20 +151,22 @@ def test_rtt_says_its_version():
     assert proc.stdout.split()[1] not in ("", "unknown")  # the installed distribution's
 
 
-def test_ctrl_c_says_where_the_partial_results_are(tmp_path):
-    """Ctrl-C left the progress line dangling and said nothing of what was written."""
+def test_ctrl_c_says_where_the_partial_results_are_and_writes_them(tmp_path):
+    """Ctrl-C left the progress line dangling and said nothing of what was written. And a
+    terminal's Ctrl-C, which reaches the whole process group, left no metrics.json: the
+    world, interrupted and then stopped by the launcher, died while writing it."""
     out = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "rtt.cli", "run", "sensing", "--clock",
                              "wall", "--steps", "300", "--out", str(out), "--no-report",
                              "--no-rerun"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=ENV)
+                            text=True, env=ENV, start_new_session=True)
     hung = threading.Timer(120, proc.kill)  # a run that hangs ends the wait below
     hung.start()
     try:
         for line in proc.stderr:  # the progress lines: a tenth of the run is behind it
             if line.startswith("step 30/300"):
                 break
-        proc.send_signal(signal.SIGINT)
+        os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole group
         rest = proc.stderr.read()
         assert proc.wait() == 130, rest
     finally:
@@ -172,6 +175,5 @@ def test_ctrl_c_says_where_the_partial_results_are(tmp_path):
         proc.wait()
     said = [x for x in rest.splitlines() if x.startswith("rtt run: interrupted")]
     assert said and f"partial results in {out}" in said[0], rest
-    if (out / "metrics.json").exists():  # written by the world as it stopped
-        done = json.loads((out / "metrics.json").read_text())["steps_completed"]
-        assert f"({done} of 300 steps)" in said[0], said
+    done = json.loads((out / "metrics.json").read_text())["steps_completed"]  # the world's
+    assert 20 <= done < 300 and f"({done} of 300 steps)" in said[0], said  # 3 in flight
