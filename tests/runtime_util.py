@@ -43,3 +43,12 @@ def free_port_pair() -> int:
             return p
         except OSError:
             continue
+
+
+def two_host_ports() -> tuple[int, int]:
+    """Free ports for deploy/team-local.yaml's two hosts: laptop-a listens on a and a + 1
+    (world, robot 0), laptop-b on b."""
+    a, b = free_port_pair(), free_tcp_ports(1)[0]
+    while b in (a, a + 1):
+        b = free_tcp_ports(1)[0]
+    return a, b

@@ -16,7 +16,7 @@ import yaml
 import zenoh
 
 from rtt.team import TeamError, check_robots, load_team, parse_team
-from runtime_util import ENV, free_port_pair, rtt
+from runtime_util import ENV, rtt, two_host_ports
 from transport.config import free_tcp_ports
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
@@ -145,10 +145,7 @@ def test_the_one_machine_team_file_runs_a_team_of_two_hosts(tmp_path):
     """deploy/team-local.yaml as its comment says to run it, in two terminals (on free
     ports, a few steps)."""
     data = yaml.safe_load((DEPLOY / "team-local.yaml").read_text())
-    a, b = free_port_pair(), free_tcp_ports(1)[0]  # laptop-a listens on a and a + 1
-    while b in (a, a + 1):
-        b = free_tcp_ports(1)[0]
-    data["hosts"]["laptop-a"]["port"], data["hosts"]["laptop-b"]["port"] = a, b
+    data["hosts"]["laptop-a"]["port"], data["hosts"]["laptop-b"]["port"] = two_host_ports()
     data["steps"] = 20
     team = write(tmp_path, data)
     procs = {h: subprocess.Popen([sys.executable, "-m", "rtt.cli", "launch", str(team), "--host",

@@ -16,14 +16,12 @@ import shutil
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
 import yaml
 
-from runtime_util import ENV, free_port_pair
-from transport.config import free_tcp_ports
+from runtime_util import ENV, two_host_ports
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -69,10 +67,7 @@ def one_machine_team(tmp: Path) -> None:
     (tmp / "deploy").mkdir()
     shutil.copy(ROOT / "deploy" / "team.yaml", tmp / "deploy" / "team.yaml")
     data = yaml.safe_load((ROOT / "deploy" / "team-local.yaml").read_text())
-    a, b = free_port_pair(), free_tcp_ports(1)[0]  # laptop-a listens on a and a + 1
-    while b in (a, a + 1):
-        b = free_tcp_ports(1)[0]
-    data["hosts"]["laptop-a"]["port"], data["hosts"]["laptop-b"]["port"] = a, b
+    data["hosts"]["laptop-a"]["port"], data["hosts"]["laptop-b"]["port"] = two_host_ports()
     data["steps"] = 20
     (tmp / "deploy" / "team-local.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
 
@@ -92,7 +87,7 @@ def test_every_readme_command_line_runs_as_written(tmp_path):
             watchdog = threading.Timer(60, stop)  # never waits for good
             watchdog.start()
             try:
-                said = [proc.stdout.readline() for _ in range(1)]
+                said = [proc.stdout.readline()]
                 while "serving" not in said[-1] and said[-1] and len(said) < 50:
                     said.append(proc.stdout.readline())
                 assert "at http://127.0.0.1:" in said[-1], (line, said)
@@ -110,7 +105,6 @@ def test_every_readme_command_line_runs_as_written(tmp_path):
                                                    stdout=subprocess.PIPE,
                                                    stderr=subprocess.PIPE)
             continue
-        t0 = time.monotonic()
         proc = subprocess.run(argv, cwd=tmp_path, env=ENV, text=True, capture_output=True,
                               timeout=600)
         want = next((code for fragment, code in EXIT.items() if fragment in line), 0)
@@ -121,6 +115,5 @@ def test_every_readme_command_line_runs_as_written(tmp_path):
             first = pending.pop("laptop-a")
             _, err = first.communicate(timeout=120)
             assert first.returncode == 0, ("laptop-a", err[-2000:])
-        assert time.monotonic() - t0 < 600
     assert not pending
     assert (tmp_path / "runs" / "s3" / "metrics.json").is_file()
