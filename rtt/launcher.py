@@ -117,7 +117,7 @@ def wait_all(procs, grace: float = EXIT_GRACE_S) -> None:
             pass
 
 
-# Up to this many robots the team is a full mesh of peers; above it, a star.
+# Up to this many robots a lockstep team is a full mesh of peers; above it, a star.
 MESH_MAX_ROBOTS = 4
 # A mesh peer's session: `open` returns at once (zenoh's peer default waits 500 ms for
 # peers that are still starting; the barrier waits for them instead: that was +0.5 s on
@@ -129,11 +129,11 @@ MESH_EXTRA = {"scouting/delay": 0,
                                 "period_increase_factor": 1.5}}
 
 
-def team_sessions(n: int, extra_connect: list[str]) -> tuple[SessionSettings,
-                                                             list[SessionSettings]]:
+def team_sessions(n: int, extra_connect: list[str], clock: str = "sim"
+                  ) -> tuple[SessionSettings, list[SessionSettings]]:
     """The launcher's session and those of the world, the n robots and the gateway.
 
-    A small team is a full mesh: every message goes straight to its receivers, one
+    A small lockstep team is a full mesh: every message goes straight to its receivers, one
     process and one socket hop less than through a router. That is a quarter of a
     lockstep step's transport (`benchmarks/runtime_bench.py --only lockstep`, 2 robots:
     3.40 against 4.03 ms a step, medians of 8 alternating runs). A mesh's links grow as
@@ -141,8 +141,15 @@ def team_sessions(n: int, extra_connect: list[str]) -> tuple[SessionSettings,
     peers: 3.5 % of a core each), so a larger team is a star: the launcher's session is
     its router and every other process a client (`star_settings`). Extra endpoints (an
     observer, a test's hostile peer) are dialled by the router, or in a mesh by every
-    process, since peers do not forward for each other."""
-    if n <= MESH_MAX_ROBOTS:
+    process, since peers do not forward for each other.
+
+    Wall clock stays a star at every size: after a freeze, a mesh's links to the thawed
+    robot come back only once both ends have let the old ones lapse (each refuses a new
+    link while it holds one; zenoh logs "close message … in response to an OpenSyn"), up
+    to a second after the thaw, and a wall-clock team does not wait for it: in one CI run
+    of `test_healing` the thawed robot was still `dead` 1 s after its freeze. A client
+    re-dials its router at once, and lockstep waits for a thawed robot anyway."""
+    if n <= MESH_MAX_ROBOTS and clock == "sim":
         sessions = mesh_settings(free_tcp_ports(n + 3))
         for s in sessions:
             s.connect.extend(extra_connect)
@@ -158,7 +165,7 @@ def launch(spec: LaunchSpec, progress=None) -> int:
     run = f"r{os.getpid()}-{secrets.token_hex(3)}"
     n = spec.n_robots
     flying = spec.backend == "crazyflie-sim"
-    own_zenoh, clients = team_sessions(n, spec.extra_connect)
+    own_zenoh, clients = team_sessions(n, spec.extra_connect, spec.clock)
     world_zenoh, robot_zenoh, gateway_zenoh = clients[0], clients[1:n + 1], clients[n + 1]
     common = ["--scenario", spec.scenario_arg, "--run", run, "--method", spec.method,
               "--seed", str(spec.seed), "--clock", spec.clock, "--log-level", spec.log_level]
