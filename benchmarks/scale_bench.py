@@ -178,6 +178,8 @@ def figure(rows: list[dict], path: Path) -> None:
     b.axhline(os.cpu_count() or 2, ls="--", c="grey", lw=0.8, label="cores")
     b.set(xlabel="robots (= targets)", ylabel="CPU s per run s", title="CPU")
     b.legend()
+    for ax in (a, b):  # team sizes, not a continuum (two sizes drew ticks at 2.25, 2.5, …)
+        ax.set_xticks(sizes)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 

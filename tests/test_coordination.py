@@ -177,7 +177,7 @@ def test_a_member_prefers_its_coordinators_plan_over_a_stand_in_of_the_same_term
 T0 = next_term(0, 0)  # robot 0's term
 
 
-def claims(step: int, owner_step: int, **by_robot) -> dict[int, StateClaim]:
+def claims(owner_step: int, **by_robot) -> dict[int, StateClaim]:
     """r<i>=state step (all under T0) → the claims of those robots."""
     return {int(k[1:]): StateClaim(v, T0 if v >= 0 else 0, owner_step if v >= 0 else -1)
             for k, v in by_robot.items()}
@@ -191,30 +191,30 @@ def test_at_the_start_the_lowest_id_leads_in_its_own_name():
 def test_a_coordinator_jammed_for_a_step_is_stood_in_for_by_its_deputy():
     """A one-step jam used to cost two elections (a successor, then the coordinator back),
     and the wall-clock run, where a deputy stands in instead, parted from the reference."""
-    got = choose(10, claims(10, 9, r1=9, r2=9, r3=9))
+    got = choose(10, claims(9, r1=9, r2=9, r3=9))
     assert got == Choice(1, 0) and got.stand_in
 
 
 def test_a_coordinator_back_with_a_stale_state_serves_a_step_as_a_member():
     # jammed at 10 (its deputy stood in), back at 11 holding the state of step 9
-    got = choose(11, {**claims(11, 9, r1=10, r2=10), 0: StateClaim(9, T0, 9)})
+    got = choose(11, {**claims(9, r1=10, r2=10), 0: StateClaim(9, T0, 9)})
     assert got == Choice(1, 0)
     # and at 12, fresh again, it leads in its own name
-    assert choose(12, claims(12, 9, r0=11, r1=11, r2=11)) == Choice(0, 0)
+    assert choose(12, claims(9, r0=11, r1=11, r2=11)) == Choice(0, 0)
 
 
 @pytest.mark.parametrize("away", [TAKEOVER_STEPS + 1, TAKEOVER_STEPS + 10])
 def test_a_coordinator_away_past_the_takeover_is_replaced(away):
-    assert choose(9 + away, claims(9 + away, 9, r1=8 + away, r2=8 + away)) == Choice(1, 1)
+    assert choose(9 + away, claims(9, r1=8 + away, r2=8 + away)) == Choice(1, 1)
 
 
 def test_a_dead_coordinator_is_replaced_at_once():
-    assert choose(10, claims(10, 9, r1=9, r2=9), lost={0}) == Choice(1, 1)
+    assert choose(10, claims(9, r1=9, r2=9), lost={0}) == Choice(1, 1)
 
 
 def test_only_a_fresh_member_stands_in():
     # robot 1 is back from planning alone too: robot 2 holds the newest state
-    assert choose(10, {**claims(10, 9, r2=9, r3=9), 1: StateClaim(7, T0, 7)}) == Choice(2, 0)
+    assert choose(10, {**claims(9, r2=9, r3=9), 1: StateClaim(7, T0, 7)}) == Choice(2, 0)
 
 
 def test_a_healed_partition_is_led_by_the_lowest_fresh_id():
