@@ -129,7 +129,7 @@ MESH_EXTRA = {"scouting/delay": 0,
                                 "period_increase_factor": 1.5}}
 
 
-def team_sessions(n: int, extra_connect: list[str], clock: str = "sim"
+def team_sessions(n: int, extra_connect: list[str], clock: str
                   ) -> tuple[SessionSettings, list[SessionSettings]]:
     """The launcher's session and those of the world, the n robots and the gateway.
 

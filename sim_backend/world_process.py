@@ -214,6 +214,7 @@ class WorldProcess:
                 self._finish()
             finally:
                 self.rec.messages_rejected += bus.rejected + sum(self._robot_rejected.values())
+                self.rec.moves_corrected = self.moves.corrected
                 self.rec.write(self.cfg.out)
                 self.viz.close()
                 self._say_stop()
@@ -357,7 +358,6 @@ class WorldProcess:
         if self.cfg.clock == "sim":
             st.late = {i for i in st.live if reports[i] is None}
             self.moves.check(st.step, reports)
-            self.rec.moves_corrected = self.moves.corrected
         for i, r in reports.items():
             if r is not None:
                 self._robot_rejected[i] = max(self._robot_rejected.get(i, 0), r.rejected)

@@ -16,9 +16,9 @@ import shutil
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
-import pytest
 import yaml
 
 from runtime_util import ENV, two_host_ports
@@ -72,6 +72,19 @@ def one_machine_team(tmp: Path) -> None:
     (tmp / "deploy" / "team-local.yaml").write_text(yaml.safe_dump(data, sort_keys=False))
 
 
+def _closes(port: int, within: float = 10.0) -> bool:
+    """Whether nothing answers on `port` any more, within `within` s (a killed server's
+    socket goes with its process, a moment after the kill: no event to await)."""
+    deadline = time.monotonic() + within
+    while time.monotonic() < deadline:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+        except OSError:
+            return True
+        time.sleep(0.1)
+    return False
+
+
 def test_every_readme_command_line_runs_as_written(tmp_path):
     lines = readme_lines()
     assert len(lines) >= 15, lines  # the block was found
@@ -97,8 +110,7 @@ def test_every_readme_command_line_runs_as_written(tmp_path):
                 proc.wait(30)
             # stopped, it leaves no server behind (one used to keep serving, orphaned)
             port = int(said[-1].split("at http://127.0.0.1:")[1].split("/")[0].split("?")[0])
-            with pytest.raises(OSError):
-                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            assert _closes(port), (line, port)
             continue
         if "team-local.yaml --host laptop-a" in line:  # waits for laptop-b: start it first
             pending["laptop-a"] = subprocess.Popen(argv, cwd=tmp_path, env=ENV, text=True,

@@ -109,9 +109,6 @@ MODE_COLORS = {
     "dead": (127, 140, 141),
 }
 UNKNOWN_MODE_COLOR = (255, 255, 255)
-SENSING_COLOR = SENSING_RGB
-COMM_COLOR = COMM_RGB
-TARGET_COLOR = TARGET_RGB
 TEAM_ESTIMATE_COLOR = (255, 105, 180)
 ROBOT_ESTIMATE_TINT = 0.55  # opaque tints: alpha renders dark on the light map
 LINK_COLOR = (150, 150, 150)
@@ -425,7 +422,7 @@ class Recorder:
         here dimmed), and for a known zone a pale disc of the same area under everything."""
         mean, semi = zone.mean, zone.semi_axes
         ring = geometry.axis_ellipse(mean, (semi[0] ** 2, semi[1] ** 2), 1.0)
-        color = COMM_COLOR if name.startswith("comm") else SENSING_COLOR
+        color = COMM_RGB if name.startswith("comm") else SENSING_RGB
         if truth:
             # A dimmed ring, no fill: the hidden truth must not hide the map. (Translucent
             # point fills render dark in Rerun's 2D view, so none are used.)
@@ -457,7 +454,7 @@ class Recorder:
             self._target_trails = [deque(maxlen=TRAIL_STEPS) for _ in truth]
         for j, p in enumerate(truth):
             self._put(streams, f"world/targets/target{j}", 0,
-                      lambda: rr.Points2D([p], radii=[TARGET_RADIUS], colors=[TARGET_COLOR],
+                      lambda: rr.Points2D([p], radii=[TARGET_RADIUS], colors=[TARGET_RGB],
                                           labels=[f"t{j}"], draw_order=5.0),
                       rr.Points2D, "positions", [p])
             self._target_trails[j].append(p)
@@ -534,7 +531,7 @@ class Recorder:
         streams = self._streams()
         for robot in robots:
             for plot in ("mode", "solve_ms", "plan_age", "robot_trace"):
-                self._style(streams, f"plots/{plot}/robot{robot}", _robot_color(robot),
+                self._style(streams, f"plots/{plot}/robot{robot}", robot_rgb(robot),
                             f"robot{robot}")
 
     # -- a robot ---------------------------------------------------------------------------
@@ -562,14 +559,14 @@ class Recorder:
             self._put(streams, f"world/trails/robot{i}", mode,
                       lambda: rr.LineStrips2D(strip, colors=[_mix(color, 0.7)], radii=[0.012]),
                       rr.LineStrips2D, "strips", strip)
-        self._style(streams, f"plots/mode/robot{i}", _robot_color(i), f"robot{i}")
+        self._style(streams, f"plots/mode/robot{i}", robot_rgb(i), f"robot{i}")
         self._scalar(f"plots/mode/robot{i}", MODE_CODES.get(mode, -1))
-        self._style(streams, f"plots/solve_ms/robot{i}", _robot_color(i), f"robot{i}")
+        self._style(streams, f"plots/solve_ms/robot{i}", robot_rgb(i), f"robot{i}")
         self._scalar(f"plots/solve_ms/robot{i}", solve_ms)
-        self._style(streams, f"plots/plan_age/robot{i}", _robot_color(i), f"robot{i}")
+        self._style(streams, f"plots/plan_age/robot{i}", robot_rgb(i), f"robot{i}")
         self._scalar(f"plots/plan_age/robot{i}", plan_age)
         if estimate_covs is not None:
-            self._style(streams, f"plots/robot_trace/robot{i}", _robot_color(i), f"robot{i}")
+            self._style(streams, f"plots/robot_trace/robot{i}", robot_rgb(i), f"robot{i}")
             tr = float(np.trace(np.asarray(estimate_covs, float).reshape(-1, 2, 2),
                                 axis1=1, axis2=2).sum())
             self._scalar(f"plots/robot_trace/robot{i}", tr)
@@ -578,7 +575,7 @@ class Recorder:
         if is_coordinator:
             if estimate_means is not None and estimate_covs is not None:
                 self._estimate(streams, f"world/estimates/robot{i}", estimate_means,
-                               estimate_covs, _mix(_robot_color(i), ROBOT_ESTIMATE_TINT))
+                               estimate_covs, _mix(robot_rgb(i), ROBOT_ESTIMATE_TINT))
             drawn = self._drawn_zones.setdefault(i, set())
             table = known_zones if isinstance(known_zones, Mapping) else None
             for name in known_zones:
@@ -625,7 +622,7 @@ class Recorder:
                     np.asarray(where, float).reshape(2))
                 marks_changed.add(key)
         for robot, kind in marks_changed:
-            color = SENSING_COLOR if kind == "sensing" else COMM_COLOR
+            color = SENSING_RGB if kind == "sensing" else COMM_RGB
             segs = geometry.plus_segments(np.asarray(self._marks[(robot, kind)]), PLUS_SIZE)
             self._log(streams, f"world/attacks/robot{robot}/{kind}",
                       rr.LineStrips2D(segs, colors=[_rgba(color, 255)], radii=[0.015],
@@ -753,10 +750,6 @@ _LEVELS = {"sensing_attack": "WARN", "comm_attack": "WARN", "fault": "ERROR",
 def _mix(rgb, amount: float) -> tuple[int, int, int]:
     """`amount` of the colour on white: an opaque pale tint."""
     return tuple(int(round(255 - amount * (255 - c))) for c in rgb[:3])
-
-
-def _robot_color(i: int):
-    return robot_rgb(i)
 
 
 def _as_event(e, step: int) -> Event:
