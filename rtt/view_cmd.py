@@ -65,14 +65,18 @@ def serve_web(rrd: Path, http_port: int = 0, grpc_port: int = 0, **popen) -> tup
                              "--port", str(grpc_port)], stdin=subprocess.DEVNULL,
                             start_new_session=True, **popen)
     deadline = time.monotonic() + WEB_READY_S
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"rerun --serve-web exited with {proc.returncode}")
-        try:
-            with socket.create_connection(("127.0.0.1", http_port), timeout=0.5):
-                return proc, web_url(http_port, grpc_port)
-        except OSError:
-            time.sleep(0.1)  # a port has no event to await
+    try:
+        while time.monotonic() < deadline:
+            if proc.poll() is not None:
+                raise RuntimeError(f"rerun --serve-web exited with {proc.returncode}")
+            try:
+                with socket.create_connection(("127.0.0.1", http_port), timeout=0.5):
+                    return proc, web_url(http_port, grpc_port)
+            except OSError:
+                time.sleep(0.1)  # a port has no event to await
+    except BaseException:  # Ctrl-C or SIGTERM while it starts: no server left behind
+        stop(proc)
+        raise
     stop(proc)
     raise RuntimeError(f"the web viewer did not come up on port {http_port}")
 
@@ -102,17 +106,19 @@ def run(args: argparse.Namespace) -> int:
         print(f"rtt view: no recording at {rrd}{hint}", file=sys.stderr)
         return 2
     if args.web:
+        # The server has its own process group (see serve_web), so a SIGTERM to this one
+        # (`kill`, a service manager, a test) left it serving, orphaned: stop it first. Set
+        # before the server starts: set after the URL was printed, a SIGTERM sent on
+        # reading the URL could come first (the README test caught that race).
+        signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
         try:
             proc, url = serve_web(rrd, args.port, args.grpc_port,
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         except RuntimeError as exc:
             print(f"rtt view: {exc}", file=sys.stderr)
             return 1
-        print(f"rtt view: serving {rrd} at {url}  (Ctrl-C to stop)", flush=True)
-        # The server has its own process group (see serve_web), so a SIGTERM to this one
-        # (`kill`, a service manager, a test) left it serving, orphaned: stop it first.
-        signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
         try:
+            print(f"rtt view: serving {rrd} at {url}  (Ctrl-C to stop)", flush=True)
             return proc.wait()
         except KeyboardInterrupt:
             return 0

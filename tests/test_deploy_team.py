@@ -16,7 +16,7 @@ import yaml
 import zenoh
 
 from rtt.team import TeamError, check_robots, load_team, parse_team
-from runtime_util import ENV, rtt, two_host_ports
+from runtime_util import ENV, free_port_pair, rtt, two_host_ports
 from transport.config import free_tcp_ports
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
@@ -161,7 +161,7 @@ def test_the_one_machine_team_file_runs_a_team_of_two_hosts(tmp_path):
 
 
 def test_launch_refuses_an_unreachable_router(tmp_path):
-    (port,) = free_tcp_ports(1)  # nobody listens there
+    port = free_port_pair()  # nobody listens there, nor on port + 1 (the world's)
     data = base(topology="router")
     data["hosts"] = {"w": {"address": "127.0.0.1", "port": port + 1, "world": True, "robots": [0, 1]},
                      "hub": {"address": "127.0.0.1", "port": port, "router": True}}
