@@ -230,7 +230,7 @@ class Agent:
     def _with_team(self, status: RobotStatus, mine: MemberInput) -> np.ndarray:
         """Send this robot's input, then coordinate or follow."""
         run, k, sc = self.cfg.run, status.step, self.sc
-        if mine.rejoin is not None:
+        if mine.to_merge is not None:
             self.bus.publish(keys.robot_rejoin(run, self.id), wire.rejoin(sc, mine, k, status.t))
         self.bus.publish(keys.robot_meas(run, self.id), wire.measurement(sc, mine, k, status.t))
         if self.cfg.clock == "sim":

@@ -70,7 +70,7 @@ class TeamInbox:
 
         def complete(i: int) -> bool:
             m = self.heard("meas", i, k)
-            return m is not None and (not m.rejoin or self.heard("rejoin", i, k) is not None)
+            return m is not None and (not m.has_rejoin or self.heard("rejoin", i, k) is not None)
 
         def lost_to_radio(i: int) -> bool:
             return self.dropped("meas", i, k) or self.dropped("rejoin", i, k)
@@ -85,7 +85,7 @@ class TeamInbox:
         for i in sorted(pool):
             if complete(i):
                 m: Measurement = self.heard("meas", i, k)
-                rj: Rejoin | None = self.heard("rejoin", i, k) if m.rejoin else None
+                rj: Rejoin | None = self.heard("rejoin", i, k) if m.has_rejoin else None
                 out.append(wire.member_input(m, rj))
         return out
 

@@ -51,13 +51,13 @@ def measurement(scenario: Scenario, m: MemberInput, step: int, t: float) -> Meas
     return Measurement(m.robot, step, [float(m.position[0]), float(m.position[1])],
                        m.sensing_ok, [(r.target, r.z[0], r.z[1]) for r in m.readings],
                        zones_to_wire(scenario, m.knowledge), m.term, m.state_step,
-                       m.rejoin is not None, m.state_term, m.owner_step, t=t)
+                       m.to_merge is not None, m.state_term, m.owner_step, t=t)
 
 
 def rejoin(scenario: Scenario, m: MemberInput, step: int, t: float) -> Rejoin:
-    means, covs = estimate_to_wire(m.rejoin)
+    means, covs = estimate_to_wire(m.to_merge)
     return Rejoin(m.robot, step, means, covs, zones_to_wire(scenario, m.knowledge), m.term,
-                  list(m.rejoin_tag), t=t)
+                  list(m.to_merge_tag), t=t)
 
 
 def member_input(msg: Measurement, rejoin_msg: Rejoin | None) -> MemberInput:
@@ -104,7 +104,7 @@ def report(r: StepReport, position: np.ndarray, command: np.ndarray, rejected: i
     return Report(r.robot, r.step, r.mode, r.leader, r.term, list(r.members), means, covs,
                   float(r.solve_ms), r.plan_age_steps,
                   [float(position[0]), float(position[1])], [float(command[0]), float(command[1])],
-                  [EventInfo(e.kind, e.robot, e.step, e.zone, e.value) for e in r.events],
+                  [EventInfo(e.kind, e.robot, e.step, e.detail, e.value) for e in r.events],
                   rejected, sorted(known.sensing) if known else [],
                   sorted(known.comm) if known else [], t=t)
 
@@ -112,4 +112,4 @@ def report(r: StepReport, position: np.ndarray, command: np.ndarray, rejected: i
 def step_report(msg: Report) -> StepReport:
     return StepReport(msg.robot, msg.step, msg.mode, msg.leader, msg.term, list(msg.members),
                       estimate_from_wire(msg.means, msg.covs), msg.solve_ms, msg.plan_age_steps,
-                      [Event(e.step, e.robot, e.kind, e.zone, e.value) for e in msg.events])
+                      [Event(e.step, e.robot, e.kind, e.detail, e.value) for e in msg.events])

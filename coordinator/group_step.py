@@ -64,8 +64,10 @@ class MemberInput:
     sensing_ok: bool
     readings: list[Reading] = field(default_factory=list)
     knowledge: ZoneKnowledge = ZoneKnowledge()  # what the robot itself has learned
-    rejoin: Estimate | None = None  # an estimate the group lacks (local, or another group's)
-    rejoin_tag: Tag | None = None
+    # An estimate the group lacks (the member's local one, or another group's), carried to
+    # it by a Rejoin message, and its tag.
+    to_merge: Estimate | None = None
+    to_merge_tag: Tag | None = None
     term: int = 0  # the highest term it has seen
     state_step: int = -1  # step of the group state it holds (for the election)
     state_term: int = 0  # the term that state was planned under
@@ -114,9 +116,9 @@ class GroupStep:
         includes = {state.tag, *state.includes}
         for m in members:
             # Several members of a healed partition bring the same estimate: merge it once.
-            if m.rejoin is not None and m.rejoin_tag not in includes:
-                est = merge_estimates(est, predict(m.rejoin, sc.estimator.Q))
-                includes.add(m.rejoin_tag)
+            if m.to_merge is not None and m.to_merge_tag not in includes:
+                est = merge_estimates(est, predict(m.to_merge, sc.estimator.Q))
+                includes.add(m.to_merge_tag)
                 events.append(Event(step, m.robot, "merge", value=leader))
         group_k = state.knowledge
         if pol.shares:

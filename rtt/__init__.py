@@ -13,3 +13,18 @@ def version() -> str:
 
 # Exit status of a command stopped by Ctrl-C (the shell's 128 + SIGINT).
 INTERRUPTED = 130
+
+
+
+def _compiled_solver(*args, **kwargs):
+    from rtt.planner_cache import compiled_solver  # casadi: only once a planner is built
+
+    return compiled_solver(*args, **kwargs)
+
+
+# Every rtt entry point (the CLI and the processes it starts, memory runs, benchmarks) plans
+# with solvers compiled once per machine (rtt.planner_cache); tracking/, which does no I/O,
+# would otherwise build them in CasADi's virtual machine (tracking.planner_solver).
+from tracking.planner_solver import use_solver_source  # noqa: E402
+
+use_solver_source(_compiled_solver)

@@ -24,12 +24,12 @@ def shapes_of(scenario: Scenario):
 
 def prebuild(scenario: Scenario, say=None) -> bool:
     """Compile every shape of `scenario` that is not in the cache; True when all are."""
-    from tracking import planner_build
+    from rtt import planner_cache
 
     say = say or (lambda text: print(f"rtt: {text}", file=sys.stderr, flush=True))
     ok = True
     for shape in shapes_of(scenario):
-        ok &= planner_build.ensure_compiled(shape, scenario.dt, scenario.sensor, progress=say)
+        ok &= planner_cache.ensure_compiled(shape, scenario.dt, scenario.sensor, progress=say)
     return ok
 
 
@@ -42,7 +42,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from rtt.scenarios_cmd import load_or_exit
-    from tracking import planner_build
+    from rtt import planner_cache
 
     for name in args.scenario:
         sc = load_or_exit(name)
@@ -52,5 +52,5 @@ def run(args: argparse.Namespace) -> int:
             return 1
         for shape in shapes_of(sc):
             print(f"{name}: {shape.robots}x{shape.targets} zones {shape.sensing_slots}+"
-                  f"{shape.comm_slots} -> {planner_build.shape_dir(shape, sc.dt, sc.sensor)}")
+                  f"{shape.comm_slots} -> {planner_cache.shape_dir(shape, sc.dt, sc.sensor)}")
     return 0

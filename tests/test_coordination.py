@@ -321,7 +321,7 @@ def test_back_from_a_late_plan_nothing_is_merged(core):
     pos = np.array(core.sc.robots[1].start, float)
     core.alone(0, LOCAL)
     back = core.sense(1, Condition(True, True), pos, [])
-    assert back.rejoin is None
+    assert back.to_merge is None
 
 
 def test_back_from_a_cut_the_local_estimate_is_merged(core):
@@ -329,7 +329,7 @@ def test_back_from_a_cut_the_local_estimate_is_merged(core):
     core.sense(0, Condition(True, False), pos, [])
     core.alone(0)
     back = core.sense(1, Condition(True, True), pos, [])
-    assert back.rejoin is not None and back.rejoin_tag[0] == 1
+    assert back.to_merge is not None and back.to_merge_tag[0] == 1
 
 
 def test_a_late_member_keeps_its_groups_estimate_and_runs_no_filter(core, monkeypatch):

@@ -64,3 +64,17 @@ def test_null_observer_has_the_recorders_drawing_calls():
         mine = list(inspect.signature(fn).parameters)
         theirs = list(inspect.signature(getattr(Recorder, name)).parameters)
         assert mine == theirs, (name, mine, theirs)
+
+
+# What doing I/O takes in Python, beyond reading a scenario file (pathlib, yaml).
+IO_MODULES = {"subprocess", "fcntl", "tempfile", "shutil", "socket", "threading",
+              "multiprocessing", "zenoh", "os"}
+
+
+def test_tracking_does_no_io():
+    """The README's "the paper's math, no I/O": planner compilation (gcc, a file lock, a
+    background process, chdir) used to live in tracking/planner_build.py."""
+    wrong = [f"{path.relative_to(ROOT)} imports {name}"
+             for path in sorted((ROOT / "tracking").rglob("*.py"))
+             for name in sorted(_imports(path) & IO_MODULES)]
+    assert not wrong, wrong

@@ -9,7 +9,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-import tracking.planner_build as build
+import rtt.planner_cache as build
+import tracking.planner as planner_mod
 from tracking.planner import PlanInput, Planner, PlanShape, Weights, planner_for, posterior_traces
 from tracking.sensor import SensorModel, jacobian, noise_cov
 from tracking.zones import CommZone, SensingZone, chance_residual, margin_coefficient
@@ -190,17 +191,17 @@ def test_built_once_and_shared(monkeypatch):
     monkeypatch.setenv("RTT_PLANNER_COMPILE", "0")
     shape = PlanShape(2, 2, 1, 1)
     planner = planner_for(shape, DT, SENSOR)
-    builds = build.BUILD_COUNT
+    builds = planner_mod.BUILD_COUNT
     # A second owner gets its own planner (its own warm start) on the same built solver.
     other = planner_for(shape, DT, SENSOR)
     assert other is not planner and other.solver is planner.solver
-    assert build.BUILD_COUNT == builds
+    assert planner_mod.BUILD_COUNT == builds
     solver = planner.solver
     pos = np.array([[-2.0, 0.6], [-2.0, -0.6]])
     for _ in range(20):
         res = planner.solve(make_input(pos, [[-1.0, 0.4], [-1.0, -0.4]]))
         pos = pos + DT * res.u
-    assert build.BUILD_COUNT == builds
+    assert planner_mod.BUILD_COUNT == builds
     assert planner.solver is solver
 
 
@@ -388,3 +389,40 @@ def test_large_shapes_compile_in_the_background_by_default(monkeypatch):
     assert build.compile_mode(None, PlanShape(4, 4, 3, 2)) == "inline"
     assert build.compile_mode(True, PlanShape(32, 32, 3, 2)) == "inline"
     assert build.compile_mode(False, PlanShape(1, 1, 0, 0)) == "off"
+
+
+def test_tracking_alone_plans_in_the_vm_and_touches_no_disk(tmp_path):
+    """tracking/ does no I/O: without rtt (which installs the compiling source) a planner is
+    CasADi's VM and nothing is written to the planner cache, even for a shape rtt compiles
+    inline. Before the compile moved to rtt, tracking.planner compiled into the cache."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    code = ("import json, sys, numpy as np\n"
+            "from tracking.planner import PlanShape, planner_for\n"
+            "from tracking.sensor import SensorModel\n"
+            "p = planner_for(PlanShape(1, 1, 0, 0), 0.1, SensorModel())\n"
+            "print(json.dumps({'compiled': p.compiled, 'rtt': 'rtt' in sys.modules,\n"
+            "                  'subprocess': 'subprocess' in sys.modules}))\n")
+    env = dict(os.environ, RTT_CACHE_DIR=str(tmp_path), RTT_PLANNER_COMPILE="1")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                         text=True, check=True)
+    seen = json.loads(out.stdout.strip().splitlines()[-1])
+    assert seen == {"compiled": False, "rtt": False, "subprocess": False}
+    assert not any(tmp_path.iterdir())
+
+
+def test_importing_rtt_makes_planners_compiled(tmp_path):
+    """rtt's entry points plan with compiled solvers: its import installs the source."""
+    # (this module imports rtt.planner_cache, so rtt's __init__ has run)
+    from tracking.planner_solver import interpreted_solver, solver_source
+
+    if build._compiler() is None:
+        pytest.skip("no C compiler")
+    assert solver_source() is not interpreted_solver
+    p = Planner(PlanShape(1, 1, 0, 1), DT, SENSOR, compiled=True, cache_dir=str(tmp_path))
+    assert p.compiled
+    with pytest.raises(ValueError, match="compiling solver source"):
+        interpreted_solver(PlanShape(1, 1, 0, 1), DT, SENSOR, max_iter=5, compiled=True)

@@ -511,7 +511,7 @@ def test_building_an_invalid_message_in_python_does_not_raise():
 def test_positional_construction_and_kinds():
     assert Tick(5, [[0, 1]], t=0.3).groups == [[0, 1]]
     m = Measurement(1, 2, [0.0, 0.0], True, [], [], 3, 4, True, t=0.5)
-    assert (m.term, m.state_step, m.rejoin, m.t, m.v) == (3, 4, True, 0.5, 1)
+    assert (m.term, m.state_step, m.has_rejoin, m.t, m.v) == (3, 4, True, 0.5, 1)
     assert {cls.KIND: cls for cls in MESSAGE_TYPES.values()} == MESSAGE_TYPES
     assert codec.to_dict(Tick(1))["type"] == "tick"
     with pytest.raises(TypeError):

@@ -16,13 +16,15 @@ class Event:
     step: int
     robot: int
     kind: str
-    zone: str = ""  # "sensing0", "comm1", … for zone events; the fault's kind for faults
+    # What the event is about: the zone ("sensing0", "comm1", …) of a zone event, the
+    # fault's kind ("kill", "freeze", …) of a fault, else "".
+    detail: str = ""
     value: int = -1  # leader: the term; merge: the coordinator that merged; else −1
 
     def to_dict(self) -> dict:
         d = {"step": self.step, "robot": self.robot, "kind": self.kind}
-        if self.zone:
-            d["fault" if self.kind == "fault" else "zone"] = self.zone
+        if self.detail:
+            d["fault" if self.kind == "fault" else "zone"] = self.detail
         if self.value >= 0:
             d[_VALUE_NAME.get(self.kind, "value")] = self.value
         return d
@@ -30,7 +32,7 @@ class Event:
 
 def canonical(events) -> list[Event]:
     """One order for a run's events, whichever process or transport produced them."""
-    return sorted(set(events), key=lambda e: (e.step, e.robot, KINDS.index(e.kind), e.zone,
+    return sorted(set(events), key=lambda e: (e.step, e.robot, KINDS.index(e.kind), e.detail,
                                               e.value))
 
 

@@ -5,12 +5,13 @@ warm-started from the previous primal solution. The solver is CasADi's SQP
 (`sqpmethod`) with the active-set QP solver qpOASES, a Hessian assembled from the problem's
 structure (see `planner_model`) and eigenvalue clipping: a warm-started step usually needs
 1–2 SQP iterations, where IPOPT, which must re-centre from a warm start, needs ~5 and is
-3× slower here. The problem's functions are compiled to C once per shape and cached on
-disk (see `planner_build`).
+3× slower here. Where the solver comes from is `planner_solver`'s source: by itself
+tracking/ builds it in CasADi's virtual machine; rtt installs one that compiles the
+problem's functions to C once per shape and caches them on disk (`rtt.planner_cache`).
 
 Its size (about 490 lines) is one solve loop and its recovery rules (warm start, the
 multiplier re-solve, the cold start, the fallback), kept together because each rule answers
-another's failure; the model is `planner_model`, the build `planner_build`.
+another's failure; the model is `planner_model`, the solver's source `planner_solver`.
 """
 
 from __future__ import annotations
@@ -25,8 +26,8 @@ from typing import Sequence
 import casadi as ca
 import numpy as np
 
-from tracking.planner_build import SolverBundle, build_solver, quiet_native_stdout
 from tracking.planner_model import PlanShape, info_trace
+from tracking.planner_solver import SolverBundle, quiet_native_stdout, solver_source
 from tracking.sensor import SensorModel
 from tracking.weights import Weights
 from tracking.zones import CommZone, SensingZone, chance_residual, margin_coefficient
@@ -453,6 +454,8 @@ def posterior_traces(planner: Planner, inp: PlanInput, u: np.ndarray) -> np.ndar
 
 
 _BUNDLES: dict[tuple, SolverBundle] = {}
+# Solvers built in this process (tests check that a planner never rebuilds).
+BUILD_COUNT = 0
 
 
 _MEMORIES: list = []  # see Planner._new_memory
@@ -461,13 +464,14 @@ _MEMORIES: list = []  # see Planner._new_memory
 def shared_bundle(shape: PlanShape, dt: float, sensor: SensorModel, **options) -> SolverBundle:
     """The built solver of a shape, once per process. Every Planner of that shape shares it
     and keeps its own buffers and warm start."""
-    key = (shape, float(dt), sensor, tuple(sorted(options.items())))
+    global BUILD_COUNT
+    source = solver_source()
+    key = (source, shape, float(dt), sensor, tuple(sorted(options.items())))
     bundle = _BUNDLES.get(key)
     if bundle is None:
-        bundle = _BUNDLES[key] = build_solver(shape, dt, sensor, **options)
+        BUILD_COUNT += 1
+        bundle = _BUNDLES[key] = source(shape, dt, sensor, **options)
     return bundle
-
-
 
 
 def iteration_budget(shape: PlanShape, dt: float) -> int:

@@ -232,7 +232,7 @@ def _decode(kind: str, payload: bytes, limits: Limits) -> Header:
         reason = envelope_reason(data, kind)
         if reason is not None:
             raise Rejected(reason, f"{kind}: bad envelope")
-        missing = [f for f in type(msg).__struct_fields__
+        missing = [f for f in type(msg).__struct_encode_fields__
                    if f not in data and f not in OPTIONAL_FIELDS.get(kind, ())]
         if missing:
             raise Rejected(MISSING_FIELD, f"{kind}: {missing}")

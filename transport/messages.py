@@ -300,7 +300,9 @@ class Measurement(Header, tag="meas"):
     zones: Zones = []  # every zone this robot knows
     term: Count = 0  # the highest term it has seen
     state_step: StateStep = -1  # step of the group state it holds (−1: the initial one)
-    rejoin: bool = False  # a Rejoin with its local estimate goes with this measurement
+    # A Rejoin with its local estimate goes with this measurement ("rejoin" on the wire,
+    # as v1 senders spell it).
+    has_rejoin: bool = msgspec.field(default=False, name="rejoin")
     # That state's term, and the last step the term's coordinator planned it itself: who
     # plans the group (a deputy stands in for a coordinator away ≤ 3 steps).
     state_term: Count = 0
@@ -397,11 +399,13 @@ class EventInfo(msgspec.Struct, forbid_unknown_fields=True):
     kind: Literal[EVENT_KINDS]  # one of tracking.events.KINDS
     robot: RobotId
     step: Count
-    zone: Text = ""  # "sensing0", "comm1", … or "" (≤ 32 chars)
+    # The zone ("sensing0", …), the fault's kind, or "" (≤ 32 chars); "zone" on the wire,
+    # as v1 senders spell it.
+    detail: Text = msgspec.field(default="", name="zone")
     value: _ints(-1) = -1  # the term of a `leader` event, the coordinator of a `merge`, else −1
 
     def __post_init__(self):
-        if _DECODING.on and len(self.zone) > 32:
+        if _DECODING.on and len(self.detail) > 32:
             _fail(OUT_OF_RANGE, "zone: longer than 32 characters")
 
 

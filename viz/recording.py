@@ -766,8 +766,8 @@ def _as_event(e, step: int) -> Event:
 def describe(e: Event) -> str:
     """One line per event, e.g. 'robot1 sensing_attack sensing0'."""
     parts = [f"robot{e.robot}", e.kind]
-    if e.zone:
-        parts.append(e.zone)
+    if e.detail:
+        parts.append(e.detail)
     if e.kind == "leader" and e.value >= 0:
         parts.append(f"term {e.value}")
     elif e.kind == "merge" and e.value >= 0:

@@ -1,8 +1,12 @@
-"""Builds the planner's NLP solver once per shape, optionally from C compiled and cached on disk.
+"""Compiled planner solvers: each shape's NLP compiled to C once per machine and cached.
 
-Compiling is optional: with no C compiler, or when compiling fails, the solver runs the
-same functions in CasADi's virtual machine (logged once). JIT is not used because it
-recompiles in every process; the cache key covers everything the generated code depends on.
+`rtt` (its `__init__`) makes `compiled_solver` the source of every planner's solver
+(`tracking.planner_solver.use_solver_source`) when it is imported; tracking/ itself only
+builds the solver in CasADi's virtual machine. With no C compiler, or when compiling fails,
+the planner runs the same functions in the virtual machine (logged once). JIT is not used
+because it recompiles in every process; the cache key covers everything the generated code
+depends on. One compile per shape per machine: a file lock, and large shapes compile in a
+detached background process (`python -m rtt.planner_cache SPEC`).
 """
 
 from __future__ import annotations
@@ -11,7 +15,6 @@ import contextlib
 import dataclasses
 import fcntl
 import hashlib
-import io
 import json
 import logging
 import os
@@ -21,13 +24,14 @@ import sys
 import tempfile
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import casadi as ca
 
-from tracking.planner_model import CSTAR_P, Layout, PlanShape, build_problem
+from tracking.planner_model import CSTAR_P, Layout, PlanShape
+from tracking.planner_solver import (DEFAULT_KIND, SolverBundle, problem, quiet_native_stdout,
+                                     solver_options)
 from tracking.sensor import Channel, SensorModel
 
 log = logging.getLogger(__name__)
@@ -35,86 +39,12 @@ log = logging.getLogger(__name__)
 # Bump when the generated problem changes in a way the key does not see.
 MODEL_VERSION = "1"
 _warned_no_compile = False
-# Solvers built in this process (tests check that a planner never rebuilds).
-BUILD_COUNT = 0
-
-
-@dataclass
-class SolverBundle:
-    solver: ca.Function
-    traces: ca.Function
-    layout: Layout
-    compiled: bool
 
 
 def solver_kind() -> str:
+    """The solver kind (`tracking.planner_solver.solver_options`); RTT_PLANNER_SOLVER picks
+    another for an experiment."""
     return os.environ.get("RTT_PLANNER_SOLVER", DEFAULT_KIND)
-
-
-# SQP whose QPs qpOASES solves (dense). It was qrqp, whose active set cycles on this
-# problem: at 8×8 a stretch of ~15 steps hit its iteration cap in every QP (12 ms each),
-# whole solves took 250–390 ms, most ended as fallbacks, and in wall clock the
-# coordinator fell three steps behind and was taken over. qpOASES solved the same run's
-# QPs with no fallback (8×8 memory run: max 24 ms against 391 ms a solve) and tracks as
-# well on the shipped scenarios (docs/runtime.md, "Where the time goes").
-DEFAULT_KIND = "sqp-qpoases"
-
-# Active-set iterations of one qrqp QP (its default is 1000), for RTT_PLANNER_SOLVER=
-# sqp-qrqp: past a few dozen a QP was cycling (single SQP steps of 400 ms at 8×8).
-QP_MAX_ITER = 50
-
-
-@contextlib.contextmanager
-def quiet_native_stdout():
-    """qpOASES prints its licence banner whenever a solver (and each of its memories) is
-    made, and `rtt run` and `rtt plan-build` print results on stdout. CasADi's Python
-    module sends its C++ output to Python's sys.stdout, so that is where it is caught
-    (measured: silencing file descriptor 1 as well changed nothing, piped or not)."""
-    with contextlib.redirect_stdout(io.StringIO()):
-        yield
-
-
-def _options(kind: str, max_iter: int) -> tuple[str, dict]:
-    parts = kind.split("-")
-    if parts[0] == "sqp":
-        qp = parts[1] if len(parts) > 1 else "qpoases"
-        convex = parts[2] if len(parts) > 2 else "eigen"
-        qp_opts = {"qrqp": {"print_iter": False, "print_header": False, "print_info": False,
-                            "error_on_fail": False,
-                            "max_iter": QP_MAX_ITER},
-                   "qpoases": {"printLevel": "none", "sparse": False, "error_on_fail": False},
-                   "daqp": {"error_on_fail": False}}.get(qp, {})
-        opts = {
-            "qpsol": qp, "qpsol_options": qp_opts, "max_iter": max_iter,
-            "print_header": False, "print_iteration": False, "print_status": False,
-            "print_time": False, "error_on_fail": False,
-            "tol_pr": float(os.environ.get("RTT_TOL_PR", 1e-8)),
-            "tol_du": float(os.environ.get("RTT_TOL_DU", 1e-6)),
-            "min_step_size": 1e-12,
-            "max_iter_ls": 3,
-        }
-        if convex == "eigen":
-            opts.update(convexify_strategy="eigen-clip", max_iter_eig=1000,
-                        convexify_margin=float(os.environ.get("RTT_CMARGIN", 1e-3)))
-        return "sqpmethod", opts
-    return "ipopt", {
-        "print_time": False, "error_on_fail": False,
-        "ipopt": {"print_level": 0, "sb": "yes", "max_iter": max_iter, "tol": 1e-8,
-                  "warm_start_init_point": "yes", "mu_init": 1e-4,
-                  "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
-                  "mu_strategy": "monotone"},
-    }
-
-
-def _hessian_for(kind: str, prob) -> ca.Function:
-    if kind.startswith("sqp"):
-        return prob.hess_lag
-    # IPOPT takes the upper triangle only
-    lay = prob.layout
-    x, p = ca.MX.sym("x", lay.n_x), ca.MX.sym("p", lay.n_p)
-    lf, lg = ca.MX.sym("lf"), ca.MX.sym("lg", lay.n_g)
-    return ca.Function("nlp_hess_l", [x, p, lf, lg], [ca.triu(prob.hess_lag(x, p, lf, lg))],
-                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
 
 
 def cache_root(cache_dir: str | None) -> Path:
@@ -129,8 +59,8 @@ def cache_root(cache_dir: str | None) -> Path:
 def _source_digest() -> str:
     """The generated code follows from these sources: any edit invalidates the cache.
 
-    (This file's own option and policy code does not reach the generated C; bump
-    MODEL_VERSION if `_hessian_for` changes.)
+    (The option and policy code does not reach the generated C; bump MODEL_VERSION if
+    `tracking.planner_solver.hessian_for` changes.)
     """
     import tracking.planner_model as model
     import tracking.sensor as sensor_mod
@@ -143,7 +73,7 @@ def _source_digest() -> str:
 
 
 def cache_key(shape: PlanShape, dt: float, sensor: SensorModel, kind: str) -> str:
-    # Only the NLP's family reaches the generated C (`_hessian_for`): the QP solver and
+    # Only the NLP's family reaches the generated C (`hessian_for`): the QP solver and
     # sqpmethod's options are chosen when the library is loaded, so changing them
     # recompiles nothing.
     family = kind.split("-")[0]
@@ -171,16 +101,14 @@ def compile_mode(compiled: bool | None, shape: PlanShape) -> str:
     return "background"
 
 
-def build_solver(shape: PlanShape, dt: float, sensor: SensorModel, *,
-                 compiled: bool | None = None, cache_dir: str | None = None,
-                 max_iter: int = 50) -> SolverBundle:
-    """The solver of one shape. A compiled library in the cache is loaded as it is (no
-    symbolic build: that took ~2 s per process at 16×16, 16 processes at once); otherwise
-    the problem is built and, by `compile_mode`, compiled first or run in CasADi's VM."""
-    global BUILD_COUNT
-    BUILD_COUNT += 1
+def compiled_solver(shape: PlanShape, dt: float, sensor: SensorModel, *, max_iter: int,
+                    compiled: bool | None = None, cache_dir: str | None = None) -> SolverBundle:
+    """The solver of one shape (a `tracking.planner_solver.SolverSource`). A compiled
+    library in the cache is loaded as it is (no symbolic build: that took ~2 s per process
+    at 16×16, 16 processes at once); otherwise the problem is built and, by `compile_mode`,
+    compiled first or run in CasADi's VM."""
     kind = solver_kind()
-    name, opts = _options(kind, max_iter)
+    name, opts = solver_options(kind, max_iter)
     mode = compile_mode(compiled, shape)
     if mode != "off":
         libs = _cached_libs(shape, dt, sensor, kind, cache_dir)
@@ -188,7 +116,7 @@ def build_solver(shape: PlanShape, dt: float, sensor: SensorModel, *,
             bundle = _load(libs, name, opts, Layout(shape))
             if bundle is not None:
                 return bundle
-    prob, hess, nlp = _problem(shape, dt, sensor, kind)
+    prob, hess, nlp = problem(shape, dt, sensor, kind)
     libs = None
     if mode == "inline":
         libs = _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob,
@@ -201,12 +129,6 @@ def build_solver(shape: PlanShape, dt: float, sensor: SensorModel, *,
             return bundle
     solver = ca.nlpsol("plan", name, nlp, dict(opts, hess_lag=hess))
     return SolverBundle(solver, prob.traces, prob.layout, False)
-
-
-def _problem(shape: PlanShape, dt: float, sensor: SensorModel, kind: str):
-    """The symbolic problem, its Hessian for `kind`, and the NLP dict CasADi takes."""
-    prob = build_problem(shape, dt, sensor)
-    return prob, _hessian_for(kind, prob), {"x": prob.x, "p": prob.p, "f": prob.f, "g": prob.g}
 
 
 def _load(libs: tuple[Path, Path], name: str, opts: dict, layout: Layout) -> SolverBundle | None:
@@ -281,7 +203,7 @@ def _spawn_background_compile(shape, dt, sensor, cache_dir) -> None:
                        "sensor": dataclasses.asdict(sensor), "cache_dir": cache_dir,
                        "kind": kind})
     env = dict(os.environ, RTT_PLANNER_SOLVER=kind)
-    subprocess.Popen([sys.executable, "-m", "tracking.planner_build", spec], env=env,
+    subprocess.Popen([sys.executable, "-m", "rtt.planner_cache", spec], env=env,
                      stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                      stderr=subprocess.DEVNULL, start_new_session=True)
     log.info("planner %s runs uncompiled; compiling it in the background", shape)
@@ -298,8 +220,8 @@ def ensure_compiled(shape: PlanShape, dt: float, sensor: SensorModel, *,
     if _compiler() is None:
         _warn_once("no C compiler found; the planner runs uncompiled")
         return False
-    name, opts = _options(kind, max_iter)
-    prob, hess, nlp = _problem(shape, dt, sensor, kind)
+    name, opts = solver_options(kind, max_iter)
+    prob, hess, nlp = problem(shape, dt, sensor, kind)
     return _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob, cache_dir,
                           progress) is not None
 
@@ -384,7 +306,7 @@ def _compile(cc: str, src: Path, out: Path) -> None:
 
 
 def _main(spec_json: str) -> int:
-    """Background compile: `python -m tracking.planner_build SPEC` fills the cache."""
+    """Background compile: `python -m rtt.planner_cache SPEC` fills the cache."""
     spec = json.loads(spec_json)
     shape = PlanShape(*spec["shape"])
     sensor = SensorModel(Channel(**spec["sensor"]["range"]), Channel(**spec["sensor"]["bearing"]))
