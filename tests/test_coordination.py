@@ -1,5 +1,5 @@
 """The pure coordination rules: terms (who may steer whom), the wall-clock view, and the
-robot core's late-plan path. No processes, no Zenoh."""
+robot core's late-plan path, the group step's merge-once. No processes, no Zenoh."""
 
 import numpy as np
 import pytest
@@ -395,3 +395,61 @@ def test_the_group_estimate_is_handed_out_before_the_solve():
     out = core.lead(0, [mine], on_state=lambda state: seen.append(state))
     assert seen[1] == "solve" and seen[0] is out.state
     assert out.state.step == 0 and out.state.tag == (0, core.term)
+
+
+# ---- the group step merges a returning estimate once --------------------------------------
+
+@pytest.fixture(scope="module")
+def group():
+    from coordinator.group_step import GroupStep
+    return GroupStep(load_scenario("sensing"), "resilient")
+
+
+def _merge_inputs(sc, bring: dict[int, tuple]):
+    """Members 0 and 1 at their starts, no readings; `bring[i]` = (estimate, tag) member i
+    carries back for a merge."""
+    from coordinator.group_step import MemberInput
+    return [MemberInput(r.id, np.array(r.start, float), True,
+                        to_merge=bring.get(r.id, (None, None))[0],
+                        to_merge_tag=bring.get(r.id, (None, None))[1]) for r in sc.robots]
+
+
+def _other_side(sc):
+    """An estimate the group lacks: the other side of a partition saw the targets elsewhere."""
+    from tracking.ekf import Estimate
+    starts = np.array([t.start for t in sc.targets], float)
+    return Estimate.initial(starts + 0.5, 0.3 * sc.estimator.P0)
+
+
+def _start(sc):
+    from coordinator.group_step import GroupState
+    from tracking.ekf import Estimate
+    return GroupState(Estimate.initial(np.array([t.start for t in sc.targets], float),
+                                       sc.estimator.P0))
+
+
+def test_an_estimate_two_members_bring_back_is_merged_once(group):
+    """Both robots of a healed partition's other side carry the same estimate (same tag):
+    merging it twice would count its information twice (CI is not idempotent)."""
+    sc, side = group.sc, _other_side(group.sc)
+    once = group.step(_start(sc), 5, _merge_inputs(sc, {1: (side, (7, 3))}), 0, next_term(0, 1))
+    twice = group.step(_start(sc), 5, _merge_inputs(sc, {0: (side, (7, 3)), 1: (side, (7, 3))}),
+                       0, next_term(0, 1))
+    assert [e.kind for e in twice.events].count("merge") == 1
+    np.testing.assert_array_equal(twice.state.estimate.covs, once.state.estimate.covs)
+    np.testing.assert_array_equal(twice.state.estimate.means, once.state.estimate.means)
+    none = group.step(_start(sc), 5, _merge_inputs(sc, {}), 0, next_term(0, 1))
+    assert not np.array_equal(none.state.estimate.means, once.state.estimate.means)
+
+
+def test_an_estimate_already_in_the_lineage_is_not_merged_again(group):
+    """Sent back a step later (its Rejoin crossed the group estimate that folded it in),
+    the same tag is in the state's `includes`: no second merge."""
+    sc, side = group.sc, _other_side(group.sc)
+    first = group.step(_start(sc), 5, _merge_inputs(sc, {1: (side, (7, 3))}), 0, next_term(0, 1))
+    assert (7, 3) in first.state.includes
+    again = group.step(first.state, 6, _merge_inputs(sc, {1: (side, (7, 3))}), 0,
+                       next_term(0, 1))
+    plain = group.step(first.state, 6, _merge_inputs(sc, {}), 0, next_term(0, 1))
+    assert "merge" not in [e.kind for e in again.events]
+    np.testing.assert_array_equal(again.state.estimate.means, plain.state.estimate.means)

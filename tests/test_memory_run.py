@@ -24,9 +24,18 @@ def test_sensing_completes_300_steps_for_five_seeds(sensing_runs):
         assert all(np.isfinite(m["trace"])) and all(np.isfinite(m["mse"]))
 
 
-def test_some_run_is_attacked_and_learns_the_zone(sensing_runs):
-    kinds = [{e["kind"] for e in m["events"]} for m in sensing_runs.values()]
-    assert any({"sensing_attack", "zone_known"} <= k for k in kinds)
+def test_every_run_is_attacked_and_learns_the_zone_when_first_attacked(sensing_runs):
+    """Each seed's team meets `sensing`'s hidden zone, and the zone becomes known at the
+    step of the first attack, by the robot attacked, never before. (This used to pass if
+    any one of the five seeds had both kinds of event anywhere.)"""
+    def of(m, kind):
+        return [(e["step"], e["robot"], e.get("zone")) for e in m["events"] if e["kind"] == kind]
+
+    for seed, m in sensing_runs.items():
+        attacks, learnt = of(m, "sensing_attack"), of(m, "zone_known")
+        assert attacks, seed
+        assert attacks[0] in learnt, (seed, attacks[0], learnt)
+        assert min(learnt)[0] == attacks[0][0], (seed, learnt)
 
 
 def test_same_seed_same_trace(sensing_runs):

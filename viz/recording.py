@@ -96,7 +96,7 @@ log = logging.getLogger("rtt.viz")
 DEFAULT_APP = "rtt"
 DEFAULT_CONNECT = "rerun+http://127.0.0.1:9876/proxy"
 SPOOL_DIRNAME = ".rerun-spool"
-MODES = ("off", "file", "live")
+RERUN_MODES = ("off", "file", "live")  # where a process's recording goes
 
 MODE_CODES = {"nominal": 0, "sensing_attacked": 1, "jammed": 2, "escaping": 3, "local": 4,
               "dead": 5}
@@ -175,8 +175,8 @@ def launch_env(out_dir, mode: str = "file", connect: str | None = None,
 
     Leftover spool files of an earlier run in the same directory are removed here, so
     `finish` merges only this run's."""
-    if mode not in MODES:
-        raise ValueError(f"rerun mode must be one of {MODES}, got {mode!r}")
+    if mode not in RERUN_MODES:
+        raise ValueError(f"rerun mode must be one of {RERUN_MODES}, got {mode!r}")
     if _forced_off(os.environ):
         mode = "off"
     if mode == "off":
@@ -244,7 +244,7 @@ class Recorder:
                  connect: str | None = None, zones: Mapping[str, object] | None = None,
                  primary: bool = False, strict: bool = False):
         self.process = _safe_name(process)
-        self.mode = mode if mode in MODES else "off"
+        self.mode = mode if mode in RERUN_MODES else "off"
         self.zones = dict(zones or {})
         self.primary = primary
         self._strict = strict
@@ -295,7 +295,7 @@ class Recorder:
                  primary: bool = False, env: Mapping[str, str] | None = None) -> "Recorder":
         env = os.environ if env is None else env
         mode = env.get("RTT_RERUN", "file").strip().lower() or "file"
-        if _forced_off(env) or mode not in MODES:
+        if _forced_off(env) or mode not in RERUN_MODES:
             mode = "off"
         return cls(process, mode, app_id=env.get("RTT_RERUN_APP") or DEFAULT_APP,
                    recording_id=env.get("RTT_RERUN_RECORDING") or None,
