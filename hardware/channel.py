@@ -14,28 +14,22 @@ from collections import Counter
 import zenoh
 
 from transport.config import SessionSettings
-from transport.session import open_session, release, wait_remote_subscriber
+from transport.session import SessionHolder, wait_remote_subscriber
 
 from . import messages as hm
 
 log = logging.getLogger("rtt.hw.channel")
 
 
-class HwChannel:
+class HwChannel(SessionHolder):
     def __init__(self, settings: SessionSettings, run: str, src: str,
                  alive: tuple[str, int] | None = None,
                  congestion: zenoh.CongestionControl = zenoh.CongestionControl.DROP):
         """`congestion`: DROP by default, so a publisher never blocks (the gateway's loop
         must not); a robot's commands use BLOCK, since a lost one costs a step."""
-        self.settings = settings
-        self.run = run
+        super().__init__(settings, run, alive)
         self.src = src
-        self._alive = alive
         self._congestion = congestion
-        self._session: zenoh.Session | None = None
-        self._token = None
-        self._pubs: dict[str, zenoh.Publisher] = {}
-        self._subs: list = []
         self._seq = itertools.count(time.time_ns() // 1000)
         self._seq_lock = threading.Lock()
         self._last_seq: dict[str, int] = {}
@@ -43,37 +37,17 @@ class HwChannel:
         self.rejected = Counter()
         self._last_warn = 0.0
 
-    def open(self) -> "HwChannel":
-        self._session, self._token = open_session(self.settings, self.run, self._alive)
-        return self
-
-    def close(self) -> None:
-        items = [self._token, *self._subs, *self._pubs.values()]
-        self._token, self._subs, self._pubs = None, [], {}
-        session, self._session = self._session, None
-        release(items, session)
-
-    def __enter__(self) -> "HwChannel":
-        return self.open()
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    @property
-    def session(self) -> zenoh.Session:
-        if self._session is None:
-            raise RuntimeError("channel is not open")
-        return self._session
+    _name = "channel"
 
     # ------------------------------------------------------------------ send
     def publish(self, key: str, msg: hm.HwHeader) -> None:
         with self._seq_lock:
             msg.src, msg.seq = self.src, next(self._seq)
-        pub = self._pubs.get(key)
+        pub = self._publishers.get(key)
         if pub is None:
             pub = self.session.declare_publisher(
                 key, congestion_control=self._congestion, express=True)
-            self._pubs[key] = pub
+            self._publishers[key] = pub
         pub.put(hm.encode(msg))
 
     def wait_matching(self, key: str, timeout: float) -> bool:
@@ -93,7 +67,7 @@ class HwChannel:
             except queue.Full:
                 pass
 
-        self._subs.append(self.session.declare_subscriber(
+        self._subscribers.append(self.session.declare_subscriber(
             expr, on_sample, allowed_origin=zenoh.Locality.REMOTE))
 
     def decode(self, key: str, payload: bytes) -> hm.HwHeader | None:

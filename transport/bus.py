@@ -28,12 +28,12 @@ from .codec import DEFAULT_LIMITS, Decoder, Limits, RejectCounter, Rejected, enc
 from .config import SessionSettings
 from .gate import IN, OUT, PASS, LinkGate
 from .membership import MembershipWatcher
-from .session import open_session, release, wait_remote_subscriber
+from .session import SessionHolder, wait_remote_subscriber
 from .messages import Header
 
 log = logging.getLogger("transport.bus")
 
-class Bus:
+class Bus(SessionHolder):
     def __init__(
         self,
         settings: SessionSettings,
@@ -56,13 +56,11 @@ class Bus:
         `express`: send without batching (lower latency, small messages).
         `gate`: the robot's radio, both ways (wall clock; lockstep passes none and judges
         each message at its receiver, `transport.gate.LockstepRadio`)."""
-        self.settings = settings
-        self.run = keys.check_run(run)
+        super().__init__(settings, keys.check_run(run), alive)
         self.src = src
         self.gate = gate
         self.counter = RejectCounter()
         self.decoder = Decoder(limits, run=self.run, counter=self.counter)
-        self._alive_id = alive
         start = time.time_ns() // 1000 if seq_start is None else int(seq_start)
         self._seq = itertools.count(start)
         self._seq_lock = threading.Lock()
@@ -70,38 +68,16 @@ class Bus:
         self._ready: collections.deque = collections.deque()
         self._congestion = congestion
         self._express = express
-        self._session: zenoh.Session | None = None
-        self._publishers: dict[str, zenoh.Publisher] = {}
-        self._subscribers: list = []
-        self._token = None
         self._watcher: MembershipWatcher | None = None
         self.overflow = 0  # samples lost because the raw queue was full
         self.sent = 0
 
     # ---------------------------------------------------------------- lifecycle
-    def open(self) -> "Bus":
-        self._session, self._token = open_session(self.settings, self.run, self._alive_id)
-        return self
+    _name = "bus"
 
-    def close(self) -> None:
-        """Undeclare everything and close the session; safe to call twice."""
-        items = [self._watcher, self._token, *self._subscribers, *self._publishers.values()]
-        self._watcher, self._token = None, None
-        self._subscribers, self._publishers = [], {}
-        session, self._session = self._session, None
-        release(items, session)
-
-    def __enter__(self) -> "Bus":
-        return self.open()
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    @property
-    def session(self) -> zenoh.Session:
-        if self._session is None:
-            raise RuntimeError("bus is not open")
-        return self._session
+    def _forget(self) -> list:
+        watcher, self._watcher = self._watcher, None
+        return [watcher, *super()._forget()]
 
     # ---------------------------------------------------------------- sending
     def _publisher(self, key: str) -> zenoh.Publisher:

@@ -72,3 +72,47 @@ def wait_remote_subscriber(session: zenoh.Session, key: str, timeout: float) -> 
     finally:
         listener.undeclare()
         probe.undeclare()
+
+
+class SessionHolder:
+    """One zenoh session, its liveliness token and what was declared on it, with
+    `open`/`close` and `with`: the lifecycle the team's `Bus` and the gateway's `HwChannel`
+    share. `close` undeclares everything, then closes the session; safe to call twice."""
+
+    _name = "session"  # for the error of a use before `open`
+
+    def __init__(self, settings: SessionSettings, run: str, alive: tuple[str, Any] | None):
+        self.settings = settings
+        self.run = run
+        self._alive = alive
+        self._session: zenoh.Session | None = None
+        self._token = None
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._subscribers: list = []
+
+    def open(self):
+        self._session, self._token = open_session(self.settings, self.run, self._alive)
+        return self
+
+    def _forget(self) -> list:
+        """Everything declared, now out of this object's hands (for `close` to release)."""
+        items = [self._token, *self._subscribers, *self._publishers.values()]
+        self._token, self._subscribers, self._publishers = None, [], {}
+        return items
+
+    def close(self) -> None:
+        items = self._forget()
+        session, self._session = self._session, None
+        release(items, session)
+
+    def __enter__(self):
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    @property
+    def session(self) -> zenoh.Session:
+        if self._session is None:
+            raise RuntimeError(f"{self._name} is not open")
+        return self._session
