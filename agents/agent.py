@@ -30,7 +30,7 @@ import numpy as np
 
 from coordinator.election import Choice, choose
 from coordinator.group_step import MemberInput
-from coordinator.terms import owner_of, plan_rank
+from coordinator.terms import displaces, owner_of, plan_rank
 from coordinator.roles import WallRoles
 from tracking.methods import Method
 from tracking.scenario import Scenario
@@ -119,7 +119,7 @@ class Agent:
             prefix = keys.prefix(run)
             bus.subscribe([keys.world_control(run), keys.world_status(run, self.id),
                            f"{prefix}/robot/*/health", f"{prefix}/group/**"])
-            self.bus, self.box = bus, Mailbox(bus)
+            self.bus, self.box = bus, Mailbox(bus, displaces=displaces)
             self.watcher = bus.watcher()
             self.inbox = TeamInbox(self.id, self.ids, self.box, self.watcher,
                                    self.radio if lockstep else None)

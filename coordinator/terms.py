@@ -45,6 +45,13 @@ def plan_rank(term: int, sender: int) -> tuple[int, bool, int]:
     return int(term), owner_of(term) == sender, sender
 
 
+def displaces(new, held) -> bool:
+    """Whether a message for one (kind, sender, step) replaces the one held: any newer copy,
+    but never one of an older term (a deposed coordinator's late re-send must not undo
+    what its sender has since sent under a newer term). For `transport.mailbox.Mailbox`."""
+    return getattr(new, "term", 0) >= getattr(held, "term", 0)
+
+
 def next_term(above: int, coordinator: int) -> int:
     """The first term of `coordinator` that outranks `above`."""
     return ((epoch_of(above) + 1) << TERM_ID_BITS) | coordinator

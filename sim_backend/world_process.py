@@ -22,6 +22,7 @@ import numpy as np
 
 from agents import wire
 from agents.runtime import quiet_gc
+from coordinator.terms import displaces
 from tracking.events import Event, zone_names
 from tracking.methods import Method, ZoneKnowledge
 from tracking.scenario import Scenario
@@ -194,7 +195,8 @@ class WorldProcess:
             if self.cfg.clock == "sim":  # the plans move the robots (moves.py)
                 bus.subscribe([f"{keys.prefix(run)}/group/*/plan",
                                f"{keys.prefix(run)}/group/*/estimate"])
-            self.bus, self.box = bus, Mailbox(bus, keep_steps=WALL_KEEP_STEPS)
+            self.bus, self.box = bus, Mailbox(bus, keep_steps=WALL_KEEP_STEPS,
+                                               displaces=displaces)
             self.watcher = bus.watcher()
             try:
                 self.viz.warm_up(self.ids)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 
+from coordinator.terms import displaces
 from transport import keys
 from transport.mailbox import AHEAD_STEPS, Mailbox, Stopped
 from transport.messages import Control, Measurement, Plan, RobotStatus
@@ -27,7 +28,15 @@ def _status(robot: int, step: int) -> RobotStatus:
 
 
 def box(keep: int = 8) -> Mailbox:
-    return Mailbox(bus=None, keep_steps=keep)  # store/get/advance never touch the bus
+    # store/get/advance never touch the bus; the team's loops pass the rule of terms
+    return Mailbox(bus=None, keep_steps=keep, displaces=displaces)
+
+
+def test_without_a_rule_the_latest_copy_wins():
+    b = Mailbox(bus=None)
+    b.store(keys.group_plan(RUN, 0), _plan(term=513, step=3, x=0.5))
+    b.store(keys.group_plan(RUN, 0), _plan(term=256, step=3, x=-0.5))
+    assert b.get("plan", 0, 3).term == 256
 
 
 def test_an_older_term_never_displaces_a_newer_plan_for_the_same_step():

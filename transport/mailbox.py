@@ -24,10 +24,19 @@ class Stopped(Exception):
 AHEAD_STEPS = 64
 
 
+def _latest(new: Header, held: Header) -> bool:
+    return True
+
+
 class Mailbox:
-    def __init__(self, bus: Bus, keep_steps: int = 8):
+    def __init__(self, bus: Bus, keep_steps: int = 8,
+                 displaces: Callable[[Header, Header], bool] = _latest):
+        """`displaces(new, held)`: whether a message replaces the one held for its (kind,
+        sender, step); by default the latest copy wins. The team's loops pass
+        `coordinator.terms.displaces`, the rule of terms, which transport does not know."""
         self.bus = bus
         self.keep = keep_steps
+        self._displaces = displaces
         self._box: dict[tuple[str, int | None, int], Header] = {}
         self.stopped = False
         self.controls: list[Control] = []
@@ -57,8 +66,7 @@ class Mailbox:
             return
         slot = (info.kind, info.subject, step)
         held = self._box.get(slot)
-        # A message of an older term never displaces one of a newer term for the same step.
-        if held is not None and getattr(msg, "term", 0) < getattr(held, "term", 0):
+        if held is not None and not self._displaces(msg, held):
             return
         self._box[slot] = msg
         self.latest_step = max(self.latest_step, step)
