@@ -115,7 +115,8 @@ class Agent:
         # Lockstep sends every team message and judges the radio at the receiver
         # (LockstepRadio, in `_heard`); wall clock gates both ways, as a radio would.
         with Bus(self.cfg.settings, run, keys.robot_sender(self.id),
-                 gate=None if lockstep else self.gate, alive=("robot", self.id)) as bus:
+                 gate=None if lockstep else self.gate, alive=("robot", self.id),
+                 robots=self.ids) as bus:
             prefix = keys.prefix(run)
             bus.subscribe([keys.world_control(run), keys.world_status(run, self.id),
                            f"{prefix}/robot/*/health", f"{prefix}/group/**"])
@@ -216,7 +217,7 @@ class Agent:
         # 1.2 s of start-up CPU and ~1.3 ms a step).
         self.bus.publish(keys.report(self.cfg.run, self.id),
                          wire.report(self.core.report(k), self.backend.pose(), command,
-                                     self.bus.rejected, status.t, self.core.knowledge))
+                                     self.bus.rejected_by, status.t, self.core.knowledge))
 
     def _condition(self, status: RobotStatus) -> Condition:
         """The world's verdict for this step; jamming closes this robot's radio. (Lockstep:

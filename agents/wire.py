@@ -98,15 +98,16 @@ def group_state(msg: GroupEstimate) -> GroupState:
                       frozenset((a, b) for a, b in msg.includes), msg.owner_step)
 
 
-def report(r: StepReport, position: np.ndarray, command: np.ndarray, rejected: int,
-           t: float, known: ZoneKnowledge | None = None) -> Report:
+def report(r: StepReport, position: np.ndarray, command: np.ndarray,
+           rejected_by: dict[str, int], t: float, known: ZoneKnowledge | None = None) -> Report:
+    """`rejected_by`: what the robot's process dropped so far, by reason."""
     means, covs = estimate_to_wire(r.estimate)
     return Report(r.robot, r.step, r.mode, r.leader, r.term, list(r.members), means, covs,
                   float(r.solve_ms), r.plan_age_steps,
                   [float(position[0]), float(position[1])], [float(command[0]), float(command[1])],
                   [EventInfo(e.kind, e.robot, e.step, e.detail, e.value) for e in r.events],
-                  rejected, sorted(known.sensing) if known else [],
-                  sorted(known.comm) if known else [], t=t)
+                  sum(rejected_by.values()), sorted(known.sensing) if known else [],
+                  sorted(known.comm) if known else [], dict(rejected_by), t=t)
 
 
 def step_report(msg: Report) -> StepReport:

@@ -7,6 +7,7 @@ from __future__ import annotations
 import itertools
 import logging
 import queue
+import secrets
 import threading
 import time
 from collections import Counter
@@ -14,6 +15,7 @@ from collections import Counter
 import zenoh
 
 from transport.config import SessionSettings
+from transport.freshness import Freshness
 from transport.session import SessionHolder, wait_remote_subscriber
 
 from . import messages as hm
@@ -32,7 +34,8 @@ class HwChannel(SessionHolder):
         self._congestion = congestion
         self._seq = itertools.count(time.time_ns() // 1000)
         self._seq_lock = threading.Lock()
-        self._last_seq: dict[str, int] = {}
+        self._fresh = Freshness()
+        self.inc = secrets.randbits(63) or 1  # this process's incarnation (transport.freshness)
         self.inbox: queue.Queue = queue.Queue(maxsize=100_000)
         self.rejected = Counter()
         self._last_warn = 0.0
@@ -42,7 +45,7 @@ class HwChannel(SessionHolder):
     # ------------------------------------------------------------------ send
     def publish(self, key: str, msg: hm.HwHeader) -> None:
         with self._seq_lock:
-            msg.src, msg.seq = self.src, next(self._seq)
+            msg.src, msg.seq, msg.inc = self.src, next(self._seq), self.inc
         pub = self._publishers.get(key)
         if pub is None:
             pub = self.session.declare_publisher(
@@ -71,17 +74,18 @@ class HwChannel(SessionHolder):
             expr, on_sample, allowed_origin=zenoh.Locality.REMOTE))
 
     def decode(self, key: str, payload: bytes) -> hm.HwHeader | None:
-        """Validated and fresh (seq above the last on its key), else None, counted."""
+        """Validated and fresh (`transport.freshness`: seq above the last of its sender's
+        incarnation on its key, by a sane gap), else None, counted."""
         try:
             msg = hm.decode(key, payload)
         except hm.Invalid as exc:
             self._reject(key, str(exc))
             return None
-        last = self._last_seq.get(key)
-        if last is not None and msg.seq <= last:
-            self._reject(key, f"replay: seq {msg.seq} ≤ {last}")
+        stale = self._fresh.verdict(key, msg.inc, msg.seq)
+        if stale is not None:
+            self._reject(key, ": ".join(stale))
             return None
-        self._last_seq[key] = msg.seq
+        self._fresh.accept(key, msg.inc, msg.seq)
         return msg
 
     def recv(self, timeout: float | None) -> tuple[str, hm.HwHeader] | None:

@@ -95,6 +95,7 @@ class HwHeader(msgspec.Struct, kw_only=True, tag_field="type", forbid_unknown_fi
     v: Literal[VERSION] = VERSION
     src: Text = ""
     seq: Count = 0
+    inc: Count = 0  # the sender's incarnation (transport.freshness); 0: an older sender
     t: _bounded(1e12) = 0.0
     KIND: ClassVar[str] = ""  # = the struct's tag (set below)
 
@@ -184,7 +185,8 @@ def decode(key: str, payload: bytes) -> HwHeader:
         raise Invalid(f"{codec.KIND_MISMATCH}: {msg.KIND!r} on a {kind!r} key")
     if codec.map_len(payload) != _N_KEYS[kind]:  # every field is sent, defaults included
         data = msgspec.msgpack.decode(payload)
-        missing = [f for f in type(msg).__struct_fields__ if f not in data]
+        # (`inc` came after the first release: an older sender may leave it out)
+        missing = [f for f in type(msg).__struct_fields__ if f not in data and f != "inc"]
         if missing:
             reason = codec.envelope_reason(data, kind, VERSION) or codec.MISSING_FIELD
             raise Invalid(f"{reason}: {missing}")

@@ -96,6 +96,7 @@ def _profiled(name: str, loop) -> int:
 
 def agent_main(args) -> int:
     from agents.agent import Agent, AgentConfig
+    from transport.session import AlreadyRunning
 
     scenario, settings, faults, seed = _setup(args)
     if not 0 <= args.id < len(scenario.robots):
@@ -117,6 +118,9 @@ def agent_main(args) -> int:
                       args.clock, faults)
     try:
         return _profiled(f"robot{args.id}", Agent(cfg, backend).run)
+    except AlreadyRunning as exc:
+        print(f"rtt agent: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return 130
     finally:
@@ -125,6 +129,7 @@ def agent_main(args) -> int:
 
 def world_main(args) -> int:
     from sim_backend.world_process import WorldConfig, WorldProcess
+    from transport.session import AlreadyRunning
 
     import viz
 
@@ -134,5 +139,8 @@ def world_main(args) -> int:
                       args.clock, args.steps, faults, observer=recorder)
     try:
         return _profiled("world", WorldProcess(cfg).run)
+    except AlreadyRunning as exc:
+        print(f"rtt world: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return 130

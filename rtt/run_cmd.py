@@ -136,7 +136,8 @@ def run(args: argparse.Namespace) -> int:
         # e.g. a Control stop part-way: the run is not the experiment asked for, and a
         # script must be able to tell. (A wall-clock step nobody reported in time is not
         # this: the run went on.)
-        print(f"rtt run: the run stopped early: the last report is of step "
+        why = f" ({metrics['ended_early']})" if metrics.get("ended_early") else ""
+        print(f"rtt run: the run stopped early{why}: the last report is of step "
               f"{last_reported(metrics)} of {metrics['steps']} (partial results in {out})",
               file=sys.stderr)
         return 1

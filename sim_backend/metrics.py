@@ -87,6 +87,9 @@ class MetricsRecorder:
     plan_age_max_steps: int = 0
     time_in_zones_steps: int = 0
     messages_rejected: int = 0
+    messages_rejected_by_reason: dict[str, int] = field(default_factory=dict)
+    # Why the world ended before its last step ("" when it did not), in one line.
+    ended_early: str = ""
     # Lockstep: reports whose position differed from where the world moved the robot by its
     # plan (sim_backend/moves.py); 0 unless a member ignored its plan.
     moves_corrected: int = 0
@@ -178,6 +181,8 @@ class MetricsRecorder:
             "leader_changes": self.leader_changes,
             "time_in_zones_steps": self.time_in_zones_steps,
             "messages_rejected": self.messages_rejected,
+            "messages_rejected_by_reason": dict(sorted(self.messages_rejected_by_reason.items())),
+            "ended_early": self.ended_early,
             "moves_corrected": self.moves_corrected,
             "step_ms": dict(_stats(self.step_ms), series=self.step_ms),
             "deadlines_missed": self.deadlines_missed(),

@@ -30,6 +30,7 @@ from transport import keys
 from transport.bus import Bus
 from transport.config import SessionSettings
 from transport.gate import Fault, LockstepRadio
+from transport.codec import FOREIGN_WORLD, SPOOFED
 from transport.mailbox import Mailbox
 from transport.messages import (Control, FaultOrder, Health, RobotStatus, TargetTruth, Tick,
                                 ZoneInfo)
@@ -110,7 +111,8 @@ class WorldProcess:
                                    self.steps, self.ids, source=self.sc.source)
         self.positions = {r.id: np.array(r.start, float) for r in self.sc.robots}
         self._pending: list[_Step] = []
-        self._robot_rejected: dict[int, int] = {}
+        self._robot_rejected: dict[int, dict[str, int]] = {}  # by reason, as last reported
+        self._spoofed_stop = ""  # a Control the world did not send, under its own incarnation
         # Process faults, as the world ordered them (the launcher carries them out): the
         # killed, and the frozen with the fault that froze them.
         self._killed: set[int] = set()
@@ -190,13 +192,16 @@ class WorldProcess:
 
     def run(self) -> int:
         run = self.cfg.run
-        with Bus(self.cfg.settings, run, keys.WORLD, alive=("world", 0)) as bus:
-            bus.subscribe([keys.report_expr(run), f"{keys.prefix(run)}/robot/*/health"])
+        with Bus(self.cfg.settings, run, keys.WORLD, alive=("world", 0), robots=self.ids) as bus:
+            # world/control: the world never hears its own (remote origin only), so any
+            # Control there is someone else's (`_admit`).
+            bus.subscribe([keys.report_expr(run), f"{keys.prefix(run)}/robot/*/health",
+                           keys.world_control(run)])
             if self.cfg.clock == "sim":  # the plans move the robots (moves.py)
                 bus.subscribe([f"{keys.prefix(run)}/group/*/plan",
                                f"{keys.prefix(run)}/group/*/estimate"])
             self.bus, self.box = bus, Mailbox(bus, keep_steps=WALL_KEEP_STEPS,
-                                               displaces=displaces)
+                                               displaces=displaces, admit=self._admit)
             self.watcher = bus.watcher()
             try:
                 self.viz.warm_up(self.ids)
@@ -209,13 +214,22 @@ class WorldProcess:
                 if launched:
                     self.rec.startup_s = time.time() - float(launched)
                 for k in range(self.steps):
+                    if self._spoofed_stop:
+                        self.rec.ended_early = f"step {k}: {self._spoofed_stop}"
+                        log.error("ended at %s", self.rec.ended_early)
+                        break
                     if self.cfg.clock == "wall":
                         self.box.wait(lambda: False, self._schedule(k))
                         self._tick_at = time.monotonic()
                     self._step(k)
                 self._finish()
             finally:
-                self.rec.messages_rejected += bus.rejected + sum(self._robot_rejected.values())
+                by_reason = dict(bus.rejected_by)
+                for counts in self._robot_rejected.values():
+                    for reason, n in counts.items():
+                        by_reason[reason] = by_reason.get(reason, 0) + n
+                self.rec.messages_rejected_by_reason = by_reason
+                self.rec.messages_rejected += sum(by_reason.values())
                 self.rec.moves_corrected = self.moves.corrected
                 self.rec.write(self.cfg.out)
                 self.viz.close()
@@ -239,6 +253,20 @@ class WorldProcess:
             self.bus.publish(keys.world_control(run), Control("stop", "run complete"))
             if self.watcher.wait_for(lambda alive: not any(r == "robot" for r, _ in alive), 0.2):
                 return
+
+    def _admit(self, key: str, msg) -> tuple[str, str] | None:
+        """The world's filter on what reaches its mailbox: a Control is never the world's
+        own (it hears only remote ones). Under another incarnation the robots drop it
+        too (`transport.freshness.WorldPin`); under this world's own it was forged from
+        what is on the wire, the robots obey it, and the run ends at once, saying so."""
+        if not isinstance(msg, Control):
+            return None
+        if msg.inc != self.bus.inc:
+            return FOREIGN_WORLD, f"a Control {msg.command!r} from world incarnation {msg.inc}"
+        if not self._spoofed_stop:
+            self._spoofed_stop = (f"a Control {msg.command!r} the world did not send (seq "
+                                  f"{msg.seq}, reason {msg.reason[:60]!r}) reached the team")
+        return SPOOFED, "a Control under this world's incarnation that it did not send"
 
     def _barrier(self) -> None:
         deadline = time.monotonic() + BARRIER_TIMEOUT_S
@@ -362,7 +390,11 @@ class WorldProcess:
             self.moves.check(st.step, reports)
         for i, r in reports.items():
             if r is not None:
-                self._robot_rejected[i] = max(self._robot_rejected.get(i, 0), r.rejected)
+                held = self._robot_rejected.setdefault(i, {})
+                # (a sender older than `rejected_by` gives only its total)
+                counts = r.rejected_by or ({"unreported": r.rejected} if r.rejected else {})
+                for reason, n in counts.items():
+                    held[reason] = max(held.get(reason, 0), n)
                 if i in st.late:
                     self.rec.late_reports[i] = self.rec.late_reports.get(i, 0) + 1
             elif i in st.late:  # alive at the step, and its report never came

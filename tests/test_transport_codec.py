@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from transport import codec, keys
+from transport import codec, freshness, keys
 from transport.codec import Decoder, Limits, Rejected, decode, encode
 from transport.config import SessionSettings, load_settings, loopback_settings, mesh_settings
 from transport.gate import HOLD, IN, OUT, PASS, LinkGate, parse_duration, parse_fault
@@ -348,16 +348,22 @@ def test_each_rejection_is_typed_and_counted(name, key, payload, reason):
 
 
 def test_all_reasons_are_exercised():
-    assert {c[3] for c in CASES} | {codec.REPLAY} == set(codec.REASONS)
+    # the history-dependent ones have tests of their own below; FOREIGN_WORLD is a mailbox's
+    assert {c[3] for c in CASES} | {codec.REPLAY, codec.SEQ_GAP, codec.UNKNOWN_ROBOT,
+                                    codec.FOREIGN_WORLD} == set(codec.REASONS)
 
 
-@pytest.mark.parametrize("reason", codec.REASONS)
+# FOREIGN_WORLD is a robot's mailbox's reason, not the decoder's (tested above).
+@pytest.mark.parametrize("reason", [r for r in codec.REASONS if r != codec.FOREIGN_WORLD])
 def test_each_rejection_reason_is_reachable(reason):
     """One message per reason, decoded the way a Bus decodes: the reason comes out."""
-    dec = Decoder(run=RUN)
-    if reason == codec.REPLAY:
-        name, key, payload = "replay", POSE_KEY, encode(pose(seq=3))
-        dec.decode(key, payload)  # accepted once, then the same seq again
+    dec = Decoder(run=RUN, robots={0} if reason != codec.UNKNOWN_ROBOT else {1})
+    if reason in (codec.REPLAY, codec.SEQ_GAP):
+        dec.decode(POSE_KEY, encode(pose(seq=3)))  # accepted once, then the same seq again
+        name, key = reason, POSE_KEY  # or one far past it
+        payload = encode(pose(seq=3 if reason == codec.REPLAY else (1 << 63) - 1))
+    elif reason == codec.UNKNOWN_ROBOT:
+        name, key, payload = reason, POSE_KEY, encode(pose(seq=3))
     else:
         name, key, payload, _ = next(c for c in CASES + MORE_CASES if c[3] == reason)
     with pytest.raises(Rejected) as info:
@@ -530,6 +536,55 @@ def test_replayed_and_duplicate_seq_are_rejected_per_key():
     meas = Measurement(0, 1, [0.0, 0.0], True, [], src="robot/0", seq=3)
     dec.decode(keys.robot_meas(RUN, 0), encode(meas))
     assert dec.counter.counts == {codec.REPLAY: 2}
+
+
+def test_a_seq_at_the_top_of_its_range_is_a_gap_and_not_adopted():
+    """One forged message with seq 2⁶³−1 made every later real one on its key a replay."""
+    dec = Decoder(run=RUN)
+    dec.decode(POSE_KEY, encode(pose(seq=5, inc=11)))
+    with pytest.raises(Rejected) as info:
+        dec.decode(POSE_KEY, encode(pose(seq=(1 << 63) - 1, inc=11)))
+    assert info.value.reason == codec.SEQ_GAP
+    assert dec.decode(POSE_KEY, encode(pose(seq=6, inc=11))).seq == 6
+    dec.decode(POSE_KEY, encode(pose(seq=6 + freshness.MAX_GAP, inc=11)))  # the largest step
+
+
+def test_each_incarnation_has_its_own_sequence():
+    """A restarted sender (a new incarnation) is accepted whatever its counter, and a
+    forger's own incarnation, however high its seq, leaves the real sender's alone."""
+    dec = Decoder(run=RUN)
+    dec.decode(POSE_KEY, encode(pose(seq=1000, inc=11)))
+    dec.decode(POSE_KEY, encode(pose(seq=(1 << 63) - 1, inc=12)))  # a forger's, accepted
+    dec.decode(POSE_KEY, encode(pose(seq=3, inc=13)))  # a restart with a lower counter
+    assert dec.decode(POSE_KEY, encode(pose(seq=1001, inc=11))).seq == 1001
+    with pytest.raises(Rejected) as info:
+        dec.decode(POSE_KEY, encode(pose(seq=1001, inc=11)))  # the real one, replayed
+    assert info.value.reason == codec.REPLAY
+
+
+def test_a_key_of_a_robot_the_scenario_lacks_is_rejected():
+    dec = Decoder(run=RUN, robots={0, 1})
+    with pytest.raises(Rejected) as info:
+        dec.decode(keys.robot_pose(RUN, 7), encode(Pose(7, 1, [0.0, 0.0], [0.0, 0.0], "nominal",
+                                                        src="robot/7", seq=1)))
+    assert info.value.reason == codec.UNKNOWN_ROBOT
+    assert dec.decode(POSE_KEY, encode(pose(seq=1))).robot == 0
+
+
+def test_a_robot_drops_world_messages_of_another_incarnation():
+    """The first status pins the world; a Control stop of any other incarnation (one
+    forged without sniffing) is dropped and counted, not obeyed."""
+    from transport.mailbox import Mailbox
+    box = Mailbox(bus=None)
+    box.store(keys.world_status(RUN, 0), RobotStatus(0, 0, False, False, True, src="world",
+                                                     seq=1, inc=11))
+    box.store(keys.world_control(RUN), Control("stop", "forged", src="world", seq=2, inc=12))
+    assert not box.stopped
+    box.store(keys.world_status(RUN, 0), RobotStatus(0, 1, False, False, True, src="world",
+                                                     seq=3, inc=12))
+    assert box.get("status", 0, 1) is None
+    box.store(keys.world_control(RUN), Control("stop", "done", src="world", seq=4, inc=11))
+    assert box.stopped
 
 
 def test_rejected_message_does_not_advance_seq():

@@ -16,6 +16,7 @@ import collections
 import itertools
 import logging
 import queue
+import secrets
 import threading
 import time
 from typing import Any, Iterable
@@ -33,6 +34,8 @@ from .messages import Header
 
 log = logging.getLogger("transport.bus")
 
+QUEUE_FULL = "queue_full"  # a sample lost because the receive queue was full
+
 class Bus(SessionHolder):
     def __init__(
         self,
@@ -47,6 +50,7 @@ class Bus(SessionHolder):
         queue_size: int = 100_000,
         congestion: zenoh.CongestionControl = zenoh.CongestionControl.BLOCK,
         express: bool = True,
+        robots: Iterable[int] | None = None,
     ):
         """`src`: "world" or "robot/<id>", the sender this process publishes as.
         `alive`: (role, id) to declare a liveliness token for, or None.
@@ -55,12 +59,17 @@ class Bus(SessionHolder):
         `congestion`: BLOCK by default, since a lost Tick would stall lockstep.
         `express`: send without batching (lower latency, small messages).
         `gate`: the robot's radio, both ways (wall clock; lockstep passes none and judges
-        each message at its receiver, `transport.gate.LockstepRadio`)."""
+        each message at its receiver, `transport.gate.LockstepRadio`).
+        `robots`: the scenario's robot ids; messages on keys of any other id are dropped
+        (`codec.UNKNOWN_ROBOT`). None: no roster (tools, tests)."""
         super().__init__(settings, keys.check_run(run), alive)
         self.src = src
         self.gate = gate
         self.counter = RejectCounter()
-        self.decoder = Decoder(limits, run=self.run, counter=self.counter)
+        self.decoder = Decoder(limits, run=self.run, counter=self.counter, robots=robots)
+        # This process's incarnation (see transport.freshness): never 0, which means "a
+        # sender older than the field".
+        self.inc = secrets.randbits(63) or 1
         start = time.time_ns() // 1000 if seq_start is None else int(seq_start)
         self._seq = itertools.count(start)
         self._seq_lock = threading.Lock()
@@ -98,7 +107,7 @@ class Bus(SessionHolder):
             raise ValueError(f"{self.src} may not publish on {key} (a key of {sender})")
         with self._seq_lock:
             seq = next(self._seq)
-        return msgspec.structs.replace(msg, src=self.src, seq=seq)
+        return msgspec.structs.replace(msg, src=self.src, seq=seq, inc=self.inc)
 
     def publish(self, key: str, msg: Header) -> str:
         """Stamp, encode and send (through the gate for team keys). Returns the gate's verdict:
@@ -225,6 +234,14 @@ class Bus(SessionHolder):
         and those that found the receive queue full (`overflow`; counted in the Zenoh
         callback, which only enqueues). metrics.json's `messages_rejected` sums these."""
         return self.counter.total + self.overflow
+
+    @property
+    def rejected_by(self) -> dict[str, int]:
+        """`rejected` by reason (`codec.REASONS`, and `queue_full` for overflow)."""
+        out = self.counter.snapshot()
+        if self.overflow:
+            out[QUEUE_FULL] = self.overflow
+        return out
 
     # ---------------------------------------------------------------- liveliness
     def watcher(self) -> MembershipWatcher:

@@ -20,12 +20,12 @@ import math
 import re
 import threading
 import time
-from collections import OrderedDict
+from collections.abc import Collection
 from typing import Any
 
 import msgspec
 
-from . import keys
+from . import freshness, keys
 from . import messages as _messages
 from .messages import (DEFAULT_LIMITS, MESSAGE_TYPES, OPTIONAL_FIELDS, SCHEMA_VERSION, Header,
                        Limits)
@@ -46,10 +46,14 @@ BAD_COVARIANCE = _messages.BAD_COVARIANCE
 OVERSIZE = "oversize"
 STALE_TERM = "stale_term"  # a plan or estimate of an older term than the receiver's (election)
 SPOOFED = "spoofed_sender"
-REPLAY = "replay"
+REPLAY = freshness.REPLAY  # seq not above the last of its sender's incarnation on its key
+SEQ_GAP = freshness.SEQ_GAP  # seq implausibly far above it (not adopted)
+UNKNOWN_ROBOT = "unknown_robot"  # a key of a robot id the scenario lacks
+FOREIGN_WORLD = freshness.FOREIGN_WORLD  # a world message of another incarnation than the run's
 REASONS = (
     UNDECODABLE, BAD_KEY, KIND_MISMATCH, VERSION, MISSING_FIELD, UNKNOWN_FIELD, BAD_TYPE,
-    NON_FINITE, OUT_OF_RANGE, BAD_COVARIANCE, OVERSIZE, SPOOFED, REPLAY,
+    NON_FINITE, OUT_OF_RANGE, BAD_COVARIANCE, OVERSIZE, SPOOFED, REPLAY, SEQ_GAP,
+    UNKNOWN_ROBOT, FOREIGN_WORLD,
 )
 
 __all__ = [
@@ -332,36 +336,38 @@ class RejectCounter:
 
 
 class Decoder:
-    """`decode` plus the replay check: per key, `seq` must strictly increase.
+    """`decode` plus freshness (`transport.freshness`: per key and sender incarnation,
+    `seq` strictly increases, by no more than a sane gap) and, given the scenario's robot
+    ids, the roster: a key of any other robot id is `UNKNOWN_ROBOT`.
 
     Tracked per key rather than per sender so that one sender's messages on different keys
     (different priorities, a delayed key) may interleave without false rejections.
     """
 
-    MAX_TRACKED = 8192
-
     def __init__(self, limits: Limits = DEFAULT_LIMITS, run: str | None = None,
-                 counter: RejectCounter | None = None):
+                 counter: RejectCounter | None = None, robots: Collection[int] | None = None):
         self.limits = DEFAULT_LIMITS if limits == DEFAULT_LIMITS else limits
         self.run = run
         self.counter = counter if counter is not None else RejectCounter()
-        self._last_seq: OrderedDict[str, int] = OrderedDict()
+        self.robots = None if robots is None else frozenset(robots)
+        self._fresh = freshness.Freshness()
 
     def decode(self, key: str, payload: bytes) -> Header:
         """Raises Rejected (already counted)."""
         try:
             msg = decode(key, payload, self.limits, self.run)
             key = str(key)
-            last = self._last_seq.get(key)
-            if last is not None and msg.seq <= last:
-                raise Rejected(REPLAY, f"seq {msg.seq} <= last {last}", key)
+            if self.robots is not None:
+                subject = _parse_key(key).subject
+                if subject is not None and subject not in self.robots:
+                    raise Rejected(UNKNOWN_ROBOT, f"robot {subject} is not in the scenario", key)
+            stale = self._fresh.verdict(key, msg.inc, msg.seq)
+            if stale is not None:
+                raise Rejected(*stale, key)
         except Rejected as r:
             self.counter.add(r)
             raise
-        self._last_seq[key] = msg.seq
-        self._last_seq.move_to_end(key)
-        if len(self._last_seq) > self.MAX_TRACKED:
-            self._last_seq.popitem(last=False)
+        self._fresh.accept(key, msg.inc, msg.seq)
         return msg
 
     def try_decode(self, key: str, payload: bytes) -> Header | None:

@@ -12,6 +12,8 @@ from typing import Callable
 
 from . import keys
 from .bus import Bus
+from .codec import Rejected
+from .freshness import WorldPin
 from .messages import Control, Header
 
 
@@ -30,13 +32,18 @@ def _latest(new: Header, held: Header) -> bool:
 
 class Mailbox:
     def __init__(self, bus: Bus, keep_steps: int = 8,
-                 displaces: Callable[[Header, Header], bool] = _latest):
+                 displaces: Callable[[Header, Header], bool] = _latest,
+                 admit: Callable[[str, Header], tuple[str, str] | None] | None = None):
         """`displaces(new, held)`: whether a message replaces the one held for its (kind,
         sender, step); by default the latest copy wins. The team's loops pass
-        `coordinator.terms.displaces`, the rule of terms, which transport does not know."""
+        `coordinator.terms.displaces`, the rule of terms, which transport does not know.
+        `admit(key, msg)`: (reason, detail) to drop a decoded message before it is kept
+        (counted with the bus's rejections), or None; by default a robot's `WorldPin`."""
         self.bus = bus
         self.keep = keep_steps
         self._displaces = displaces
+        self.world = WorldPin()
+        self._admit = admit if admit is not None else lambda key, msg: self.world.verdict(msg)
         self._box: dict[tuple[str, int | None, int], Header] = {}
         self.stopped = False
         self.controls: list[Control] = []
@@ -55,6 +62,11 @@ class Mailbox:
             del self.arrived[k]
 
     def store(self, key: str, msg: Header) -> None:
+        refused = self._admit(key, msg)
+        if refused is not None:
+            if self.bus is not None:
+                self.bus.counter.add(Rejected(*refused, key))
+            return
         if isinstance(msg, Control):
             self.controls.append(msg)
             if msg.command == "stop":

@@ -175,7 +175,11 @@ Mode = Literal[MODES]
 class Header(msgspec.Struct, kw_only=True, tag_field="type", forbid_unknown_fields=True):
     v: Literal[SCHEMA_VERSION] = SCHEMA_VERSION
     src: Text = ""  # "world" or "robot/<id>"; must equal the sender the key names
-    seq: Count = 0  # strictly increasing per sender and key
+    seq: Count = 0  # strictly increasing per sender incarnation and key
+    # The sending process's incarnation: a random id drawn when its bus is made, so a
+    # restart is a new sender and a forged seq cannot poison the real one
+    # (transport.freshness). 0: a sender older than the field.
+    inc: Count = 0
     t: Time = 0.0  # sim time (s) of the step the message belongs to
 
     KIND: ClassVar[str] = ""  # = the struct's tag (set below)
@@ -429,6 +433,9 @@ class Report(Header, tag="report"):
     # The zones it plans with (its group's knowledge), by index: the world draws them.
     known_sensing: _upto(_ints(0, _L.zones - 1), _L.zones) = []
     known_comm: _upto(_ints(0, _L.zones - 1), _L.zones) = []
+    # `rejected` by reason (transport.codec.REASONS and the loops' own, ≤ 32 of them)
+    rejected_by: Annotated[dict[Annotated[str, Meta(max_length=32)], Count],
+                           Meta(max_length=32)] = {}
 
     def __post_init__(self):
         if _DECODING.on:
@@ -439,7 +446,7 @@ class Report(Header, tag="report"):
 # Fields added after the first release: a sender that predates them may leave them out
 # (every other field must be sent, as the first codec required).
 OPTIONAL_FIELDS: dict[str, frozenset[str]] = {
-    "report": frozenset({"known_sensing", "known_comm"}),
+    "report": frozenset({"known_sensing", "known_comm", "rejected_by"}),
     "plan": frozenset({"handed"}),
     "status": frozenset({"lost"}),
     "meas": frozenset({"state_term", "owner_step"}),
@@ -454,3 +461,5 @@ for _cls in Message.__args__:
     _cls.KIND = _cls.__struct_config__.tag
     MESSAGE_TYPES[_cls.KIND] = _cls
 del _cls
+# The envelope's `inc` came after the first release too, on every kind.
+OPTIONAL_FIELDS = {k: OPTIONAL_FIELDS.get(k, frozenset()) | {"inc"} for k in MESSAGE_TYPES}

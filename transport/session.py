@@ -10,6 +10,7 @@ from typing import Any, Iterable
 
 import zenoh
 
+from . import keys
 from .config import SessionSettings
 from .membership import declare_alive
 
@@ -31,14 +32,36 @@ def init_zenoh_logging(level: str = "error") -> None:
             _log_ready = True
 
 
+# How long a process asks the network whether its identity is taken. The answer comes as
+# soon as every route has replied (well under a millisecond on loopback); this is the bound.
+ALIVE_QUERY_S = 1.0
+
+
+class AlreadyRunning(RuntimeError):
+    """Another live process of the run holds this identity's liveliness token: a second
+    `rtt agent --id 0` would have had the team drop the real robot 0's traffic."""
+
+    def __init__(self, run: str, role: str, ident):
+        super().__init__(f"{role} {ident} is already running in run {run} (a live process "
+                         "holds its liveliness token); refusing a second process with that id")
+        self.role, self.ident = role, ident
+
+
 def open_session(settings: SessionSettings, run: str,
                  alive: tuple[str, Any] | None) -> tuple[zenoh.Session, Any]:
     """The session and its liveliness token (None without `alive`); closed again if the
-    token cannot be declared."""
+    token cannot be declared. Raises `AlreadyRunning` when a process this session can
+    reach holds the token already. (Two processes started at the same instant can both
+    miss each other; the check is for a process started into a running team.)"""
     init_zenoh_logging()
     session = zenoh.open(settings.to_zenoh_config())
     try:
-        token = declare_alive(session, run, *alive) if alive is not None else None
+        token = None
+        if alive is not None:
+            key = keys.alive(run, *alive)
+            if any(r.ok is not None for r in session.liveliness().get(key, timeout=ALIVE_QUERY_S)):
+                raise AlreadyRunning(run, *alive)
+            token = declare_alive(session, run, *alive)
     except BaseException:
         session.close()
         raise

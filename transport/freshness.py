@@ -1,0 +1,72 @@
+"""Which sequence numbers a receiver accepts: per key and sender incarnation, strictly
+increasing, and never by more than a sane gap.
+
+Every message carries `inc`, its sending process's incarnation (a random id drawn when
+its session opens), and `seq`, that process's counter. Judging `seq` per (key, inc)
+rather than per key means:
+- a restarted process (a new `inc`) is accepted at once, whatever its counter says;
+- a forged message with a huge `seq` under an incarnation of its own poisons only that
+  incarnation: the real sender's stream goes on being accepted (one forged Tick with
+  seq 2⁶³−1 used to make every later real tick a "replay");
+- under the real sender's incarnation it is refused as a gap (`SEQ_GAP`), and not adopted.
+A sender counts every message on every key, so on one key its `seq` jumps by the number
+it sent on the others in between: MAX_GAP (2³²) is ~5 days of 10 000 messages a second.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+REPLAY = "replay"
+SEQ_GAP = "seq_gap"
+FOREIGN_WORLD = "foreign_world"
+
+MAX_GAP = 1 << 32
+MAX_TRACKED = 8192  # (key, incarnation) pairs remembered, least recently used dropped
+
+
+class Freshness:
+    def __init__(self, max_gap: int = MAX_GAP, max_tracked: int = MAX_TRACKED):
+        self.max_gap = max_gap
+        self.max_tracked = max_tracked
+        self._last: OrderedDict[tuple[str, int], int] = OrderedDict()
+
+    def verdict(self, key: str, inc: int, seq: int) -> tuple[str, str] | None:
+        """(reason, detail) when `seq` is not fresh on `key` for incarnation `inc`, else
+        None. Judging adopts nothing: call `accept` once the whole message is accepted."""
+        last = self._last.get((key, inc))
+        if last is None:
+            return None
+        if seq <= last:
+            return REPLAY, f"seq {seq} <= last {last}"
+        if seq - last > self.max_gap:
+            return SEQ_GAP, f"seq {seq} is {seq - last} past last {last} (> {self.max_gap})"
+        return None
+
+    def accept(self, key: str, inc: int, seq: int) -> None:
+        slot = (key, inc)
+        self._last[slot] = seq
+        self._last.move_to_end(slot)
+        if len(self._last) > self.max_tracked:
+            self._last.popitem(last=False)
+
+
+class WorldPin:
+    """A robot's world is the incarnation whose status reached it first (the world never
+    restarts within a run): a world message of any other incarnation, a forged stop or
+    status, is `FOREIGN_WORLD`. A message that carries no incarnation (0, an older
+    sender) is judged as before, by its seq alone."""
+
+    def __init__(self):
+        self.inc: int | None = None
+
+    def verdict(self, msg) -> tuple[str, str] | None:
+        if msg.src != "world" or not msg.inc:
+            return None
+        if self.inc is None:
+            if msg.KIND == "status":
+                self.inc = msg.inc
+            return None
+        if msg.inc != self.inc:
+            return FOREIGN_WORLD, f"world incarnation {msg.inc}, the run's is {self.inc}"
+        return None
