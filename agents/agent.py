@@ -32,6 +32,7 @@ from coordinator.election import Choice, choose
 from coordinator.group_step import MemberInput
 from coordinator.terms import displaces, owner_of, plan_rank
 from coordinator.roles import WallRoles
+from tracking.dynamics import clip_command
 from tracking.methods import Method
 from tracking.scenario import Scenario
 from transport import keys
@@ -95,6 +96,7 @@ class Agent:
                 self.gate.schedule(f)
         self.radio = LockstepRadio(cfg.faults, cfg.seed)
         self.ids = [r.id for r in self.sc.robots]
+        self.u_max = self.sc.robots[cfg.robot].u_max
         self._stale_seen: set[tuple] = set()
         # Wall clock: its part in the team (candidate, coordinator, deputy), judged from
         # what it heard and followed; the window is the liveliness lease in steps.
@@ -211,6 +213,9 @@ class Agent:
                                              cond.sensing_ok, self.core.handed)
         mine = self.core.sense(k, cond, self.backend.pose(), readings)
         command = self.core.alone(k) if mine is None else self._with_team(status, mine)
+        # Never beyond the robot's speed limit, whoever planned it (a well-formed plan may
+        # ask for up to 1e3 m/s): the report then says what was applied.
+        command = clip_command(command, self.u_max)
         self.backend.apply(command)
         # The report carries all the world draws of this robot: a robot records nothing
         # for Rerun itself (importing Rerun and recording cost each of 16 robot processes

@@ -200,3 +200,33 @@ def test_messages_from_a_robot_the_scenario_lacks_are_rejected_and_counted():
         assert reason == UNKNOWN_ROBOT, key
         assert Decoder(run=run).decode(key, payload).robot == 7  # no roster: no such check
     assert d.counter.snapshot()[UNKNOWN_ROBOT] == 3
+
+
+def test_a_forged_plan_never_drives_a_robot_past_its_speed_limit(tmp_path):
+    """Unsecured, a well-formed plan under a higher term is obeyed (identity is the TLS
+    deployment's job), but what a robot applies is clipped to its scenario's speed: a
+    plan may ask for up to 1e3 m/s. Reports say what was applied."""
+    from coordinator.terms import TERM_ID_BITS
+    from tracking.scenario import load_scenario
+
+    u_max = load_scenario("sensing").robots[1].u_max
+    with Hostile(tmp_path / "attacked", "sensing", "--steps", "80") as h:
+        key, plan = h.wait_for(lambda k, d: k.endswith("/group/0/plan") and d.get("step") == 10)
+        for k in range(12, 40):
+            h.put(key, dict(plan, step=k, term=plan["term"] + (1 << TERM_ID_BITS),
+                            commands={i: [50.0, -50.0] for i in plan["members"]},
+                            seq=plan["seq"] + 10_000 + k, inc=plan["inc"] ^ 1))
+        commands = []
+        while True:
+            try:
+                key, d = h.wait_for(lambda k, d: "/report/" in k, timeout=30)
+            except AssertionError:  # the run ended
+                break
+            commands.append((d["robot"], d["step"], d["command"]))
+            if d["step"] >= 60:
+                break
+        done = h.finish()
+    assert done.returncode == 0, done.stderr
+    assert any(12 <= k < 40 for _, k, _ in commands)
+    too_fast = [(r, k, c) for r, k, c in commands if max(abs(c[0]), abs(c[1])) > u_max + 1e-9]
+    assert not too_fast, too_fast[:5]
