@@ -209,20 +209,23 @@ class Team:
         return cfg
 
     def access_control(self) -> dict:
-        return access_control(self.run, [f"robot{i}" for i in self.robot_ids],
-                              [q.name for q in self.routers])
+        return access_control(self.run, list(self.robot_ids), [q.name for q in self.routers])
 
     def base_config(self, host: str) -> Path | None:
         return self.host(host).zenoh or self.zenoh
 
 
-def access_control(run: str, robots: list[str], routers: list[str] = ()) -> dict:
+def access_control(run: str, robots: list[int], routers: list[str] = ()) -> dict:
     """Zenoh ACL: who may publish what, judged by each receiver on what arrives (ingress),
     by the sender's certificate common name. Everything else is denied.
 
+    Each certificate is one identity and publishes only its own keys: `world` on
+    `world/**`; `robotN` on `robot/N/**`, `report/N` and `group/N/**` (and its liveliness
+    token `alive/robot/N`), so robot 1's real certificate cannot forge robot 0's plans or
+    measurements. (Receivers also check that a message's `src` names its key's owner.)
     Subscribing is open to every member (TLS keeps strangers out; within the team the data
     is not secret). Routers relay for others, so what they forward is allowed; a router
-    applies the same rules to what it receives.
+    applies the same rules to what it receives first-hand, which is where a forgery stops.
     """
     p = f"rtt/{run}"
     declares = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query",
@@ -236,21 +239,24 @@ def access_control(run: str, robots: list[str], routers: list[str] = ()) -> dict
          "messages": ["put", "delete"], "key_exprs": [f"{p}/world/**"]},
         {"id": "world-alive", "permission": "allow", "flows": ["ingress"],
          "messages": ["liveliness_token"], "key_exprs": [f"{p}/alive/world/**"]},
-        {"id": "team-pub", "permission": "allow", "flows": ["ingress"],
-         "messages": ["put", "delete"],
-         "key_exprs": [f"{p}/robot/**", f"{p}/group/**", f"{p}/report/**"]},
-        {"id": "team-alive", "permission": "allow", "flows": ["ingress"],
-         "messages": ["liveliness_token"], "key_exprs": [f"{p}/alive/robot/**"]},
         {"id": "relay", "permission": "allow", "flows": ["ingress"],
          "messages": ["put", "delete", "liveliness_token"], "key_exprs": [f"{p}/**"]},
     ]
     subjects = [{"id": "world", "cert_common_names": ["world"]}]
     policies = [{"id": "world", "rules": ["send", "listen", "world-pub", "world-alive"],
                  "subjects": ["world"]}]
-    if robots:
-        subjects.append({"id": "team", "cert_common_names": list(robots)})
-        policies.append({"id": "team", "rules": ["send", "listen", "team-pub", "team-alive"],
-                         "subjects": ["team"]})
+    for i in robots:
+        name = f"robot{i}"
+        rules += [
+            {"id": f"{name}-pub", "permission": "allow", "flows": ["ingress"],
+             "messages": ["put", "delete"],
+             "key_exprs": [f"{p}/robot/{i}/**", f"{p}/report/{i}", f"{p}/group/{i}/**"]},
+            {"id": f"{name}-alive", "permission": "allow", "flows": ["ingress"],
+             "messages": ["liveliness_token"], "key_exprs": [f"{p}/alive/robot/{i}"]},
+        ]
+        subjects.append({"id": name, "cert_common_names": [name]})
+        policies.append({"id": name, "rules": ["send", "listen", f"{name}-pub", f"{name}-alive"],
+                         "subjects": [name]})
     if routers:
         subjects.append({"id": "routers", "cert_common_names": list(routers)})
         policies.append({"id": "routers", "rules": ["send", "listen", "relay"],

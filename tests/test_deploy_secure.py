@@ -152,6 +152,31 @@ def test_team_member_cannot_publish_on_world_keys(world_session):
         robot.close()
 
 
+def test_a_robots_certificate_publishes_only_its_own_keys(world_session):
+    """Robot 1's real certificate forged robot 0's plans and measurements (a member pushed
+    3.7 m off its track) and a phantom robot's Health: each identity may now publish only
+    on its own keys."""
+    team, endpoint, got, arrived, cfgs = world_session
+    robot = member_session(cfgs / "zenoh" / "robot1.json5", endpoint)
+    forged = [f"rtt/{team.run}/{k}" for k in ("group/0/plan", "group/0/estimate",
+                                               "robot/0/meas", "robot/7/health", "report/0",
+                                               "world/control")]
+    try:
+        assert wait_peer(robot)
+        deadline = time.monotonic() + WAIT
+        with arrived:
+            while not {f"rtt/{team.run}/robot/1/pose", f"rtt/{team.run}/group/1/plan"} <= set(got):
+                assert time.monotonic() < deadline, got
+                for key in forged:
+                    robot.put(key, b"forged")
+                robot.put(f"rtt/{team.run}/robot/1/pose", b"ok")
+                robot.put(f"rtt/{team.run}/group/1/plan", b"ok")
+                arrived.wait(0.2)
+        assert not set(got) & set(forged), got
+    finally:
+        robot.close()
+
+
 def test_stranger_cannot_connect(world_session, pki):
     team, endpoint, got, arrived, cfgs = world_session
     host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
@@ -193,3 +218,75 @@ def test_stranger_cannot_connect(world_session, pki):
     finally:
         for s in (nocert, stranger, member):
             s.close()
+
+
+def _launch_all(team: Path, tmp: Path, hosts=("hub", "ground", "a", "b")) -> dict:
+    procs = {h: subprocess.Popen([sys.executable, "-m", "rtt.cli", "launch", str(team), "--host",
+                                  h, "--out", str(tmp / h)], env=ENV, stdout=subprocess.PIPE,
+                                 stderr=subprocess.STDOUT, text=True) for h in hosts}
+    return procs
+
+
+def _finish_all(procs: dict, tmp: Path) -> dict:
+    try:
+        for h in ("ground", "a", "b", "hub"):
+            out, _ = procs[h].communicate(timeout=120)
+            assert procs[h].returncode == 0, f"{h}: {out}" + "".join(
+                logs(tmp / x) for x in procs)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.terminate()
+                p.wait(10)
+    return json.loads((tmp / "ground" / "metrics.json").read_text())
+
+
+def test_an_insiders_real_certificate_cannot_steer_stop_or_stall_the_team(tmp_path, pki):
+    """Robot 1's certificate, used by a second session on the hub: forged plans and
+    estimates for group 0 (a higher term, 50 m/s), robot 0's measurements, a world stop,
+    and a ready Health of a robot the scenario lacks, all the run long. The ACL drops every
+    one at the router; the run is the undisturbed one."""
+    import msgpack
+    from coordinator.terms import TERM_ID_BITS
+    from transport import keys
+    from transport.codec import to_dict
+    from transport.messages import Control, Health, Measurement, Plan
+
+    clean_dir, hit_dir = tmp_path / "clean", tmp_path / "attacked"
+    clean_dir.mkdir()
+    hit_dir.mkdir()
+    clean = _finish_all(_launch_all(secure_team(clean_dir, pki, steps=60), clean_dir), clean_dir)
+    team_path = secure_team(hit_dir, pki, steps=60)
+    team = load_team(team_path)
+    write_configs(team, "b", hit_dir / "cfg")
+    hub = f"tls/127.0.0.1:{team.host('hub').port}"
+    run = team.run
+    pack = lambda m: msgpack.packb(to_dict(m), use_bin_type=True)
+    forged = []
+    for k in range(60):
+        forged += [
+            (keys.group_plan(run, 0), pack(Plan(1 << TERM_ID_BITS + 8, k, [0, 1],
+                                                {0: [50.0, 0.0], 1: [50.0, 0.0]}, 0.1, True,
+                                                src="robot/0", seq=(1 << 40) + k, inc=5))),
+            (keys.robot_meas(run, 0), pack(Measurement(0, k, [2.0, 2.0], True, [(0, 0.1, 0.0)],
+                                                       src="robot/0", seq=(1 << 40) + k, inc=5))),
+        ]
+    forged += [(keys.world_control(run), pack(Control("stop", "forged", src="world",
+                                                      seq=1 << 41, inc=5))),
+               (keys.robot_health(run, 7), pack(Health(7, 0, "nominal", 0, [7], 0, True,
+                                                       src="robot/7", seq=1, inc=5)))]
+    procs = _launch_all(team_path, hit_dir)
+    insider = member_session(hit_dir / "cfg" / "zenoh" / "robot1.json5", hub)
+    try:
+        assert wait_peer(insider)
+        while procs["ground"].poll() is None:
+            for key, payload in forged:
+                insider.put(key, payload)
+            time.sleep(0.02)  # a steady stream, not a busy loop
+    finally:
+        insider.close()
+    attacked = _finish_all(procs, hit_dir)
+    assert attacked["steps_completed"] == clean["steps_completed"] == 60
+    assert attacked["trace"] == clean["trace"]
+    assert attacked["events"] == clean["events"]
+    assert attacked["messages_rejected"] == 0  # nothing forged ever reached rtt

@@ -134,8 +134,9 @@ OLD_HW_PAYLOADS = [
 def test_old_gateway_payloads_decode_and_new_ones_are_the_same_map(key, msg, old_hex):
     old = bytes.fromhex(old_hex)
     assert hm.decode(key, old) == msg
-    new = hm.encode(msg)
-    assert msgpack.unpackb(new, strict_map_key=False) == msgpack.unpackb(old, strict_map_key=False)
+    new = msgpack.unpackb(hm.encode(msg), strict_map_key=False)
+    assert new.pop("inc") == 0  # the envelope's incarnation came later, 0 when unknown
+    assert new == msgpack.unpackb(old, strict_map_key=False)
 
 
 def test_gateway_rejections_name_the_transport_reason():
