@@ -66,11 +66,14 @@ def test_router_topology_and_security(tmp_path):
     assert tls["enable_mtls"] and tls["connect_certificate"] == str(tmp_path / "c" / "robot1.pem")
     acl = cfg["access_control"]
     subjects = {s["id"]: s["cert_common_names"] for s in acl["subjects"]}
-    assert subjects == {"world": ["world"], "team": ["robot0", "robot1"], "routers": ["router"]}
+    # one identity per certificate: robot N publishes only its own keys
+    assert subjects == {"world": ["world"], "robot0": ["robot0"], "robot1": ["robot1"],
+                        "routers": ["router"]}
     rules = {r["id"]: r for r in acl["rules"]}
     assert rules["world-pub"]["key_exprs"] == ["rtt/r1/world/**"]
-    assert set(rules["team-pub"]["key_exprs"]) == {"rtt/r1/robot/**", "rtt/r1/group/**",
-                                                   "rtt/r1/report/**"}
+    assert set(rules["robot1-pub"]["key_exprs"]) == {"rtt/r1/robot/1/**", "rtt/r1/group/1/**",
+                                                     "rtt/r1/report/1"}
+    assert rules["robot1-alive"]["key_exprs"] == ["rtt/r1/alive/robot/1"]
     assert acl["default_permission"] == "deny"
 
 

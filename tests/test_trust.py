@@ -109,8 +109,11 @@ def test_a_sequence_number_at_the_top_of_its_range_poisons_no_sender(tmp_path):
     waited for its status for good)."""
     clean = rtt_run("sensing", tmp_path / "clean", "--steps", "80")
     with Hostile(tmp_path / "attacked", "sensing", "--steps", "80") as h:
-        for subject in ("world/status/0", "robot/0/meas", "robot/1/meas", "group/0/plan"):
-            key, d = h.wait_for(lambda k, d, s=subject: k.endswith(s) and d.get("step") == 5)
+        subjects = {"world/status/0", "robot/0/meas", "robot/1/meas", "group/0/plan"}
+        while subjects:  # the first of each from step 5 on, in whatever order they come
+            key, d = h.wait_for(lambda k, d: d.get("step", -1) >= 5 and any(
+                k.endswith(s) for s in subjects))
+            subjects -= {s for s in subjects if key.endswith(s)}
             h.put(key, dict(d, seq=TOP))  # its own incarnation: a gap, refused
             h.put(key, dict(d, seq=TOP, inc=d["inc"] ^ 1))  # "a restart": accepted, alone
         done = h.finish()
