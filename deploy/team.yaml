@@ -13,7 +13,11 @@ topology: mesh           # mesh: every process dials every other one (no scoutin
                          # router: everyone dials the router host(s), which introduce the
                          # peers to each other (gossip) and relay for clients
 # zenoh: configs/base.json5   # optional zenoh config every generated one is laid over
-# security:                  # TLS with mutual authentication + access control
+# security: TLS with mutual authentication + per-identity access control. A team on
+# several machines (this one) gets it by default, with certs/ca.pem and certs/<member>.pem,
+# .key beside this file: make them with `deploy/make-certs.sh deploy/certs world=… robot0=…`
+# (`rtt launch` prints the exact line). `security: none` says plain TCP instead.
+# security:
 #   ca: certs/ca.pem         # the team's CA certificate
 #   certs: certs/            # <member>.pem and <member>.key for world, robot<i>, router
 #   verify_name: true        # certificates name the host's address (a subjectAltName)

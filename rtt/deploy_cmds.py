@@ -66,6 +66,23 @@ def register(sub: argparse._SubParsersAction) -> None:
     ro.set_defaults(func=router_main)
 
 
+def make_certs(team) -> str:
+    """The deploy/make-certs.sh line that makes every certificate the team needs, each
+    naming the addresses its process listens on."""
+    words = ["deploy/make-certs.sh", _shown(team.security.certs)]
+    for h in team.hosts.values():
+        addrs = ",".join(a for a in (h.address, h.world_address) if a)
+        words += [f"{p.name}={addrs}" for p in h.processes()]
+    return " ".join(words)
+
+
+def _shown(path: Path) -> str:
+    try:
+        return str(path.relative_to(Path.cwd()))
+    except ValueError:
+        return str(path)
+
+
 def _fail(msg: str, code: int = 2) -> int:
     print(f"rtt launch: {msg}", file=sys.stderr)
     return code
@@ -200,7 +217,10 @@ def launch_main(args) -> int:
         names = [p.name for p in host.processes()]
         for f in [team.security.ca, *(x for n in names for x in team.security.cert(n))]:
             if not f.is_file():
-                return _fail(f"{args.team}: security: no file {f}")
+                hint = (" (a team on several machines is secured unless its file says "
+                        f"`security: none`; make the certificates with `{make_certs(team)}`)"
+                        if team.security.by_default else "")
+                return _fail(f"{args.team}: security: no file {f}{hint}")
     out = Path(args.out or f"runs/{team.run}-{host.name}")
     out.mkdir(parents=True, exist_ok=True)
     try:

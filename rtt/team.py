@@ -45,6 +45,8 @@ _TOP_KEYS = {"team", "run", "scenario", "clock", "method", "seed", "steps", "lea
              "topology", "security", "zenoh", "faults", "hosts"}
 _HOST_KEYS = {"address", "world_address", "port", "world", "robots", "router", "zenoh"}
 _SEC_KEYS = {"ca", "certs", "verify_name"}
+# Where a team file on several machines, secured by default, finds its certificates.
+DEFAULT_CERTS = "certs"
 
 
 class TeamError(ValueError):
@@ -88,6 +90,9 @@ class Security:
     ca: Path
     certs: Path  # directory of <name>.pem / <name>.key
     verify_name: bool = True
+    # True when the team file said nothing and spans machines: secured by default, with
+    # the certificates in certs/ beside it (see `DEFAULT_CERTS`)
+    by_default: bool = False
 
     def cert(self, name: str) -> tuple[Path, Path]:
         return self.certs / f"{name}.pem", self.certs / f"{name}.key"
@@ -364,8 +369,10 @@ def parse_team(data, base_dir: Path = Path(".")) -> Team:
             raise TeamError(f"faults: {f!r}: kill and freeze need `rtt run`; on a deployed "
                             "team signal its process yourself (kill -STOP, kill -9)")
     security = None
-    if data.get("security") is not None:
-        sec = _type("security", data["security"], dict, "a mapping")
+    if data.get("security") == "none":
+        pass  # said so: plain TCP
+    elif data.get("security") is not None:
+        sec = _type("security", data["security"], dict, "a mapping, or none")
         _unknown("security", sec, _SEC_KEYS)
         for req in ("ca", "certs"):
             if req not in sec:
@@ -397,6 +404,12 @@ def parse_team(data, base_dir: Path = Path(".")) -> Team:
         raise TeamError("topology: router needs a host with router: true")
     if topology == "mesh" and routers:
         raise TeamError(f"hosts.{routers[0]}.router: a router needs topology: router")
+    addresses = {a for h in hosts.values() for a in (h.address, h.world_address) if a}
+    if "security" not in data and len(addresses) > 1:
+        # A team on several machines crosses a network someone else may be on: TLS and the
+        # per-identity ACL unless the file says `security: none`.
+        security = Security(base / DEFAULT_CERTS / "ca.pem", base / DEFAULT_CERTS,
+                            by_default=True)
     taken: dict[tuple[str, int], str] = {}
     for h in hosts.values():
         for p in h.processes():

@@ -39,8 +39,10 @@ def team_file(d: Path, run: str, clock: str, steps: int = STEPS) -> Path:
     for i in (0, 1):
         hosts[f"robot{i}"] = {"address": RADIO + str(10 + i), "world_address": GROUND + str(10 + i),
                               "robots": [i]}
+    # Plain TCP, said so (a team on several machines is otherwise secured): these tests are
+    # about links and cuts; TLS and the ACL have theirs in test_deploy_secure.
     team = {"run": run, "scenario": "sensing", "clock": clock, "seed": SEED, "steps": steps,
-            "hosts": hosts}
+            "security": "none", "hosts": hosts}
     path = d / "team.yaml"
     path.write_text(yaml.safe_dump(team, sort_keys=False))
     return path

@@ -23,7 +23,7 @@ DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 
 
 def base(**over) -> dict:
-    team = {"run": "r1", "scenario": "sensing", "clock": "sim",
+    team = {"run": "r1", "scenario": "sensing", "clock": "sim", "security": "none",
             "hosts": {"w": {"address": "10.0.0.1", "world": True, "robots": [0]},
                       "b": {"address": "10.0.0.2", "port": 9000, "robots": [1],
                             "world_address": "10.1.0.2"}}}
@@ -53,6 +53,35 @@ def test_ports_endpoints_and_links():
     assert "tls" not in cfg["transport"]["link"] and "access_control" not in cfg
     mon = t.zenoh_config(None, monitor_of="b")
     assert mon["listen"]["endpoints"] == [] and mon["connect"]["endpoints"] == ["tcp/10.0.0.1:7447"]
+
+
+def test_a_team_on_several_machines_is_secured_unless_it_says_none(tmp_path):
+    """Plain TCP across machines was what a team file got by default: anyone on the lab's
+    network could forge a plan."""
+    data = base()
+    del data["security"]
+    t = parse_team(data, tmp_path)
+    assert t.security.by_default and t.security.certs == tmp_path / "certs"
+    cfg = t.zenoh_config(t.process("robot1"))
+    assert cfg["transport"]["link"]["tls"]["enable_mtls"] and "access_control" in cfg
+    assert parse_team(base(), tmp_path).security is None  # `security: none`
+    one = base()
+    del one["security"]
+    for h in one["hosts"].values():
+        h.update(address="127.0.0.1", world_address=None)
+    one["hosts"]["b"]["port"] = 9000
+    assert parse_team(one, tmp_path).security is None  # one machine: nothing crosses a network
+
+
+def test_launch_without_the_default_certificates_says_how_to_make_them(tmp_path):
+    data = base()
+    del data["security"]
+    p = tmp_path / "team.yaml"
+    p.write_text(yaml.safe_dump(data))
+    proc = rtt("launch", str(p), "--host", "w", "--out", str(tmp_path / "out"), "--configs-only")
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "make-certs.sh" in lines[0] and "security: none" in lines[0], lines
 
 
 def test_router_topology_and_security(tmp_path):
