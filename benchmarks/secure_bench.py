@@ -49,7 +49,7 @@ def team_file(d: Path, steps: int, certs: Path | None) -> Path:
 
 def run_team(path: Path, out: Path) -> list[float]:
     procs = {h: subprocess.Popen([sys.executable, "-m", "rtt.cli", "launch", str(path), "--host",
-                                  h, "--out", str(out / h), "--no-rerun"], env=ENV,
+                                  h, "--out", str(out / h)], env=ENV,
                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
              for h in HOSTS}
     try:

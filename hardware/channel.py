@@ -7,7 +7,6 @@ from __future__ import annotations
 import itertools
 import logging
 import queue
-import secrets
 import threading
 import time
 from collections import Counter
@@ -15,7 +14,7 @@ from collections import Counter
 import zenoh
 
 from transport.config import SessionSettings
-from transport.freshness import Freshness
+from transport.freshness import Freshness, new_incarnation
 from transport.session import SessionHolder, wait_remote_subscriber
 
 from . import messages as hm
@@ -35,7 +34,7 @@ class HwChannel(SessionHolder):
         self._seq = itertools.count(time.time_ns() // 1000)
         self._seq_lock = threading.Lock()
         self._fresh = Freshness()
-        self.inc = secrets.randbits(63) or 1  # this process's incarnation (transport.freshness)
+        self.inc = new_incarnation()  # this process's incarnation (transport.freshness)
         self.inbox: queue.Queue = queue.Queue(maxsize=100_000)
         self.rejected = Counter()
         self._last_warn = 0.0

@@ -364,21 +364,32 @@ class _Monitor:
         from transport.session import init_zenoh_logging
         from transport.codec import Decoder, Rejected
         from transport.config import load_settings
+        from transport.freshness import WorldPin
 
         init_zenoh_logging()
         decoder = Decoder(run=self.team.run)
+        pin = WorldPin()  # a stop counts only from the world whose statuses this host saw
+
+        def on_status(sample):
+            if pin.inc is None:  # one decode, the first status; then nothing
+                try:
+                    pin.verdict(decoder.decode(str(sample.key_expr), sample.payload.to_bytes()))
+                except Rejected:
+                    pass
 
         def on_control(sample):
             try:
                 msg = decoder.decode(str(sample.key_expr), sample.payload.to_bytes())
             except Rejected:
                 return
-            if getattr(msg, "command", None) == "stop":
+            if (getattr(msg, "command", None) == "stop" and pin.inc is not None
+                    and pin.verdict(msg) is None):
                 self.got_stop = True
                 self.stop.set()
 
         self.session = zenoh.open(load_settings(self.config).to_zenoh_config())
         self.session.declare_subscriber(keys.world_control(self.team.run), on_control)
+        self.session.declare_subscriber(f"{keys.prefix(self.team.run)}/world/status/*", on_status)
         self.session.liveliness().declare_subscriber(
             f"{keys.prefix(self.team.run)}/alive/world/*", self._on_world, history=True)
 

@@ -176,7 +176,13 @@ def gateway_main(args) -> int:
     # SIGTERM/SIGINT: land first, then leave (the loop does it; the handler only asks).
     signal.signal(signal.SIGTERM, lambda *_: gw.stop())
     signal.signal(signal.SIGINT, lambda *_: gw.stop())
-    return gw.run()
+    from transport.session import AlreadyRunning
+
+    try:
+        return gw.run()
+    except AlreadyRunning as exc:  # a second gateway on the same radio
+        print(f"rtt gateway: {exc}", file=sys.stderr)
+        return 2
 
 
 def estop_main(args) -> int:

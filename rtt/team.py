@@ -369,6 +369,8 @@ def parse_team(data, base_dir: Path = Path(".")) -> Team:
             raise TeamError(f"faults: {f!r}: kill and freeze need `rtt run`; on a deployed "
                             "team signal its process yourself (kill -STOP, kill -9)")
     security = None
+    if "security" in data and data["security"] is None:
+        raise TeamError("security: empty; give ca and certs, or say none")
     if data.get("security") == "none":
         pass  # said so: plain TCP
     elif data.get("security") is not None:

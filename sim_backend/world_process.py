@@ -258,12 +258,13 @@ class WorldProcess:
         """The world's filter on what reaches its mailbox: a Control is never the world's
         own (it hears only remote ones). Under another incarnation the robots drop it
         too (`transport.freshness.WorldPin`); under this world's own it was forged from
-        what is on the wire, the robots obey it, and the run ends at once, saying so."""
+        what is on the wire: a stop the robots obey, so the run ends at once, saying so
+        (a forged hello they ignore after start-up: counted, nothing more)."""
         if not isinstance(msg, Control):
             return None
         if msg.inc != self.bus.inc:
             return FOREIGN_WORLD, f"a Control {msg.command!r} from world incarnation {msg.inc}"
-        if not self._spoofed_stop:
+        if msg.command == "stop" and not self._spoofed_stop:
             self._spoofed_stop = (f"a Control {msg.command!r} the world did not send (seq "
                                   f"{msg.seq}, reason {msg.reason[:60]!r}) reached the team")
         return SPOOFED, "a Control under this world's incarnation that it did not send"

@@ -118,3 +118,5 @@ def test_hostile_peer_changes_nothing(tmp_path):
     assert attacked["events"] == clean["events"]
     assert clean["messages_rejected"] == 0
     assert attacked["messages_rejected"] > 100
+    # the phantom robot 7's Health, dropped by the world's roster (not by its barrier)
+    assert attacked["messages_rejected_by_reason"].get("unknown_robot", 0) > 0

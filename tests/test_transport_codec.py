@@ -579,6 +579,7 @@ def test_a_robot_drops_world_messages_of_another_incarnation():
     box.store(keys.world_status(RUN, 0), RobotStatus(0, 0, False, False, True, src="world",
                                                      seq=1, inc=11))
     box.store(keys.world_control(RUN), Control("stop", "forged", src="world", seq=2, inc=12))
+    box.store(keys.world_control(RUN), Control("stop", "no inc", src="world", seq=2))  # inc 0
     assert not box.stopped
     box.store(keys.world_status(RUN, 0), RobotStatus(0, 1, False, False, True, src="world",
                                                      seq=3, inc=12))

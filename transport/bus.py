@@ -16,7 +16,6 @@ import collections
 import itertools
 import logging
 import queue
-import secrets
 import threading
 import time
 from typing import Any, Iterable
@@ -28,6 +27,7 @@ from . import keys
 from .codec import DEFAULT_LIMITS, Decoder, Limits, RejectCounter, Rejected, encode
 from .config import SessionSettings
 from .gate import IN, OUT, PASS, LinkGate
+from .freshness import new_incarnation
 from .membership import MembershipWatcher
 from .session import SessionHolder, wait_remote_subscriber
 from .messages import Header
@@ -69,7 +69,7 @@ class Bus(SessionHolder):
         self.decoder = Decoder(limits, run=self.run, counter=self.counter, robots=robots)
         # This process's incarnation (see transport.freshness): never 0, which means "a
         # sender older than the field".
-        self.inc = secrets.randbits(63) or 1
+        self.inc = new_incarnation()
         start = time.time_ns() // 1000 if seq_start is None else int(seq_start)
         self._seq = itertools.count(start)
         self._seq_lock = threading.Lock()

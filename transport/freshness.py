@@ -15,6 +15,7 @@ it sent on the others in between: MAX_GAP (2³²) is ~5 days of 10 000 messages 
 
 from __future__ import annotations
 
+import secrets
 from collections import OrderedDict
 
 REPLAY = "replay"
@@ -51,17 +52,21 @@ class Freshness:
             self._last.popitem(last=False)
 
 
+def new_incarnation() -> int:
+    """A process's incarnation: random, 63 bits, never 0 (which means "none sent")."""
+    return secrets.randbits(63) or 1
+
+
 class WorldPin:
     """A robot's world is the incarnation whose status reached it first (the world never
     restarts within a run): a world message of any other incarnation, a forged stop or
-    status, is `FOREIGN_WORLD`. A message that carries no incarnation (0, an older
-    sender) is judged as before, by its seq alone."""
+    status, is `FOREIGN_WORLD`, 0 (no incarnation: the field left out) included."""
 
     def __init__(self):
         self.inc: int | None = None
 
     def verdict(self, msg) -> tuple[str, str] | None:
-        if msg.src != "world" or not msg.inc:
+        if msg.src != "world":
             return None
         if self.inc is None:
             if msg.KIND == "status":
