@@ -31,7 +31,7 @@ import casadi as ca
 
 from tracking.planner_model import CSTAR_P, Layout, PlanShape
 from tracking.planner_solver import (DEFAULT_KIND, SolverBundle, problem, quiet_native_stdout,
-                                     solver_options)
+                                     solver_options, vm_bundle)
 from tracking.sensor import Channel, SensorModel
 
 log = logging.getLogger(__name__)
@@ -127,8 +127,7 @@ def compiled_solver(shape: PlanShape, dt: float, sensor: SensorModel, *, max_ite
         bundle = _load(libs, name, opts, prob.layout)
         if bundle is not None:
             return bundle
-    solver = ca.nlpsol("plan", name, nlp, dict(opts, hess_lag=hess))
-    return SolverBundle(solver, prob.traces, prob.layout, False)
+    return vm_bundle(name, opts, prob, hess, nlp)
 
 
 def _load(libs: tuple[Path, Path], name: str, opts: dict, layout: Layout) -> SolverBundle | None:

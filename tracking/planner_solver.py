@@ -120,13 +120,17 @@ def interpreted_solver(shape: PlanShape, dt: float, sensor: SensorModel, *, max_
                        compiled: bool | None = None, cache_dir: str | None = None,
                        kind: str = DEFAULT_KIND) -> SolverBundle:
     """The solver in CasADi's virtual machine: built in memory, nothing read or written."""
-    import casadi as ca
-
     if compiled:
         raise ValueError("a compiled planner needs a compiling solver source "
                          "(import rtt, which installs rtt.planner_cache)")
     name, opts = solver_options(kind, max_iter)
-    prob, hess, nlp = problem(shape, dt, sensor, kind)
+    return vm_bundle(name, opts, *problem(shape, dt, sensor, kind))
+
+
+def vm_bundle(name: str, opts: dict, prob, hess, nlp) -> SolverBundle:
+    """The solver of a built problem (`problem`'s three) in CasADi's virtual machine."""
+    import casadi as ca
+
     solver = ca.nlpsol("plan", name, nlp, dict(opts, hess_lag=hess))
     return SolverBundle(solver, prob.traces, prob.layout, False)
 
