@@ -30,7 +30,7 @@ import numpy as np
 
 from coordinator.election import Choice, choose
 from coordinator.group_step import MemberInput
-from coordinator.terms import displaces, owner_of, plan_rank
+from coordinator.terms import displaces, owner_of, pick_plan
 from coordinator.roles import WallRoles
 from tracking.dynamics import clip_command
 from tracking.methods import Method
@@ -435,20 +435,12 @@ class Agent:
                        else [leader] + ([deputy] if deputy is not None else []))
 
         def best(with_estimate: bool = False):
-            plans = []
-            for c in senders:
-                p = self.inbox.heard("plan", c, k)
-                if p is None or self.id not in p.commands:
-                    continue
-                if with_estimate and self.inbox.heard("estimate", c, k) is None:
-                    continue
-                if leader is not None and owner_of(p.term) != leader:
-                    continue  # a plan of another coordinator than the one it elected
-                if not self.core.accepts(p.term):
-                    self._stale(p, c)
-                    continue
-                plans.append((plan_rank(p.term, c), c, p))
-            return max(plans, key=lambda x: x[0]) if plans else None
+            heard = [(c, p) for c in senders if (p := self.inbox.heard("plan", c, k)) is not None
+                     and (not with_estimate or self.inbox.heard("estimate", c, k) is not None)]
+            pick, stale = pick_plan(heard, self.id, leader, self.core.accepts)
+            for c, p in stale:
+                self._stale(p, c)
+            return pick
 
         def ready() -> bool:
             # A stand-in is kept until the deadline (the coordinator's own may still come),

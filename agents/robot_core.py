@@ -22,7 +22,7 @@ import numpy as np
 from coordinator.election import Choice, choose
 from coordinator.terms import Terms
 from coordinator.group_step import (INITIAL_TAG, GroupOutput, GroupState, GroupStep,
-                                    MemberInput, Tag)
+                                    MemberInput, Tag, lacks)
 from tracking.ekf import Estimate, Reading
 from tracking.events import Event, comm_zone, sensing_zone
 from tracking.methods import KnowledgePolicy, Method, ZoneKnowledge
@@ -219,7 +219,7 @@ class RobotCore:
         self.terms.follow(term)
         self.handed = tuple(sorted({int(j) for j in handed if 0 <= j < len(self.sc.targets)}))
         held = self.group_state
-        if held.tag not in state.includes and held.step >= 0 and self._rejoin_tag is None:
+        if lacks(state, held) and self._rejoin_tag is None:
             self.pending = (held.estimate, held.tag)
         self.group_state = state
         self.knowledge = self.policy.knows(state.knowledge, self.knowledge)

@@ -89,6 +89,13 @@ class GroupOutput:
     handed: dict[int, tuple[int, ...]] = field(default_factory=dict)
 
 
+def lacks(state: GroupState, held: GroupState) -> bool:
+    """Whether a group's new `state` lacks what a member `held` before it: an estimate of a
+    lineage the state never folded in (the other side of a healed partition), which the
+    member then sends back to be merged once. The common prior (step −1) is everyone's."""
+    return held.tag not in state.includes and held.step >= 0
+
+
 class GroupStep:
     """One coordinator's step. Holds the planner (built once per team size) between steps."""
 

@@ -45,6 +45,26 @@ def plan_rank(term: int, sender: int) -> tuple[int, bool, int]:
     return int(term), owner_of(term) == sender, sender
 
 
+def pick_plan(heard, me: int, leader: int | None, accepts) -> tuple[tuple | None, list]:
+    """Of the plans heard for one step, `[(sender, plan)]`, the one robot `me` applies:
+    it names `me`, it is of the coordinator `leader` that `me` elected (None: any), its
+    term is not fenced off (`accepts(term)`), then the best `plan_rank`. Returns
+    `((rank, sender, plan) or None, [(sender, plan) refused for a stale term])`."""
+    best, stale = None, []
+    for sender, p in heard:
+        if me not in p.commands:
+            continue
+        if leader is not None and owner_of(p.term) != leader:
+            continue  # a plan of another coordinator than the one it elected
+        if not accepts(p.term):
+            stale.append((sender, p))
+            continue
+        rank = plan_rank(p.term, sender)
+        if best is None or rank > best[0]:
+            best = (rank, sender, p)
+    return best, stale
+
+
 def displaces(new, held) -> bool:
     """Whether a message for one (kind, sender, step) replaces the one held: any newer copy,
     but never one of an older term (a deposed coordinator's late re-send must not undo

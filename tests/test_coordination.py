@@ -453,3 +453,35 @@ def test_an_estimate_already_in_the_lineage_is_not_merged_again(group):
     plain = group.step(first.state, 6, _merge_inputs(sc, {}), 0, next_term(0, 1))
     assert "merge" not in [e.kind for e in again.events]
     np.testing.assert_array_equal(again.state.estimate.means, plain.state.estimate.means)
+
+
+def test_a_member_sends_back_only_a_lineage_the_group_lacks():
+    from coordinator.group_step import GroupState, lacks
+    sc = load_scenario("sensing")
+    prior = _start(sc)
+    ours = GroupState(prior.estimate, step=9, tag=(0, 256), includes=frozenset({(0, 256), (-1, 0)}))
+    theirs = GroupState(prior.estimate, step=9, tag=(1, 513), includes=frozenset({(1, 513)}))
+    later = GroupState(prior.estimate, step=10, tag=(0, 256), includes=frozenset({(0, 256)}))
+    assert not lacks(later, ours)  # the same lineage, a step on
+    assert lacks(later, theirs)  # the other side of a partition: merge it
+    assert not lacks(later, prior)  # the common prior is everyone's
+
+
+def test_a_member_applies_the_best_plan_it_may_and_counts_the_fenced_ones():
+    from coordinator.terms import pick_plan
+    from transport.messages import Plan
+
+    def plan(term, *ids):
+        return Plan(term, 7, list(ids), {i: [0.0, 0.0] for i in ids}, 0.1, True)
+
+    old, own, standin, other = (next_term(0, 0), next_term(256, 0), next_term(256, 0),
+                                next_term(256, 2))
+    heard = [(0, plan(own, 0, 1)), (1, plan(standin, 1)), (2, plan(other, 1, 2)),
+             (3, plan(old, 1)), (4, plan(next_term(512, 0), 0, 4))]
+    fence = own
+    best, stale = pick_plan(heard, 1, 0, lambda t: t >= fence)
+    assert best[1] == 0  # its coordinator's own over a stand-in of the same term
+    assert [s for s, _ in stale] == [3]  # an older term: refused, to be counted
+    # a plan of another coordinator than the one elected is not a candidate
+    assert pick_plan([(2, plan(other, 1, 2))], 1, 0, lambda t: True) == (None, [])
+    assert pick_plan(heard, 1, None, lambda t: t >= fence)[0][1] == 2  # no election: newest
