@@ -9,6 +9,7 @@ export OPENBLAS_NUM_THREADS := 1
 .PHONY: run test bench clean
 
 $(STAMP): pyproject.toml
+	@echo "make: setting up $(VENV): rtt and its dependencies (a few minutes the first time)"
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test]'

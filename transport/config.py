@@ -11,6 +11,7 @@ off. Gossip can be turned back on for meshes where not every endpoint is listed.
 from __future__ import annotations
 
 import json
+import random
 import re
 import socket
 from dataclasses import dataclass, field
@@ -73,20 +74,38 @@ def loopback_settings(listen_port: int | None, connect_ports=(), lease_ms: int =
 
 
 def free_tcp_port(host: str = "127.0.0.1") -> int:
-    """A port the OS just had free. Another process can take it before we listen on it;
-    the window is short and loopback test ports are plentiful."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return s.getsockname()[1]
+    """A port that was free just now (see `free_ports`)."""
+    return free_ports(1, host)[0]
+
+
+def _listen_range() -> tuple[int, int]:
+    """Ports to pick listeners from: below the range the OS takes the source ports of
+    outgoing connections from (ip_local_port_range). A port picked inside it could become
+    some connection's source port before its process listens: on a busy machine (the test
+    suite: hundreds of zenoh links) a team's world then dialled a stranger and never
+    started. Below it, only another listener can take it."""
+    try:
+        lo = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        lo = 32768
+    return (max(1024, lo - 12768), lo - 1) if lo > 4096 else (0, 0)
 
 
 def free_ports(n: int, host: str = "127.0.0.1", kind: int = socket.SOCK_STREAM) -> list[int]:
-    """n distinct free ports of a socket kind (held open together so they differ)."""
-    socks = []
+    """n distinct ports of a socket kind that were free just now (held open together so
+    they differ), from `_listen_range`. Another listener can still take one before its
+    process listens; the window is short."""
+    lo, hi = _listen_range()
+    pick = random.SystemRandom()
+    socks: list[socket.socket] = []
     try:
-        for _ in range(n):
+        while len(socks) < n:
             s = socket.socket(socket.AF_INET, kind)
-            s.bind((host, 0))
+            try:
+                s.bind((host, pick.randint(lo, hi) if hi else 0))
+            except OSError:  # taken: draw again
+                s.close()
+                continue
             socks.append(s)
         return [s.getsockname()[1] for s in socks]
     finally:
