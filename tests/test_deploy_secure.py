@@ -59,23 +59,32 @@ def secure_team(d: Path, pki, steps: int = 40, topology: str = "router") -> Path
     return path
 
 
-def test_secured_team_run_through_a_router(tmp_path, pki):
-    team = secure_team(tmp_path, pki)
-    procs = {h: subprocess.Popen([sys.executable, "-m", "rtt.cli", "launch", str(team), "--host", h,
-                                  "--out", str(tmp_path / h)], env=ENV, stdout=subprocess.PIPE,
-                                 stderr=subprocess.STDOUT, text=True)
-             for h in ("hub", "ground", "a", "b")}
+def _launch_all(team: Path, tmp: Path, hosts=("hub", "ground", "a", "b")) -> dict:
+    """`rtt launch TEAM --host H` for every host, as on four machines."""
+    procs = {h: subprocess.Popen([sys.executable, "-m", "rtt.cli", "launch", str(team), "--host",
+                                  h, "--out", str(tmp / h)], env=ENV, stdout=subprocess.PIPE,
+                                 stderr=subprocess.STDOUT, text=True) for h in hosts}
+    return procs
+
+
+def _finish_all(procs: dict, tmp: Path) -> dict:
+    """Every host exits 0 (else the logs of all); the world host's metrics.json."""
     try:
         for h in ("ground", "a", "b", "hub"):
-            out, _ = procs[h].communicate(timeout=90)
+            out, _ = procs[h].communicate(timeout=120)
             assert procs[h].returncode == 0, f"{h}: {out}" + "".join(
-                logs(tmp_path / x) for x in procs)
+                logs(tmp / x) for x in procs)
     finally:
         for p in procs.values():
             if p.poll() is None:
                 p.terminate()
                 p.wait(10)
-    m = json.loads((tmp_path / "ground" / "metrics.json").read_text())
+    return json.loads((tmp / "ground" / "metrics.json").read_text())
+
+
+def test_secured_team_run_through_a_router(tmp_path, pki):
+    team = secure_team(tmp_path, pki)
+    m = _finish_all(_launch_all(team, tmp_path), tmp_path)
     assert m["steps_completed"] == 40
     assert m["messages_rejected"] == 0
     cfg = json.loads((tmp_path / "a" / "zenoh" / "robot0.json5").read_text())
@@ -218,27 +227,6 @@ def test_stranger_cannot_connect(world_session, pki):
     finally:
         for s in (nocert, stranger, member):
             s.close()
-
-
-def _launch_all(team: Path, tmp: Path, hosts=("hub", "ground", "a", "b")) -> dict:
-    procs = {h: subprocess.Popen([sys.executable, "-m", "rtt.cli", "launch", str(team), "--host",
-                                  h, "--out", str(tmp / h)], env=ENV, stdout=subprocess.PIPE,
-                                 stderr=subprocess.STDOUT, text=True) for h in hosts}
-    return procs
-
-
-def _finish_all(procs: dict, tmp: Path) -> dict:
-    try:
-        for h in ("ground", "a", "b", "hub"):
-            out, _ = procs[h].communicate(timeout=120)
-            assert procs[h].returncode == 0, f"{h}: {out}" + "".join(
-                logs(tmp / x) for x in procs)
-    finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.terminate()
-                p.wait(10)
-    return json.loads((tmp / "ground" / "metrics.json").read_text())
 
 
 def test_an_insiders_real_certificate_cannot_steer_stop_or_stall_the_team(tmp_path, pki):
