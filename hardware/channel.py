@@ -80,11 +80,10 @@ class HwChannel(SessionHolder):
         except hm.Invalid as exc:
             self._reject(key, str(exc))
             return None
-        stale = self._fresh.verdict(key, msg.inc, msg.seq)
+        stale = self._fresh.check(key, msg.inc, msg.seq)
         if stale is not None:
             self._reject(key, ": ".join(stale))
             return None
-        self._fresh.accept(key, msg.inc, msg.seq)
         return msg
 
     def recv(self, timeout: float | None) -> tuple[str, hm.HwHeader] | None:

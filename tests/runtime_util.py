@@ -4,12 +4,18 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
-from transport.config import free_tcp_ports
+import msgpack
+import zenoh
+
+from transport import keys
+from transport.config import free_tcp_port, free_tcp_ports, loopback_settings
 
 ENV = dict(os.environ, OPENBLAS_NUM_THREADS="1")
 
@@ -52,3 +58,69 @@ def two_host_ports() -> tuple[int, int]:
     while b in (a, a + 1):
         b = free_tcp_ports(1)[0]
     return a, b
+
+
+class Hostile:
+    """A zenoh peer the run connects to (`--zenoh-connect`): it hears every message of the
+    run and may send any bytes on any key."""
+
+    def __init__(self, out: Path, *run_args: str):
+        self.port = free_tcp_port()
+        self.out = out
+        self.args = run_args
+
+    def __enter__(self) -> "Hostile":
+        self.session = zenoh.open(loopback_settings(self.port).to_zenoh_config())
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", "rtt.cli", "run", *self.args, "--out", str(self.out),
+                 "--quiet", "--zenoh-connect", f"tcp/127.0.0.1:{self.port}"], env=ENV,
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            while not (self.out / "pids.json").exists():
+                assert self.proc.poll() is None, self.proc.stderr.read()
+                time.sleep(0.05)  # a file written by another process; nothing to await
+            self.run = json.loads((self.out / "pids.json").read_text())["run"]
+            self.q: queue.Queue = queue.Queue()
+            self.sub = self.session.declare_subscriber(
+                f"{keys.prefix(self.run)}/**",
+                lambda s: self.q.put((str(s.key_expr), bytes(s.payload))))
+        except BaseException:
+            if getattr(self, "proc", None) is not None and self.proc.poll() is None:
+                self.proc.kill()
+            self.session.close()
+            raise
+        return self
+
+    def wait_for(self, pred, timeout: float = 120.0) -> tuple[str, dict]:
+        """The first message heard (key, decoded map) for which `pred(key, map)` holds."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                key, payload = self.q.get(timeout=0.5)
+            except queue.Empty:
+                assert self.proc.poll() is None, "the run ended first"
+                continue
+            d = msgpack.unpackb(payload, strict_map_key=False)
+            if pred(key, d):
+                return key, d
+        raise AssertionError("never heard it")
+
+    def put(self, key: str, d: dict) -> None:
+        self.session.put(key, msgpack.packb(d, use_bin_type=True))
+
+    def finish(self, timeout: float = 120.0) -> subprocess.CompletedProcess:
+        try:
+            stdout, stderr = self.proc.communicate(timeout=timeout)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+        return subprocess.CompletedProcess(self.proc.args, self.proc.returncode, stdout, stderr)
+
+    def __exit__(self, *exc) -> None:
+        try:
+            if self.proc.poll() is None:
+                self.proc.kill()
+                self.proc.wait(30)
+            self.sub.undeclare()
+        finally:
+            self.session.close()

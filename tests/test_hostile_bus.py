@@ -6,20 +6,16 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
-import sys
 import time
 
 import msgpack
-import zenoh
 
 from transport import keys
 from transport.codec import (BAD_COVARIANCE, KIND_MISMATCH, NON_FINITE, OUT_OF_RANGE, SPOOFED,
                              UNDECODABLE, VERSION, Decoder, Rejected, to_dict)
-from transport.config import free_tcp_port, loopback_settings
 from transport.messages import Health, Measurement, Plan, Report, Tick
 
-from runtime_util import ENV, logs, rtt_run
+from runtime_util import Hostile, logs, rtt_run
 
 STEPS = "120"
 
@@ -86,30 +82,17 @@ def test_each_hostile_payload_is_rejected_for_its_own_reason():
 
 def test_hostile_peer_changes_nothing(tmp_path):
     clean = rtt_run("sensing", tmp_path / "clean", "--steps", STEPS)
-    port = free_tcp_port()
-    cfg = loopback_settings(port).to_zenoh_config()
     out = tmp_path / "attacked"
     sent = 0
-    with zenoh.open(cfg) as session:
-        proc = subprocess.Popen([sys.executable, "-m", "rtt.cli", "run", "sensing", "--steps",
-                                 STEPS, "--out", str(out), "--quiet", "--zenoh-connect",
-                                 f"tcp/127.0.0.1:{port}"], env=ENV, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, text=True)
-        try:
-            while not (out / "pids.json").exists():
-                assert proc.poll() is None, proc.stderr.read()
-                time.sleep(0.05)  # a file written by another process; nothing to await
-            run = json.loads((out / "pids.json").read_text())["run"]
-            payloads = [(key, payload) for key, payload, _ in hostile_cases(run)]
-            while proc.poll() is None:
-                for key, payload in payloads:
-                    session.put(key, payload)
-                    sent += 1
-                time.sleep(0.02)  # a steady stream of attacks, not a busy loop
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-        assert proc.wait(60) == 0, proc.stderr.read() + logs(out)
+    with Hostile(out, "sensing", "--steps", STEPS) as h:
+        payloads = [(key, payload) for key, payload, _ in hostile_cases(h.run)]
+        while h.proc.poll() is None:
+            for key, payload in payloads:
+                h.session.put(key, payload)
+                sent += 1
+            time.sleep(0.02)  # a steady stream of attacks, not a busy loop
+        done = h.finish()
+    assert done.returncode == 0, done.stderr + logs(out)
     attacked = json.loads((out / "metrics.json").read_text())
     assert sent > 100
     assert attacked["steps_completed"] == clean["steps_completed"] == int(STEPS)

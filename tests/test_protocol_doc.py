@@ -8,7 +8,6 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-import msgspec
 import pytest
 
 from transport import codec
@@ -34,6 +33,11 @@ def _wire_fields(cls) -> list[str]:
     return [f for f in cls.__struct_encode_fields__ if f not in header]
 
 
+def _undocumented(cls, row: str) -> list[str]:
+    documented = set(FIELD.findall(row))
+    return [f for f in _wire_fields(cls) if f not in documented]
+
+
 ROWS = _rows()
 
 
@@ -42,8 +46,7 @@ def test_every_field_of_every_message_is_documented(kind):
     cls = MESSAGE_TYPES[kind]
     row = ROWS.get(cls.__name__)
     assert row is not None, f"{cls.__name__} has no row in docs/protocol.md"
-    documented = set(FIELD.findall(row))
-    missing = [f for f in _wire_fields(cls) if f not in documented]
+    missing = _undocumented(cls, row)
     assert not missing, f"{cls.__name__}: {missing} not in its doc row"
 
 
@@ -85,10 +88,10 @@ def test_every_rejection_reason_is_in_the_reasons_table():
 
 
 def test_the_doc_check_sees_a_field_the_doc_lacks():
+    """Pose's row with a field the doc never mentions: the check names that one only."""
     class Probe(Header, tag="probe_only"):
         robot: int
+        position: list
         flux: float = 0.0
 
-    assert "flux" in _wire_fields(Probe)
-    assert "flux" not in set(FIELD.findall(ROWS["Pose"]))
-    assert msgspec.structs.fields(Probe)  # a Struct like the others
+    assert _undocumented(Probe, ROWS["Pose"]) == ["flux"]

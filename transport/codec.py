@@ -361,13 +361,12 @@ class Decoder:
                 subject = _parse_key(key).subject
                 if subject is not None and subject not in self.robots:
                     raise Rejected(UNKNOWN_ROBOT, f"robot {subject} is not in the scenario", key)
-            stale = self._fresh.verdict(key, msg.inc, msg.seq)
+            stale = self._fresh.check(key, msg.inc, msg.seq)  # last: it adopts the seq
             if stale is not None:
                 raise Rejected(*stale, key)
         except Rejected as r:
             self.counter.add(r)
             raise
-        self._fresh.accept(key, msg.inc, msg.seq)
         return msg
 
     def try_decode(self, key: str, payload: bytes) -> Header | None:

@@ -32,24 +32,22 @@ class Freshness:
         self.max_tracked = max_tracked
         self._last: OrderedDict[tuple[str, int], int] = OrderedDict()
 
-    def verdict(self, key: str, inc: int, seq: int) -> tuple[str, str] | None:
-        """(reason, detail) when `seq` is not fresh on `key` for incarnation `inc`, else
-        None. Judging adopts nothing: call `accept` once the whole message is accepted."""
-        last = self._last.get((key, inc))
-        if last is None:
-            return None
-        if seq <= last:
-            return REPLAY, f"seq {seq} <= last {last}"
-        if seq - last > self.max_gap:
-            return SEQ_GAP, f"seq {seq} is {seq - last} past last {last} (> {self.max_gap})"
-        return None
-
-    def accept(self, key: str, inc: int, seq: int) -> None:
+    def check(self, key: str, inc: int, seq: int) -> tuple[str, str] | None:
+        """(reason, detail) when `seq` is not fresh on `key` for incarnation `inc`; else
+        None, and `seq` is its last. Call it last, once every other check has passed: a
+        message refused for its content must not advance the counter."""
         slot = (key, inc)
+        last = self._last.get(slot)
+        if last is not None:
+            if seq <= last:
+                return REPLAY, f"seq {seq} <= last {last}"
+            if seq - last > self.max_gap:
+                return SEQ_GAP, f"seq {seq} is {seq - last} past last {last} (> {self.max_gap})"
         self._last[slot] = seq
         self._last.move_to_end(slot)
         if len(self._last) > self.max_tracked:
             self._last.popitem(last=False)
+        return None
 
 
 def new_incarnation() -> int:

@@ -42,8 +42,10 @@ class Mailbox:
         self.bus = bus
         self.keep = keep_steps
         self._displaces = displaces
-        self.world = WorldPin()
-        self._admit = admit if admit is not None else lambda key, msg: self.world.verdict(msg)
+        if admit is None:
+            pin = WorldPin()
+            admit = lambda key, msg: pin.verdict(msg)  # noqa: E731
+        self._admit = admit
         self._box: dict[tuple[str, int | None, int], Header] = {}
         self.stopped = False
         self.controls: list[Control] = []
