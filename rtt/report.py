@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from rtt.figures import new_figure
+from viz import zone_label, zone_table
 from viz.palette import COMM_RGB, SENSING_RGB, TARGET_RGB, hex_of, robot_rgb
-from viz.recording import zone_table
 
 SENSING_COLOR = hex_of(SENSING_RGB)  # the zone and its attack markers, as in Rerun
 COMM_COLOR = hex_of(COMM_RGB)
@@ -37,8 +37,7 @@ def zone_shapes(scenario) -> list[ZoneShape]:
     out = []
     for key, look in zone_table(scenario).items():
         sensing = key.startswith("sensing")
-        label = ("S" if sensing else "C") + key.removeprefix("sensing").removeprefix("comm")
-        out.append(ZoneShape(label, key, look.mean, look.semi_axes,
+        out.append(ZoneShape(zone_label(key), key, look.mean, look.semi_axes,
                              SENSING_COLOR if sensing else COMM_COLOR))
     return out
 

@@ -256,3 +256,64 @@ def test_the_recording_and_the_report_draw_every_zone_alike(tmp_path):
         half = (ring.max(axis=0) - ring.min(axis=0)) / 2
         assert half == pytest.approx(z.semi_axes, rel=1e-4), z.key
 
+
+
+def test_the_map_shows_y_up_as_report_png_does(tmp_path):
+    """Rerun's 2D view draws y down, so the live map was report.png mirrored: robot 1 and
+    target 1 at the top of one and the bottom of the other. Whatever the recording shows
+    above or right of something, report.png must show above or right of it too."""
+    from rtt.report import report_figure
+    from tracking.scenario import load_scenario
+    from viz.blueprint import default_blueprint
+
+    sc = load_scenario("mixed")
+    targets = [[-2.5, -0.7], [-2.5, 0.7], [1.0, 2.0]]
+    robots = {0: [-3.0, -1.5], 1: [-3.0, 1.5], 2: [2.5, 0.0]}
+    m = {"scenario": "mixed", "method": "resilient", "seed": 0, "dt": 0.2, "steps": 2,
+         "steps_completed": 2, "trace": [0.2, 0.1], "mse": [0.1, 0.1], "targets": [targets] * 2,
+         "per_robot": {str(i): {"position": [p, p]} for i, p in robots.items()}, "events": []}
+    ax = report_figure(m, sc).axes[0]
+    ax.figure.canvas.draw()
+
+    rec = Recorder("world", "file", spool_dir=tmp_path / ".rerun-spool",
+                   zones=viz.zone_table(sc), primary=True)
+    rec.static_scene(sc.bounds)
+    rec.world_step(0, 0.0, targets, positions=robots)
+    rec.close()
+    s = viz.read_summary(viz.finish(tmp_path))
+
+    (view,) = [v for v in _views(default_blueprint((sc.bounds.x, sc.bounds.y)).root_container)
+               if type(v).__name__ == "Spatial2DView"]
+    # A view's origin is its frame: a transform on the origin itself would not apply.
+    assert str(view.origin).strip("/") == "" and "world" in s["transforms"]
+    scale = np.array(s["transforms"]["world"][:2], float)
+
+    def on_screen_rerun(p):  # the 2D view: x right, y down, in the origin's frame
+        x, y = scale * np.asarray(p, float)
+        return np.array([x, -y])
+
+    def on_screen_report(p):  # matplotlib display coordinates: x right, y up
+        return ax.transData.transform(p)
+
+    drawn = {f"t{j}": s["points"][f"world/targets/target{j}"][0] for j in range(len(targets))}
+    assert np.array([drawn[f"t{j}"] for j in range(len(targets))]) == pytest.approx(
+        np.array(targets))
+    drawn.update({z: np.mean(ring, axis=0) for z, (ring,) in
+                  ((p.split("/")[2], r) for p, r in s["strips"].items()
+                   if p.startswith("world/zones_truth/"))})
+    drawn.update({f"r{i}": p for i, p in robots.items()})
+    names = sorted(drawn)
+    assert len(names) == len(targets) + len(robots) + 5
+    for a in names:
+        for b in names:
+            apart = np.abs(np.subtract(drawn[a], drawn[b])) > 1e-6  # per axis
+            d_rr = on_screen_rerun(drawn[a]) - on_screen_rerun(drawn[b])
+            d_png = on_screen_report(drawn[a]) - on_screen_report(drawn[b])
+            assert (np.sign(d_rr) == np.sign(d_png))[apart].all(), (a, b)
+
+
+def _views(container):
+    for c in getattr(container, "contents", None) or []:
+        if hasattr(c, "origin"):
+            yield c
+        yield from _views(c)

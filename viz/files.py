@@ -64,6 +64,8 @@ def read_summary(rrd) -> dict:
     scalars      {path: [(step, value)] sorted by step}
     text         [{process, step, level, text}] from events/<process>, by step
     strips       {path: [strip, ...]} of static LineStrips2D, each strip [[x, y], ...]
+    points       {path: [[x, y], ...]} the last Points2D positions logged at each path
+    transforms   {path: [sx, sy, sz]} the static Transform3D scale at each path
     """
     reader = rr.chunk.RrdReader(str(rrd))
     entities: set[str] = set()
@@ -71,6 +73,8 @@ def read_summary(rrd) -> dict:
     scalars: dict[str, list[tuple[int, float]]] = defaultdict(list)
     text: list[dict] = []
     strips: dict[str, list] = {}
+    points: dict[str, list] = {}
+    transforms: dict[str, list] = {}
     stores = reader.recordings()
     for store in stores:
         for chunk in reader.stream(store=store):
@@ -91,6 +95,14 @@ def read_summary(rrd) -> dict:
                 for row in rb.column("LineStrips2D:strips").to_pylist():
                     if row:
                         strips[path] = row
+            if "Points2D:positions" in names:
+                rows = [r for r in rb.column("Points2D:positions").to_pylist() if r]
+                if rows:
+                    points[path] = rows[-1]
+            if chunk.is_static and "Transform3D:scale" in names:
+                for row in rb.column("Transform3D:scale").to_pylist():
+                    if row:
+                        transforms[path] = row[0]
             if "TextLog:text" in names and path.startswith("events/"):
                 levels = (rb.column("TextLog:level").to_pylist() if "TextLog:level" in names
                           else [None] * rb.num_rows)
@@ -104,4 +116,4 @@ def read_summary(rrd) -> dict:
     return {"recordings": [(s.application_id, s.recording_id) for s in stores],
             "blueprints": len(reader.blueprints()), "entities": sorted(entities),
             "static": sorted(static), "scalars": dict(scalars), "text": text,
-            "strips": strips}
+            "strips": strips, "points": points, "transforms": transforms}

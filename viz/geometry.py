@@ -61,3 +61,18 @@ def plus_segments(points, size: float) -> np.ndarray:
 
 def bounds_polyline(x: tuple[float, float], y: tuple[float, float]) -> np.ndarray:
     return np.array([[x[0], y[0]], [x[1], y[0]], [x[1], y[1]], [x[0], y[1]], [x[0], y[0]]])
+
+
+# Rerun's 2D view puts y down, as images do, and takes no view coordinates yet
+# (rerun-io/rerun#1387); report.png and every robotics map put y up. The map's root entity
+# carries this mirror, so the view shows y up while each entity keeps the scenario's
+# coordinates (hover and selection read what was logged).
+MAP_MIRROR = (1.0, -1.0, 1.0)
+
+
+def view_bounds(bounds) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The map's ((x0, x1), (y0, y1)) in the 2D view's coordinates, after MAP_MIRROR."""
+    (x0, x1), (y0, y1) = bounds
+    sx, sy = MAP_MIRROR[0], MAP_MIRROR[1]
+    xs, ys = sorted((sx * x0, sx * x1)), sorted((sy * y0, sy * y1))
+    return (xs[0], xs[1]), (ys[0], ys[1])

@@ -33,8 +33,8 @@ logs them all, each robot's from its report (`robot_step` for every report it re
 robot processes record nothing, since importing Rerun and recording cost each of 16 of them
 1.2 s of start-up CPU and ~1.3 ms a step. The column names the call that logs it:
     world/bounds                         static, map outline                       static_scene
-    world/zones_truth/<zone>/{fill,outline}  static, dimmed, every zone            static_scene
-    world/zones_known/robot<c>/<zone>/{fill,outline}  a group's known zones, from the step
+    world/zones_truth/<zone>/{fill,outline,label}  static, dimmed, every zone            static_scene
+    world/zones_known/robot<c>/<zone>/{fill,outline,label}  a group's known zones, from the step
                                          coordinator c knew them; cleared when c stops
                                          coordinating                              robot_step
     world/targets/target<j>              target truth point                        world_step
@@ -43,7 +43,7 @@ robot processes record nothing, since importing Rerun and recording cost each of
     world/links                          who can reach whom (the radio's groups)   world_step
     world/robots/robot<i>                robot, coloured by mode (grey when dead)  robot_step
                                          (dead: world_step)
-    world/trails/robot<i>                its trail                                 robot_step
+    world/trails/robot<i>                its trail, in its colour (viz.palette)      robot_step
     world/estimates/robot<i>/{means,ellipses}  the estimate robot i plans with while it
                                          coordinates or plans alone                robot_step
     world/attacks/robot<i>/{sensing,comm}  red + sensing attacks, blue + comm      events
@@ -199,6 +199,12 @@ class ZoneLook:
 
     mean: tuple[float, float]
     semi_axes: tuple[float, float]
+
+
+def zone_label(name: str) -> str:
+    """"sensing0" → "S0", "comm1" → "C1": the short name both pictures print."""
+    sensing = name.startswith("sensing")
+    return ("S" if sensing else "C") + name.removeprefix("sensing").removeprefix("comm")
 
 
 def zone_table(scenario) -> dict[str, ZoneLook]:
@@ -402,41 +408,51 @@ class Recorder:
                 self._blueprint_sent = True
                 for s in self._streams():
                     self._send_blueprint(s)
+        self._static("world", rr.Transform3D(scale=geometry.MAP_MIRROR))
         self._static("world/bounds", rr.LineStrips2D([geometry.bounds_polyline(bx, by)],
                                                       colors=[(200, 200, 200, 255)],
                                                       radii=[0.02]))
         zones = self.zones if zones_truth is None else dict(zones_truth)
         self.zones = {**self.zones, **zones}
         for name, z in zones.items():
-            fill, outline = self._zone_archetypes(name, z, truth=True)
-            self._static(f"world/zones_truth/{name}/fill", fill)
-            self._static(f"world/zones_truth/{name}/outline", outline)
+            for part, archetype in self._zone_archetypes(name, z, truth=True).items():
+                self._static(f"world/zones_truth/{name}/{part}", archetype)
         for key, color in (("trace", (241, 196, 15)), ("mse", (231, 76, 60)),
                            ("nees", (52, 152, 219))):
             self._style(None, f"plots/{key}", color, key, 2.0)
         if title and self._file is not None:
             self._file.send_recording_name(title)
 
-    def _zone_archetypes(self, name: str, zone: ZoneLook, truth: bool):
-        """The danger region's outline (as report.png draws it: dashed there when hidden,
-        here dimmed), and for a known zone a pale disc of the same area under everything."""
+    def _zone_archetypes(self, name: str, zone: ZoneLook, truth: bool) -> dict:
+        """The parts of a zone, by entity name: the danger region's outline (as report.png
+        draws it: dashed there when hidden, here dimmed), its label above it as report.png
+        puts it, and for a known zone a pale disc of the same area under everything."""
         mean, semi = zone.mean, zone.semi_axes
         ring = geometry.axis_ellipse(mean, (semi[0] ** 2, semi[1] ** 2), 1.0)
         color = COMM_RGB if name.startswith("comm") else SENSING_RGB
+        # A label takes its point's colour, so it gets a point of its own: on the pale
+        # disc it was pale grey on grey.
+        top = (mean[0], mean[1] + semi[1])
         if truth:
             # A dimmed ring, no fill: the hidden truth must not hide the map. (Translucent
             # point fills render dark in Rerun's 2D view, so none are used.)
-            fill = rr.Points2D([mean], radii=[0.03], colors=[_mix(color, 0.45)],
-                               labels=[name], show_labels=False, draw_order=1.0)
-            outline = rr.LineStrips2D([ring], colors=[_mix(color, 0.45)], radii=[0.008],
-                                      draw_order=1.0)
-        else:
-            fill = rr.Points2D([mean], radii=[math.sqrt(semi[0] * semi[1])],
-                               colors=[_mix(color, 0.22)], labels=[name], show_labels=True,
-                               draw_order=0.5)
-            outline = rr.LineStrips2D([ring], colors=[_rgba(color, 255)], radii=[0.02],
-                                      draw_order=2.0)
-        return fill, outline
+            dim = _mix(color, 0.45)
+            return {
+                "fill": rr.Points2D([mean], radii=[0.03], colors=[dim], labels=[name],
+                                    show_labels=False, draw_order=1.0),
+                "outline": rr.LineStrips2D([ring], colors=[dim], radii=[0.008],
+                                           draw_order=1.0),
+                "label": rr.Points2D([top], radii=[0.01], colors=[dim],
+                                     labels=[zone_label(name)], show_labels=True,
+                                     draw_order=1.0)}
+        return {
+            "fill": rr.Points2D([mean], radii=[math.sqrt(semi[0] * semi[1])],
+                                colors=[_mix(color, 0.22)], labels=[name], show_labels=False,
+                                draw_order=0.5),
+            "outline": rr.LineStrips2D([ring], colors=[_rgba(color, 255)], radii=[0.02],
+                                       draw_order=2.0),
+            "label": rr.Points2D([top], radii=[0.02], colors=[_rgba(color, 255)],
+                                 labels=[zone_label(name)], show_labels=True, draw_order=2.0)}
 
     # -- the world / referee -------------------------------------------------------------
     @_guarded
@@ -554,10 +570,12 @@ class Recorder:
                   rr.Points2D, "positions", [p])
         trail = self._trails.setdefault(i, deque(maxlen=TRAIL_STEPS))
         trail.append(p)
-        if step % TRAIL_EVERY == 0 or self._looks.get(f"world/trails/robot{i}") != mode:
+        if step % TRAIL_EVERY == 0:
+            # In the robot's own colour, as report.png draws its track; the dot and its
+            # label say the mode.
             strip = [np.asarray(trail)]
-            self._put(streams, f"world/trails/robot{i}", mode,
-                      lambda: rr.LineStrips2D(strip, colors=[_mix(color, 0.7)], radii=[0.012]),
+            self._put(streams, f"world/trails/robot{i}", 0,
+                      lambda: rr.LineStrips2D(strip, colors=[robot_rgb(i)], radii=[0.012]),
                       rr.LineStrips2D, "strips", strip)
         self._style(streams, f"plots/mode/robot{i}", robot_rgb(i), f"robot{i}")
         self._scalar(f"plots/mode/robot{i}", MODE_CODES.get(mode, -1))
@@ -585,9 +603,8 @@ class Recorder:
                 if zone is None:
                     continue
                 drawn.add(name)
-                fill, outline = self._zone_archetypes(name, zone, truth=False)
-                self._log(streams, f"world/zones_known/robot{i}/{name}/fill", fill)
-                self._log(streams, f"world/zones_known/robot{i}/{name}/outline", outline)
+                for part, archetype in self._zone_archetypes(name, zone, truth=False).items():
+                    self._log(streams, f"world/zones_known/robot{i}/{name}/{part}", archetype)
         elif was:
             # Its group is gone (it follows another coordinator now, or is dead): so is
             # the group's drawing.
