@@ -11,7 +11,9 @@ from pathlib import Path
 import pytest
 
 from transport import codec
-from transport.messages import EVENT_KINDS, MESSAGE_TYPES, EventInfo, Header
+from transport.messages import EVENT_KINDS, MESSAGE_TYPES, MODES, EventInfo, Header, Health, Report
+
+from doc_schema import DocError, DocSchema
 
 DOC = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
 # A documented field: a backticked lower-case name, alone or followed by its type.
@@ -74,11 +76,15 @@ def test_the_kinds_list_is_every_kind():
 
 
 def test_every_event_kind_and_eventinfo_field_is_documented():
-    row = ROWS["Report"]
-    assert all(f"`{k}`" in row for k in EVENT_KINDS), [k for k in EVENT_KINDS if f"`{k}`" not in row]
-    fields = re.search(r"`EventInfo` = `\{([^}]*)\}`", row).group(1)
-    assert [f.split(":")[0].strip() for f in fields.split(",")] == list(
-        EventInfo.__struct_encode_fields__)
+    event = DocSchema().nested["EventInfo"]
+    assert list(event) == list(EventInfo.__struct_encode_fields__)
+    kinds = [k.strip().strip('"') for k in event["kind"].split("|")]
+    assert kinds == list(EVENT_KINDS)
+
+
+def test_the_mode_line_is_every_mode():
+    modes = [m.strip().strip('"') for m in DocSchema().types["mode"].split("|")]
+    assert modes == list(MODES)
 
 
 def test_every_rejection_reason_is_in_the_reasons_table():
@@ -88,10 +94,72 @@ def test_every_rejection_reason_is_in_the_reasons_table():
 
 
 def test_the_doc_check_sees_a_field_the_doc_lacks():
-    """Pose's row with a field the doc never mentions: the check names that one only."""
+    """Health's row with a field the doc never mentions: the check names that one only."""
     class Probe(Header, tag="probe_only"):
         robot: int
-        position: list
+        view: list
         flux: float = 0.0
 
-    assert _undocumented(Probe, ROWS["Pose"]) == ["flux"]
+    assert _undocumented(Probe, ROWS["Health"]) == ["flux"]
+
+
+def _health() -> dict:
+    return codec.to_dict(Health(0, 3, "nominal", 0, [0, 1], 256, True, src="robot/0", seq=5,
+                                inc=7, t=0.3))
+
+
+def _report() -> dict:
+    return codec.to_dict(Report(0, 5, "local", -1, 1, [0], [[0.0, 0.0]], [[1.0, 0.0, 1.0]],
+                                0.5, 2, events=[EventInfo("merge", 0, 5, "", 1)],
+                                rejected_by={"replay": 2}, src="robot/0", seq=1))
+
+
+@pytest.mark.parametrize("key, payload, why", [
+    ("robot/0/health", dict(_health(), flux=1.0), "not in its row"),
+    ("robot/0/health", dict(_health(), mode="flying"), "not one of"),
+    ("robot/0/health", dict(_health(), view=[0, "1"]), "not an int"),
+    ("robot/0/health", dict(_health(), step=-1), "outside"),
+    ("robot/0/health", dict(_health(), t=2e12), "outside"),
+    ("robot/0/health", dict(_health(), type="pose"), "kinds"),
+    ("robot/0/pose", _health(), "key table"),
+    ("report/0", dict(_report(), events=[dict(_report()["events"][0], kind="teleport")]),
+     "not one of"),
+    ("report/0", dict(_report(), rejected_by={"grumpy": 1}), "documented reason"),
+    ("report/0", dict(_report(), covs=[[1.0, 0.0]]), "3 numbers"),
+])
+def test_the_doc_decoder_refuses_what_the_doc_does_not_say(key, payload, why):
+    """The doc decoder must be able to fail, or a clean recorded run proves nothing."""
+    doc = DocSchema()
+    assert doc.decode("robot/0/health", _health()) == "Health"
+    assert doc.decode("report/0", _report()) == "Report"
+    with pytest.raises(DocError, match=why):
+        doc.decode(key, payload)
+
+
+def test_a_recorded_run_decodes_by_the_doc_alone(tmp_path):
+    """Every message of a real run (jamming, a rejoin, a killed robot, the last stop), heard
+    on the bus and read with a decoder built from docs/protocol.md and nothing else: a field,
+    a type value, a range or a key the code sends and the doc lacks fails here."""
+    import collections
+    import queue
+
+    import msgpack
+
+    from runtime_util import Hostile
+
+    doc = DocSchema()
+    with Hostile(tmp_path / "run", "comm", "--steps", "120", "--fault", "kill:robot1@6") as h:
+        done = h.finish()
+        heard = []
+        while True:
+            try:
+                heard.append(h.q.get_nowait())
+            except queue.Empty:
+                break
+        prefix = f"rtt/{h.run}/"
+    assert done.returncode == 0, done.stderr
+    seen = collections.Counter()
+    for key, payload in heard:
+        seen[doc.decode(key.removeprefix(prefix), msgpack.unpackb(payload, strict_map_key=False))] += 1
+    # Health is sent at start-up only, maybe before this listener was subscribed.
+    assert set(doc.rows) - {"Health"} <= set(seen), (sorted(doc.rows), seen)

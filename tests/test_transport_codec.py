@@ -31,7 +31,6 @@ from transport.messages import (
     Health,
     Measurement,
     Plan,
-    Pose,
     Rejoin,
     Report,
     RobotStatus,
@@ -106,9 +105,6 @@ def any_message(draw):
     if kind == "fault":
         return keys.world_fault(RUN), FaultOrder(draw(step), draw(st.sampled_from(FAULT_ACTIONS)),
                                                  r, **h)
-    if kind == "pose":
-        msg = Pose(r, draw(step), draw(vec2), draw(st.lists(speed, min_size=2, max_size=2)), draw(mode), **h)
-        return keys.robot_pose(RUN, r), msg
     if kind == "meas":
         ok = draw(st.booleans())
         reading = st.tuples(st.integers(0, 1023), st.floats(0, 4e4), st.floats(-math.pi, math.pi))
@@ -187,10 +183,11 @@ def test_zoneinfo_round_trips_tracking_zones():
 
 # ---------------------------------------------------------------- rejections
 
-def pose(robot=0, **kw):
+def health(robot=0, **kw):
+    """The smallest robot message: the header cases use it."""
     base = dict(src=f"robot/{robot}", seq=1, t=0.1)
     base.update(kw)
-    return Pose(robot, 1, [0.0, 0.0], [0.0, 0.0], "nominal", **base)
+    return Health(robot, 1, "nominal", 0, [robot], 0, **base)
 
 
 def raw(msg, **changes):
@@ -199,7 +196,11 @@ def raw(msg, **changes):
     return msgpack.packb(d)
 
 
-POSE_KEY = keys.robot_pose(RUN, 0)
+HEALTH_KEY = keys.robot_health(RUN, 0)
+MEAS_KEY = keys.robot_meas(RUN, 0)
+MEAS = Measurement(0, 1, [0.0, 0.0], True, [(0, 1.0, 0.0)],
+                   [ZoneInfo("sensing", 0, [0.0, 0.0], [0.1, 0.1], 0.2)], src="robot/0", seq=1)
+ZONE = codec.to_dict(MEAS)["zones"][0]
 PLAN_KEY = keys.group_plan(RUN, 0)
 EST_KEY = keys.group_estimate(RUN, 0)
 
@@ -213,28 +214,28 @@ def estimate(means, covs):
 
 
 CASES = [
-    ("undecodable", POSE_KEY, b"\xc1\x00garbage", codec.UNDECODABLE),
-    ("empty", POSE_KEY, b"", codec.UNDECODABLE),
-    ("not a map", POSE_KEY, msgpack.packb([1, 2, 3]), codec.UNDECODABLE),
-    ("truncated", POSE_KEY, encode(pose())[:-3], codec.UNDECODABLE),
-    ("foreign key", "rtt/other-run/robot/0/pose", encode(pose()), codec.BAD_KEY),
-    ("not our key", "elsewhere/robot/0/pose", encode(pose()), codec.BAD_KEY),
-    ("wrong kind", keys.robot_meas(RUN, 0), encode(pose()), codec.KIND_MISMATCH),
-    ("version 2", POSE_KEY, raw(pose(), v=2), codec.VERSION),
-    ("version missing", POSE_KEY, msgpack.packb({k: v for k, v in codec.to_dict(pose()).items() if k != "v"}),
+    ("undecodable", HEALTH_KEY, b"\xc1\x00garbage", codec.UNDECODABLE),
+    ("empty", HEALTH_KEY, b"", codec.UNDECODABLE),
+    ("not a map", HEALTH_KEY, msgpack.packb([1, 2, 3]), codec.UNDECODABLE),
+    ("truncated", HEALTH_KEY, encode(health())[:-3], codec.UNDECODABLE),
+    ("foreign key", "rtt/other-run/robot/0/health", encode(health()), codec.BAD_KEY),
+    ("not our key", "elsewhere/robot/0/health", encode(health()), codec.BAD_KEY),
+    ("wrong kind", keys.robot_meas(RUN, 0), encode(health()), codec.KIND_MISMATCH),
+    ("version 2", HEALTH_KEY, raw(health(), v=2), codec.VERSION),
+    ("version missing", HEALTH_KEY, msgpack.packb({k: v for k, v in codec.to_dict(health()).items() if k != "v"}),
      codec.MISSING_FIELD),
-    ("missing field", POSE_KEY, msgpack.packb({k: v for k, v in codec.to_dict(pose()).items() if k != "mode"}),
+    ("missing field", HEALTH_KEY, msgpack.packb({k: v for k, v in codec.to_dict(health()).items() if k != "mode"}),
      codec.MISSING_FIELD),
-    ("unknown field", POSE_KEY, raw(pose(), extra=1), codec.UNKNOWN_FIELD),
-    ("wrong type", POSE_KEY, raw(pose(), step="one"), codec.BAD_TYPE),
-    ("bool as int", POSE_KEY, raw(pose(), step=True), codec.BAD_TYPE),
-    ("NaN", POSE_KEY, raw(pose(), position=[float("nan"), 0.0]), codec.NON_FINITE),
-    ("inf", POSE_KEY, raw(pose(), command=[0.0, float("inf")]), codec.NON_FINITE),
-    ("NaN time", POSE_KEY, raw(pose(), t=float("nan")), codec.NON_FINITE),
-    ("far away", POSE_KEY, raw(pose(), position=[2e4, 0.0]), codec.OUT_OF_RANGE),
-    ("bad mode", POSE_KEY, raw(pose(), mode="flying"), codec.OUT_OF_RANGE),
-    ("negative step", POSE_KEY, raw(pose(), step=-1), codec.OUT_OF_RANGE),
-    ("robot id too big", keys.robot_pose(RUN, 300), encode(pose(300)), codec.OUT_OF_RANGE),
+    ("unknown field", HEALTH_KEY, raw(health(), extra=1), codec.UNKNOWN_FIELD),
+    ("wrong type", HEALTH_KEY, raw(health(), step="one"), codec.BAD_TYPE),
+    ("bool as int", HEALTH_KEY, raw(health(), step=True), codec.BAD_TYPE),
+    ("NaN", MEAS_KEY, raw(MEAS, position=[float("nan"), 0.0]), codec.NON_FINITE),
+    ("inf", PLAN_KEY, raw(plan(), commands={0: [0.0, float("inf")]}), codec.NON_FINITE),
+    ("NaN time", HEALTH_KEY, raw(health(), t=float("nan")), codec.NON_FINITE),
+    ("far away", MEAS_KEY, raw(MEAS, position=[2e4, 0.0]), codec.OUT_OF_RANGE),
+    ("bad mode", HEALTH_KEY, raw(health(), mode="flying"), codec.OUT_OF_RANGE),
+    ("negative step", HEALTH_KEY, raw(health(), step=-1), codec.OUT_OF_RANGE),
+    ("robot id too big", keys.robot_health(RUN, 300), encode(health(300)), codec.OUT_OF_RANGE),
     ("negative range", keys.robot_meas(RUN, 0),
      encode(Measurement(0, 1, [0.0, 0.0], True, [(0, -1.0, 0.0)], src="robot/0", seq=1)), codec.OUT_OF_RANGE),
     ("bearing beyond pi", keys.robot_meas(RUN, 0),
@@ -261,11 +262,11 @@ CASES = [
      codec.OVERSIZE),
     ("too many readings", keys.robot_meas(RUN, 0),
      encode(Measurement(0, 1, [0.0, 0.0], True, [(0, 1.0, 0.0)] * 1025, src="robot/0", seq=1)), codec.OVERSIZE),
-    ("huge payload", POSE_KEY, b"\x00" * (2 << 20), codec.OVERSIZE),
+    ("huge payload", HEALTH_KEY, b"\x00" * (2 << 20), codec.OVERSIZE),
     ("long text", keys.world_control(RUN), encode(Control("stop", "x" * 300, src="world", seq=1)), codec.OVERSIZE),
-    ("spoofed src", POSE_KEY, encode(pose(src="robot/1")), codec.SPOOFED),
+    ("spoofed src", HEALTH_KEY, encode(health(src="robot/1")), codec.SPOOFED),
     ("world impersonated", keys.world_tick(RUN), encode(Tick(1, src="robot/0", seq=1)), codec.SPOOFED),
-    ("robot field mismatch", keys.robot_pose(RUN, 1), encode(pose(0, src="robot/1")), codec.SPOOFED),
+    ("robot field mismatch", keys.robot_health(RUN, 1), encode(health(0, src="robot/1")), codec.SPOOFED),
     ("status for another robot", keys.world_status(RUN, 1),
      encode(RobotStatus(0, 1, False, False, True, [], src="world", seq=1)), codec.SPOOFED),
 ]
@@ -275,10 +276,6 @@ def without(msg, name):
     return msgpack.packb({k: v for k, v in codec.to_dict(msg).items() if k != name})
 
 
-MEAS_KEY = keys.robot_meas(RUN, 0)
-MEAS = Measurement(0, 1, [0.0, 0.0], True, [(0, 1.0, 0.0)],
-                   [ZoneInfo("sensing", 0, [0.0, 0.0], [0.1, 0.1], 0.2)], src="robot/0", seq=1)
-ZONE = codec.to_dict(MEAS)["zones"][0]
 REPORT = Report(0, 5, "nominal", 0, 1, [0], [[0.0, 0.0]], [[1.0, 0.0, 1.0]], 0.0, 0,
                 events=[EventInfo("leader", 0, 1, "", 1)], src="robot/0", seq=1)
 TICK = Tick(1, [[0, 1]], src="world", seq=1)
@@ -286,30 +283,30 @@ TICK = Tick(1, [[0, 1]], src="world", seq=1)
 # The same reasons through the paths msgspec adds: the union's tag, defaults, nested maps,
 # dict keys and values, __post_init__ checks.
 MORE_CASES = [
-    ("type missing", POSE_KEY, without(pose(), "type"), codec.KIND_MISMATCH),
-    ("type not a kind", POSE_KEY, raw(pose(), type="flying"), codec.KIND_MISMATCH),
-    ("version is a bool", POSE_KEY, raw(pose(), v=True), codec.VERSION),
-    ("version 2 with a v2 field first", POSE_KEY,
-     msgpack.packb({"extra": 1, **codec.to_dict(pose()), "v": 2}), codec.VERSION),
+    ("type missing", HEALTH_KEY, without(health(), "type"), codec.KIND_MISMATCH),
+    ("type not a kind", HEALTH_KEY, raw(health(), type="flying"), codec.KIND_MISMATCH),
+    ("version is a bool", HEALTH_KEY, raw(health(), v=True), codec.VERSION),
+    ("version 2 with a v2 field first", HEALTH_KEY,
+     msgpack.packb({"extra": 1, **codec.to_dict(health()), "v": 2}), codec.VERSION),
     ("defaulted field missing", MEAS_KEY, without(MEAS, "zones"), codec.MISSING_FIELD),
-    ("header field missing", POSE_KEY, without(pose(), "seq"), codec.MISSING_FIELD),
+    ("header field missing", HEALTH_KEY, without(health(), "seq"), codec.MISSING_FIELD),
     ("zone field missing", MEAS_KEY,
      raw(MEAS, zones=[{k: v for k, v in ZONE.items() if k != "param"}]), codec.MISSING_FIELD),
     ("zone field unknown", MEAS_KEY, raw(MEAS, zones=[dict(ZONE, q=1)]), codec.UNKNOWN_FIELD),
-    ("field name not a str", POSE_KEY, msgpack.packb({**codec.to_dict(pose()), 5: 1}),
+    ("field name not a str", HEALTH_KEY, msgpack.packb({**codec.to_dict(health()), 5: 1}),
      codec.UNKNOWN_FIELD),
-    ("vector too long", POSE_KEY, raw(pose(), position=[0.0, 0.0, 0.0]), codec.BAD_TYPE),
-    ("vector too short", POSE_KEY, raw(pose(), command=[0.0]), codec.BAD_TYPE),
-    ("bool as float", POSE_KEY, raw(pose(), position=[True, 0.0]), codec.BAD_TYPE),
+    ("vector too long", MEAS_KEY, raw(MEAS, position=[0.0, 0.0, 0.0]), codec.BAD_TYPE),
+    ("vector too short", PLAN_KEY, raw(plan(), commands={0: [0.0]}), codec.BAD_TYPE),
+    ("bool as float", MEAS_KEY, raw(MEAS, position=[True, 0.0]), codec.BAD_TYPE),
     ("reading of two", MEAS_KEY, raw(MEAS, readings=[[0, 1.0]]), codec.BAD_TYPE),
     ("zone not a map", MEAS_KEY, raw(MEAS, zones=[5]), codec.BAD_TYPE),
     ("command key not an int", PLAN_KEY, raw(plan(), commands={"0": [0.0, 0.0]}), codec.BAD_TYPE),
     ("NaN command value", PLAN_KEY, raw(plan(), commands={0: [math.nan, 0.0]}), codec.NON_FINITE),
     ("inf covariance", EST_KEY, raw(estimate([[0.0, 0.0]], [[1.0, 0.0, 1.0]]),
                                     covs=[[math.inf, 0.0, 1.0]]), codec.NON_FINITE),
-    ("-inf time", POSE_KEY, raw(pose(), t=-math.inf), codec.NON_FINITE),
-    ("negative time", POSE_KEY, raw(pose(), t=-1.0), codec.OUT_OF_RANGE),
-    ("seq beyond int64", POSE_KEY, raw(pose(), seq=2**64 - 1), codec.OUT_OF_RANGE),
+    ("-inf time", HEALTH_KEY, raw(health(), t=-math.inf), codec.NON_FINITE),
+    ("negative time", HEALTH_KEY, raw(health(), t=-1.0), codec.OUT_OF_RANGE),
+    ("seq beyond int64", HEALTH_KEY, raw(health(), seq=2**64 - 1), codec.OUT_OF_RANGE),
     ("zone kind", MEAS_KEY, raw(MEAS, zones=[dict(ZONE, kind="lava")]), codec.OUT_OF_RANGE),
     ("zone index", MEAS_KEY, raw(MEAS, zones=[dict(ZONE, index=256)]), codec.OUT_OF_RANGE),
     ("target index", MEAS_KEY, raw(MEAS, readings=[[1024, 1.0, 0.0]]), codec.OUT_OF_RANGE),
@@ -331,9 +328,9 @@ MORE_CASES = [
     ("too many commands", PLAN_KEY,
      raw(plan(), members=list(range(256)), commands={i: [0.0, 0.0] for i in range(257)}),
      codec.OVERSIZE),
-    ("long src", POSE_KEY, raw(pose(), src="x" * 300), codec.OVERSIZE),
-    ("trailing bytes", POSE_KEY, encode(pose()) + b"\x00", codec.UNDECODABLE),
-    ("array header past the end", POSE_KEY, b"\xdd\xff\xff\xff\xff", codec.UNDECODABLE),
+    ("long src", HEALTH_KEY, raw(health(), src="x" * 300), codec.OVERSIZE),
+    ("trailing bytes", HEALTH_KEY, encode(health()) + b"\x00", codec.UNDECODABLE),
+    ("array header past the end", HEALTH_KEY, b"\xdd\xff\xff\xff\xff", codec.UNDECODABLE),
 ]
 
 
@@ -359,11 +356,11 @@ def test_each_rejection_reason_is_reachable(reason):
     """One message per reason, decoded the way a Bus decodes: the reason comes out."""
     dec = Decoder(run=RUN, robots={0} if reason != codec.UNKNOWN_ROBOT else {1})
     if reason in (codec.REPLAY, codec.SEQ_GAP):
-        dec.decode(POSE_KEY, encode(pose(seq=3)))  # accepted once, then the same seq again
-        name, key = reason, POSE_KEY  # or one far past it
-        payload = encode(pose(seq=3 if reason == codec.REPLAY else (1 << 63) - 1))
+        dec.decode(HEALTH_KEY, encode(health(seq=3)))  # accepted once, then the same seq again
+        name, key = reason, HEALTH_KEY  # or one far past it
+        payload = encode(health(seq=3 if reason == codec.REPLAY else (1 << 63) - 1))
     elif reason == codec.UNKNOWN_ROBOT:
-        name, key, payload = reason, POSE_KEY, encode(pose(seq=3))
+        name, key, payload = reason, HEALTH_KEY, encode(health(seq=3))
     else:
         name, key, payload, _ = next(c for c in CASES + MORE_CASES if c[3] == reason)
     with pytest.raises(Rejected) as info:
@@ -375,9 +372,8 @@ def test_each_rejection_reason_is_reachable(reason):
 # Every float field, each way a float can fail to be a number. msgspec's `ge`/`le` reject NaN
 # (and ±inf beyond the bound) in the version pinned here; the codec's own walk names them.
 FLOAT_FIELDS = [
-    ("position", POSE_KEY, lambda x: raw(pose(), position=[0.0, x])),
-    ("command", POSE_KEY, lambda x: raw(pose(), command=[x, 0.0])),
-    ("t", POSE_KEY, lambda x: raw(pose(), t=x)),
+    ("position", MEAS_KEY, lambda x: raw(MEAS, position=[0.0, x])),
+    ("t", HEALTH_KEY, lambda x: raw(health(), t=x)),
     ("range", MEAS_KEY, lambda x: raw(MEAS, readings=[[0, x, 0.0]])),
     ("bearing", MEAS_KEY, lambda x: raw(MEAS, readings=[[0, 1.0, x]])),
     ("zone mean", MEAS_KEY, lambda x: raw(MEAS, zones=[dict(ZONE, mean=[x, 0.0])])),
@@ -526,12 +522,12 @@ def test_positional_construction_and_kinds():
 
 def test_replayed_and_duplicate_seq_are_rejected_per_key():
     dec = Decoder(run=RUN)
-    dec.decode(POSE_KEY, encode(pose(seq=5)))
+    dec.decode(HEALTH_KEY, encode(health(seq=5)))
     for s in (5, 4):  # duplicate, then older
         with pytest.raises(Rejected) as info:
-            dec.decode(POSE_KEY, encode(pose(seq=s)))
+            dec.decode(HEALTH_KEY, encode(health(seq=s)))
         assert info.value.reason == codec.REPLAY
-    dec.decode(POSE_KEY, encode(pose(seq=6)))
+    dec.decode(HEALTH_KEY, encode(health(seq=6)))
     # Another key of the same sender keeps its own sequence: interleaving is legal.
     meas = Measurement(0, 1, [0.0, 0.0], True, [], src="robot/0", seq=3)
     dec.decode(keys.robot_meas(RUN, 0), encode(meas))
@@ -541,34 +537,33 @@ def test_replayed_and_duplicate_seq_are_rejected_per_key():
 def test_a_seq_at_the_top_of_its_range_is_a_gap_and_not_adopted():
     """One forged message with seq 2⁶³−1 made every later real one on its key a replay."""
     dec = Decoder(run=RUN)
-    dec.decode(POSE_KEY, encode(pose(seq=5, inc=11)))
+    dec.decode(HEALTH_KEY, encode(health(seq=5, inc=11)))
     with pytest.raises(Rejected) as info:
-        dec.decode(POSE_KEY, encode(pose(seq=(1 << 63) - 1, inc=11)))
+        dec.decode(HEALTH_KEY, encode(health(seq=(1 << 63) - 1, inc=11)))
     assert info.value.reason == codec.SEQ_GAP
-    assert dec.decode(POSE_KEY, encode(pose(seq=6, inc=11))).seq == 6
-    dec.decode(POSE_KEY, encode(pose(seq=6 + freshness.MAX_GAP, inc=11)))  # the largest step
+    assert dec.decode(HEALTH_KEY, encode(health(seq=6, inc=11))).seq == 6
+    dec.decode(HEALTH_KEY, encode(health(seq=6 + freshness.MAX_GAP, inc=11)))  # the largest step
 
 
 def test_each_incarnation_has_its_own_sequence():
     """A restarted sender (a new incarnation) is accepted whatever its counter, and a
     forger's own incarnation, however high its seq, leaves the real sender's alone."""
     dec = Decoder(run=RUN)
-    dec.decode(POSE_KEY, encode(pose(seq=1000, inc=11)))
-    dec.decode(POSE_KEY, encode(pose(seq=(1 << 63) - 1, inc=12)))  # a forger's, accepted
-    dec.decode(POSE_KEY, encode(pose(seq=3, inc=13)))  # a restart with a lower counter
-    assert dec.decode(POSE_KEY, encode(pose(seq=1001, inc=11))).seq == 1001
+    dec.decode(HEALTH_KEY, encode(health(seq=1000, inc=11)))
+    dec.decode(HEALTH_KEY, encode(health(seq=(1 << 63) - 1, inc=12)))  # a forger's, accepted
+    dec.decode(HEALTH_KEY, encode(health(seq=3, inc=13)))  # a restart with a lower counter
+    assert dec.decode(HEALTH_KEY, encode(health(seq=1001, inc=11))).seq == 1001
     with pytest.raises(Rejected) as info:
-        dec.decode(POSE_KEY, encode(pose(seq=1001, inc=11)))  # the real one, replayed
+        dec.decode(HEALTH_KEY, encode(health(seq=1001, inc=11)))  # the real one, replayed
     assert info.value.reason == codec.REPLAY
 
 
 def test_a_key_of_a_robot_the_scenario_lacks_is_rejected():
     dec = Decoder(run=RUN, robots={0, 1})
     with pytest.raises(Rejected) as info:
-        dec.decode(keys.robot_pose(RUN, 7), encode(Pose(7, 1, [0.0, 0.0], [0.0, 0.0], "nominal",
-                                                        src="robot/7", seq=1)))
+        dec.decode(keys.robot_health(RUN, 7), encode(health(7)))
     assert info.value.reason == codec.UNKNOWN_ROBOT
-    assert dec.decode(POSE_KEY, encode(pose(seq=1))).robot == 0
+    assert dec.decode(HEALTH_KEY, encode(health(seq=1))).robot == 0
 
 
 def test_a_robot_drops_world_messages_of_another_incarnation():
@@ -591,31 +586,31 @@ def test_a_robot_drops_world_messages_of_another_incarnation():
 def test_rejected_message_does_not_advance_seq():
     dec = Decoder(run=RUN)
     with pytest.raises(Rejected):
-        dec.decode(POSE_KEY, raw(pose(seq=100), position=[float("nan"), 0.0]))
-    assert dec.decode(POSE_KEY, encode(pose(seq=1))).seq == 1
+        dec.decode(MEAS_KEY, raw(MEAS, seq=100, position=[float("nan"), 0.0]))
+    assert dec.decode(MEAS_KEY, encode(MEAS)).seq == 1
 
 
 def test_limits_are_configurable():
     small = Limits(position=10.0)
     with pytest.raises(Rejected) as info:
-        decode(POSE_KEY, encode(Pose(0, 1, [11.0, 0.0], [0.0, 0.0], "nominal", src="robot/0")), small)
+        decode(MEAS_KEY, raw(MEAS, position=[11.0, 0.0]), small)
     assert info.value.reason == codec.OUT_OF_RANGE
-    decode(POSE_KEY, encode(Pose(0, 1, [9.0, 0.0], [0.0, 0.0], "nominal", src="robot/0")), small)
+    decode(MEAS_KEY, raw(MEAS, position=[9.0, 0.0]), small)
 
 
 def test_validate_normalises_and_raises_on_sender_side():
-    assert codec.validate(pose()).position == [0.0, 0.0]
+    assert codec.validate(MEAS).position == [0.0, 0.0]
     with pytest.raises(Rejected):
-        codec.validate(Pose(0, 1, [math.nan, 0.0], [0.0, 0.0], "nominal", src="robot/0"))
+        codec.validate(Measurement(0, 1, [math.nan, 0.0], False, [], src="robot/0"))
 
 
 def test_try_decode_drops_invalid_and_counts_rejects(caplog):
     # (was Inbox, removed: a queue drained through Decoder.try_decode is all it did)
     q: queue.Queue = queue.Queue()
-    q.put((POSE_KEY, encode(pose(seq=1))))
-    q.put((POSE_KEY, b"\xc1"))
-    q.put((POSE_KEY, encode(pose(seq=1))))  # duplicate
-    q.put((POSE_KEY, encode(pose(seq=2))))
+    q.put((HEALTH_KEY, encode(health(seq=1))))
+    q.put((HEALTH_KEY, b"\xc1"))
+    q.put((HEALTH_KEY, encode(health(seq=1))))  # duplicate
+    q.put((HEALTH_KEY, encode(health(seq=2))))
     dec = Decoder(run=RUN)
     with caplog.at_level(logging.WARNING, logger="transport.codec"):
         got = []
@@ -648,7 +643,6 @@ def test_keys_parse_back():
         keys.world_tick(RUN): ("tick", "world", None),
         keys.world_control(RUN): ("control", "world", None),
         keys.robot_meas(RUN, 3): ("meas", "robot/3", 3),
-        keys.robot_pose(RUN, 3): ("pose", "robot/3", 3),
         keys.robot_health(RUN, 3): ("health", "robot/3", 3),
         keys.robot_rejoin(RUN, 3): ("rejoin", "robot/3", 3),
         keys.group_plan(RUN, 2): ("plan", "robot/2", 2),
@@ -662,8 +656,8 @@ def test_keys_parse_back():
 
 
 @pytest.mark.parametrize("bad", [
-    "rtt/r/robot/01/pose", "rtt/r/robot/x/pose", "rtt/r/robot/1/fly", "rtt/r/world/status",
-    "rtt/r/world/status/1/2", "rtt//robot/1/pose", "foo/r/robot/1/pose", "rtt/r/alive/robot/1",
+    "rtt/r/robot/01/health", "rtt/r/robot/x/health", "rtt/r/robot/1/fly", "rtt/r/world/status",
+    "rtt/r/world/status/1/2", "rtt//robot/1/health", "foo/r/robot/1/health", "rtt/r/alive/robot/1",
 ])
 def test_bad_keys_raise(bad):
     with pytest.raises(ValueError):

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import msgpack
 
-from transport import Bus, LinkGate, Pose, Tick, codec, keys
+from transport import Bus, Health, LinkGate, Tick, codec, keys
 from transport.config import free_tcp_ports, loopback_settings, mesh_settings, settings_as_dict
 
 PEER = Path(__file__).parent / "transport_peers" / "peer.py"
@@ -29,8 +29,8 @@ def new_run() -> str:
     return f"t{uuid.uuid4().hex[:10]}"
 
 
-def pose(robot: int, step: int) -> Pose:
-    return Pose(robot, step, [0.1 * step, 0.0], [0.1, 0.0], "nominal", t=0.1 * step)
+def health(robot: int, step: int) -> Health:
+    return Health(robot, step, "nominal", 0, [robot], 0, t=0.1 * step)
 
 
 @contextlib.contextmanager
@@ -41,8 +41,8 @@ def pair(run: str, gate_a: LinkGate | None = None, gate_b: LinkGate | None = Non
             Bus(loopback_settings(pb, [pa], LEASE_MS), run, "robot/1", gate=gate_b) as b:
         a.subscribe(keys.team_exprs(run))
         b.subscribe(keys.team_exprs(run))
-        assert a.wait_matching(keys.robot_pose(run, 0), WAIT)
-        assert b.wait_matching(keys.robot_pose(run, 1), WAIT)
+        assert a.wait_matching(keys.robot_health(run, 0), WAIT)
+        assert b.wait_matching(keys.robot_health(run, 1), WAIT)
         yield a, b
 
 
@@ -98,11 +98,11 @@ def recv_until(bus: Bus, predicate, timeout: float = WAIT, pump=()):
 def test_two_sessions_exchange_through_bus():
     run = new_run()
     with pair(run) as (a, b):
-        assert a.publish(keys.robot_pose(run, 0), pose(0, 1)) == "pass"
+        assert a.publish(keys.robot_health(run, 0), health(0, 1)) == "pass"
         msg = b.recv(timeout=WAIT)
-        assert isinstance(msg, Pose) and msg.src == "robot/0" and msg.step == 1
-        assert msg.position == [0.1, 0.0]
-        b.publish(keys.robot_pose(run, 1), pose(1, 7))
+        assert isinstance(msg, Health) and msg.src == "robot/0" and msg.step == 1
+        assert msg.view == [0] and abs(msg.t - 0.1) < 1e-12
+        b.publish(keys.robot_health(run, 1), health(1, 7))
         back = a.recv(timeout=WAIT)
         assert back.src == "robot/1" and back.step == 7
         # Own publications are not echoed back to the publisher's own subscription.
@@ -125,7 +125,7 @@ def test_three_peer_full_mesh_without_scouting():
         while any(len(h) < 2 for h in heard) and time.monotonic() < deadline:
             step += 1
             for i, bus in enumerate(buses):
-                bus.publish(keys.robot_pose(run, i), pose(i, step))
+                bus.publish(keys.robot_health(run, i), health(i, step))
             for i, bus in enumerate(buses):
                 msg = bus.recv(timeout=0.02)
                 while msg is not None:
@@ -145,7 +145,7 @@ def test_second_process_publishes_and_we_receive():
             got, last = recv_until(bus, lambda m: m.step == 5)
             assert last is not None, f"received {got}"
             assert [m.step for m in got] == [1, 2, 3, 4, 5]
-            assert all(m.src == "robot/3" and isinstance(m, Pose) for m in got)
+            assert all(m.src == "robot/3" and isinstance(m, Health) for m in got)
 
 
 # ---------------------------------------------------------------- the gate on the wire
@@ -154,17 +154,17 @@ def test_gate_cut_stops_traffic_both_ways_and_restore_resumes():
     run = new_run()
     gate = LinkGate(time.monotonic)
     with pair(run, gate_a=gate) as (a, b):
-        ka, kb = keys.robot_pose(run, 0), keys.robot_pose(run, 1)
+        ka, kb = keys.robot_health(run, 0), keys.robot_health(run, 1)
         gate.cut()
-        assert a.publish(ka, pose(0, 1)) == "drop"  # outgoing: never leaves robot 0
-        b.publish(kb, pose(1, 1))  # incoming: arrives at robot 0's radio and dies there
+        assert a.publish(ka, health(0, 1)) == "drop"  # outgoing: never leaves robot 0
+        b.publish(kb, health(1, 1))  # incoming: arrives at robot 0's radio and dies there
         deadline = time.monotonic() + WAIT
         while gate.stats["in_drop"] < 1 and time.monotonic() < deadline:
             assert a.recv(timeout=0.05) is None
         assert gate.stats["in_drop"] == 1
         gate.restore()
-        a.publish(ka, pose(0, 2))
-        b.publish(kb, pose(1, 2))
+        a.publish(ka, health(0, 2))
+        b.publish(kb, health(1, 2))
         # Per-key order is kept, so if step 1 had got through it would come first.
         assert b.recv(timeout=WAIT).step == 2
         assert a.recv(timeout=WAIT).step == 2
@@ -191,11 +191,11 @@ def test_gate_drop_fraction_over_the_wire():
     n, p = 400, 0.3
     gate = LinkGate(time.monotonic, seed=11)
     with pair(run, gate_a=gate) as (a, b):
-        key = keys.robot_pose(run, 0)
+        key = keys.robot_health(run, 0)
         gate.drop(p)
-        verdicts = [a.publish(key, pose(0, s)) for s in range(1, n + 1)]
+        verdicts = [a.publish(key, health(0, s)) for s in range(1, n + 1)]
         gate.clear()
-        a.publish(key, pose(0, n + 1))  # marker: everything before it has arrived when it does
+        a.publish(key, health(0, n + 1))  # marker: everything before it has arrived when it does
         got, marker = recv_until(b, lambda m: m.step == n + 1)
         assert marker is not None
         received = len(got) - 1
@@ -210,7 +210,7 @@ def test_gate_delay_over_the_wire():
     with pair(run, gate_a=gate) as (a, b):
         gate.delay(0.15)
         t0 = time.monotonic()
-        assert a.publish(keys.robot_pose(run, 0), pose(0, 1)) == "hold"
+        assert a.publish(keys.robot_health(run, 0), health(0, 1)) == "hold"
         _, msg = recv_until(b, lambda m: m.step == 1, pump=[a])
         elapsed = time.monotonic() - t0
         assert msg is not None
@@ -222,13 +222,13 @@ def test_gate_delay_over_the_wire():
 def test_bad_bytes_are_counted_and_receiver_keeps_working():
     run = new_run()
     with pair(run) as (a, b):
-        key = keys.robot_pose(run, 0)
-        bad = [b"", b"\xc1", b"not msgpack at all", msgpack.packb({"type": "pose", "v": 9}),
-               codec.encode(Pose(0, 1, [math.nan, 0.0], [0.0, 0.0], "nominal", src="robot/0", seq=1)),
-               codec.encode(Pose(0, 1, [0.0, 0.0], [0.0, 0.0], "nominal", src="robot/2", seq=2))]
+        key = keys.robot_health(run, 0)
+        bad = [b"", b"\xc1", b"not msgpack at all", msgpack.packb({"type": "health", "v": 9}),
+               codec.encode(Health(0, 1, "nominal", 0, [0], 0, src="robot/0", seq=1, t=math.nan)),
+               codec.encode(Health(0, 1, "nominal", 0, [0], 0, src="robot/2", seq=2))]
         for payload in bad:
             a.session.put(key, payload)  # raw, bypassing the codec entirely
-        a.publish(key, pose(0, 42))
+        a.publish(key, health(0, 42))
         got, msg = recv_until(b, lambda m: m.step == 42)
         assert msg is not None and got == [msg]
         assert b.rejected == len(bad)
@@ -236,10 +236,10 @@ def test_bad_bytes_are_counted_and_receiver_keeps_working():
         assert counts[codec.UNDECODABLE] == 3 and counts[codec.VERSION] == 1
         assert counts[codec.NON_FINITE] == 1 and counts[codec.SPOOFED] == 1
         # Replaying a message already seen is rejected too.
-        first = codec.encode(a.stamp(key, pose(0, 43)))
+        first = codec.encode(a.stamp(key, health(0, 43)))
         a.session.put(key, first)
         a.session.put(key, first)
-        a.publish(key, pose(0, 44))
+        a.publish(key, health(0, 44))
         got, msg = recv_until(b, lambda m: m.step == 44)
         assert [m.step for m in got] == [43, 44]
         assert b.counter.snapshot()[codec.REPLAY] == 1

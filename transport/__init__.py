@@ -29,7 +29,6 @@ from .messages import (
     Measurement,
     Message,
     Plan,
-    Pose,
     Rejoin,
     RobotStatus,
     TargetTruth,
@@ -46,6 +45,6 @@ __all__ = [
     "Fault", "LinkGate", "parse_duration", "parse_fault",
     "MemberEvent", "MembershipWatcher", "declare_alive",
     "MESSAGE_TYPES", "MODES", "SCHEMA_VERSION", "Control", "GroupEstimate", "Header", "Health",
-    "Measurement", "Message", "Plan", "Pose", "Rejoin", "RobotStatus", "TargetTruth", "Tick",
+    "Measurement", "Message", "Plan", "Rejoin", "RobotStatus", "TargetTruth", "Tick",
     "ZoneInfo",
 ]

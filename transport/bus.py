@@ -3,7 +3,7 @@
 ```python
 with Bus(loopback_settings(p0, [p1]), run, "robot/0", gate=LinkGate(now)) as bus:
     bus.subscribe(keys.team_exprs(run)[1])
-    bus.publish(keys.robot_pose(run, 0), Pose(0, step, pos, cmd, "nominal", t=t))
+    bus.publish(keys.robot_health(run, 0), Health(0, step, "nominal", 0, [0], term, t=t))
     msg = bus.recv(timeout=0.1)
 ```
 Zenoh callbacks only enqueue the raw sample; decoding, validation, gating and counting

@@ -359,6 +359,10 @@ class LinkGate:
 # ---------------------------------------------------------------- lockstep radio
 
 _MASK64 = (1 << 64) - 1
+# Each kind's stream of drop draws, by its place here. Frozen, so a seeded run drops the
+# same messages build after build: "pose", a kind no longer sent, keeps its slot.
+_DRAW_KINDS = ("truth", "status", "tick", "control", "fault", "meas", "pose", "health",
+               "rejoin", "plan", "estimate", "report")
 
 
 def _unit(*parts: int) -> float:
@@ -393,7 +397,7 @@ class LockstepRadio:
         return f.at <= t + 1e-9 and (f.until is None or t < f.until - 1e-9)
 
     def passes(self, sender: int, receiver: int, kind: str, step: int, t: float) -> bool:
-        kind_no = keys.ALL_KINDS.index(kind)
+        kind_no = _DRAW_KINDS.index(kind)
         for f in self._faults:
             if not self._active(f, t):
                 continue

@@ -6,7 +6,6 @@ rtt/<run>/world/status/<robot>     RobotStatus    sender "world"
 rtt/<run>/world/tick               Tick           sender "world"
 rtt/<run>/world/control            Control        sender "world"
 rtt/<run>/robot/<id>/meas          Measurement    sender "robot/<id>"
-rtt/<run>/robot/<id>/pose          Pose           sender "robot/<id>"
 rtt/<run>/robot/<id>/health        Health         sender "robot/<id>"
 rtt/<run>/robot/<id>/rejoin        Rejoin         sender "robot/<id>"
 rtt/<run>/group/<id>/plan          Plan           sender "robot/<id>" (the coordinator)
@@ -28,7 +27,7 @@ WORLD = "world"
 
 # Kinds carried by each key family; codec maps them to message classes.
 WORLD_KINDS = ("truth", "tick", "control", "fault")
-ROBOT_KINDS = ("meas", "pose", "health", "rejoin")
+ROBOT_KINDS = ("meas", "health", "rejoin")
 GROUP_KINDS = ("plan", "estimate")
 ALL_KINDS = ("truth", "status", "tick", "control", "fault") + ROBOT_KINDS + GROUP_KINDS + ("report",)
 
@@ -81,10 +80,6 @@ def robot_key(run: str, robot: int, kind: str) -> str:
 
 def robot_meas(run: str, robot: int) -> str:
     return robot_key(run, robot, "meas")
-
-
-def robot_pose(run: str, robot: int) -> str:
-    return robot_key(run, robot, "pose")
 
 
 def robot_health(run: str, robot: int) -> str:

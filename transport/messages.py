@@ -287,14 +287,6 @@ class FaultOrder(Header, tag="fault"):
 # ---- robot → team ----
 
 
-class Pose(Header, tag="pose"):
-    robot: RobotId
-    step: Count
-    position: Position  # [2], m
-    command: Velocity  # [2], m/s, the velocity applied at this step
-    mode: Mode
-
-
 class Measurement(Header, tag="meas"):
     robot: RobotId
     step: Count
@@ -453,7 +445,7 @@ OPTIONAL_FIELDS: dict[str, frozenset[str]] = {
     "estimate": frozenset({"owner_step"}),
 }
 
-Message = Union[Tick, TargetTruth, RobotStatus, Control, FaultOrder, Pose, Measurement, Health,
+Message = Union[Tick, TargetTruth, RobotStatus, Control, FaultOrder, Measurement, Health,
                 Rejoin, Plan, GroupEstimate, Report]
 
 MESSAGE_TYPES: dict[str, type] = {}

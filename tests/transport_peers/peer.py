@@ -2,7 +2,7 @@
 
     python peer.py --run RUN --settings JSON --robot N --mode publish|alive|stream [--count K]
 
-publish: wait for a subscriber on robot/N/pose, send K Poses (steps 1..K), then idle.
+publish: wait for a subscriber on robot/N/health, send K Healths (steps 1..K), then idle.
 alive:   declare the liveliness token alive/robot/N, print "ready", then idle.
 stream:  wait for a subscriber on robot/N/meas, send K Measurements every --period s with
          t = wall-clock time (the receiver measures one-way latency), then idle.
@@ -16,7 +16,7 @@ import json
 import sys
 import time
 
-from transport import Bus, Measurement, Pose, keys
+from transport import Bus, Health, Measurement, keys
 from transport.config import settings_from_dict
 
 
@@ -34,12 +34,12 @@ def main() -> int:
     alive = ("robot", a.robot) if a.mode == "alive" else None
     with Bus(settings, a.run, keys.robot_sender(a.robot), alive=alive, express=not a.batch) as bus:
         if a.mode == "publish":
-            key = keys.robot_pose(a.run, a.robot)
+            key = keys.robot_health(a.run, a.robot)
             if not bus.wait_matching(key, 15.0):
                 print("no subscriber", flush=True)
                 return 2
             for step in range(1, a.count + 1):
-                bus.publish(key, Pose(a.robot, step, [0.5, -0.5], [0.1, 0.0], "nominal", t=0.1 * step))
+                bus.publish(key, Health(a.robot, step, "nominal", 0, [a.robot], 0, t=0.1 * step))
         elif a.mode == "stream":
             key = keys.robot_meas(a.run, a.robot)
             if not bus.wait_matching(key, 15.0):
