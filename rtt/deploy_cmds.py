@@ -73,6 +73,7 @@ def make_certs(team) -> str:
     for h in team.hosts.values():
         addrs = ",".join(a for a in (h.address, h.world_address) if a)
         words += [f"{p.name}={addrs}" for p in h.processes()]
+        words += [f"gateway{k}={addrs}" for k in h.gateways]
     return " ".join(words)
 
 
@@ -136,8 +137,8 @@ def _deep_merge(base: dict, over: dict) -> dict:
 
 
 def write_configs(team, host: str, out: Path) -> dict[str, Path]:
-    """OUT/zenoh/<process>.json5 for each process of `host`, and `monitor.json5` for its
-    launcher. A base config (team or host `zenoh:`) is read with zenoh's own parser and the
+    """OUT/zenoh/<process>.json5 for each process of `host`, `monitor.json5` for its
+    launcher, and `gateway<K>.json5` for each gateway it lists (`rtt gateway --zenoh`). A base config (team or host `zenoh:`) is read with zenoh's own parser and the
     generated values are laid over it."""
     import zenoh
 
@@ -149,6 +150,7 @@ def write_configs(team, host: str, out: Path) -> dict[str, Path]:
     items = [(p.name, team.zenoh_config(p)) for p in team.host(host).processes()]
     if not team.host(host).world:
         items.append(("monitor", team.zenoh_config(None, monitor_of=host)))
+    items += [(f"gateway{k}", team.zenoh_config(None, gateway=k)) for k in team.host(host).gateways]
     for name, cfg in items:
         path = d / f"{name}.json5"
         # One key per line: `load_settings` looks for a `lease` key line by line.
@@ -214,7 +216,7 @@ def launch_main(args) -> int:
     except TeamError as exc:
         return _fail(f"{args.team}: {exc}")
     if team.security is not None:
-        names = [p.name for p in host.processes()]
+        names = [p.name for p in host.processes()] + [f"gateway{k}" for k in host.gateways]
         for f in [team.security.ca, *(x for n in names for x in team.security.cert(n))]:
             if not f.is_file():
                 hint = (" (a team on several machines is secured unless its file says "
@@ -231,6 +233,9 @@ def launch_main(args) -> int:
         for path in configs.values():
             print(path)
         return 0
+    for k in host.gateways:  # started by hand: each needs its drones' URIs
+        print(f"rtt launch: start gateway {k} with `rtt gateway --radio {k} --run {team.run} "
+              f"--zenoh {configs[f'gateway{k}']} --uris ...`", file=sys.stderr)
     for p in host.processes():
         for ep in team.listen(p):
             why = bindable(ep)

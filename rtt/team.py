@@ -43,7 +43,8 @@ CONNECT_RETRY = {"period_init_ms": 200, "period_max_ms": 1000, "period_increase_
 
 _TOP_KEYS = {"team", "run", "scenario", "clock", "method", "seed", "steps", "lease_ms",
              "topology", "security", "zenoh", "faults", "hosts"}
-_HOST_KEYS = {"address", "world_address", "port", "world", "robots", "router", "zenoh"}
+_HOST_KEYS = {"address", "world_address", "port", "world", "robots", "router", "zenoh",
+              "gateways"}
 _SEC_KEYS = {"ca", "certs", "verify_name"}
 # Where a team file on several machines, secured by default, finds its certificates.
 DEFAULT_CERTS = "certs"
@@ -72,6 +73,9 @@ class Host:
     robots: tuple[int, ...] = ()
     router: bool = False
     zenoh: Path | None = None
+    # Crazyradio gateways (`rtt gateway --radio K`) this host runs. Started by hand, not by
+    # `rtt launch` (each needs its drones' URIs), with the config launch writes for it.
+    gateways: tuple[int, ...] = ()
 
     def processes(self) -> list[Process]:
         """In port order: router, world, robots as listed."""
@@ -139,6 +143,13 @@ class Team:
         return sorted(i for h in self.hosts.values() for i in h.robots)
 
     @property
+    def gateway_radios(self) -> list[int]:
+        return sorted(k for h in self.hosts.values() for k in h.gateways)
+
+    def gateway_host(self, radio: int) -> Host:
+        return next(h for h in self.hosts.values() if radio in h.gateways)
+
+    @property
     def routers(self) -> list[Process]:
         return [p for p in self.processes() if p.role == "router"]
 
@@ -177,10 +188,19 @@ class Team:
         return [self.endpoint(self.process("world"), world_side=True)]
 
     # ------------------------------------------------------------------- zenoh
-    def zenoh_config(self, p: Process | None, *, monitor_of: str | None = None) -> dict:
+    def zenoh_config(self, p: Process | None, *, monitor_of: str | None = None,
+                     gateway: int | None = None) -> dict:
         """The Zenoh config (nested dict, the JSON5 file's content less its base) for process
-        `p`, or for the launcher of host `monitor_of` (it only listens for the world's stop)."""
-        if p is None:
+        `p`, for the launcher of host `monitor_of` (it only listens for the world's stop), or
+        for the Crazyradio gateway `gateway` (it talks to the robots' processes only)."""
+        if gateway is not None:
+            cert_name = f"gateway{gateway}"
+            robots = [q for q in self.processes() if q.role == "robot"]
+            dial = (self.routers if self.topology == "router" else robots)
+            cfg = {"mode": "peer", "listen": {"endpoints": []},
+                   "connect": {"endpoints": [self.endpoint(q) for q in dial]}}
+            gossip = self.topology == "router"
+        elif p is None:
             host = self.host(monitor_of)
             cert_name = host.processes()[0].name
             # A peer, not a client: a client's open fails while nothing answers yet.
@@ -214,25 +234,31 @@ class Team:
         return cfg
 
     def access_control(self) -> dict:
-        return access_control(self.run, list(self.robot_ids), [q.name for q in self.routers])
+        return access_control(self.run, list(self.robot_ids), [q.name for q in self.routers],
+                              self.gateway_radios)
 
     def base_config(self, host: str) -> Path | None:
         return self.host(host).zenoh or self.zenoh
 
 
-def access_control(run: str, robots: list[int], routers: list[str] = ()) -> dict:
+def access_control(run: str, robots: list[int], routers: list[str] = (),
+                   gateways: list[int] = ()) -> dict:
     """Zenoh ACL: who may publish what, judged by each receiver on what arrives (ingress),
     by the sender's certificate common name. Everything else is denied.
 
     Each certificate is one identity and publishes only its own keys: `world` on
     `world/**`; `robotN` on `robot/N/**`, `report/N` and `group/N/**` (and its liveliness
-    token `alive/robot/N`), so robot 1's real certificate cannot forge robot 0's plans or
-    measurements. (Receivers also check that a message's `src` names its key's owner.)
+    token `alive/robot/N`) and its drone's commands `hw/N/cmd`, so robot 1's real
+    certificate cannot forge robot 0's plans, measurements or flight commands; `gatewayK`
+    on the drone states `hw/*/state`, its status `hw/gateway/K` and its token. An e-stop
+    (`hw/estop`, of any run) is every identity's to send: stopping must never be refused.
+    (Receivers also check that a message's `src` names its key's owner.)
     Subscribing is open to every member (TLS keeps strangers out; within the team the data
     is not secret). Routers relay for others, so what they forward is allowed; a router
     applies the same rules to what it receives first-hand, which is where a forgery stops.
     """
-    p = f"rtt/{run}"
+    keys_root = "rtt"
+    p = f"{keys_root}/{run}"
     declares = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query",
                 "query", "reply", "declare_queryable"]
     rules = [
@@ -246,22 +272,37 @@ def access_control(run: str, robots: list[int], routers: list[str] = ()) -> dict
          "messages": ["liveliness_token"], "key_exprs": [f"{p}/alive/world/**"]},
         {"id": "relay", "permission": "allow", "flows": ["ingress"],
          "messages": ["put", "delete", "liveliness_token"], "key_exprs": [f"{p}/**"]},
+        {"id": "estop", "permission": "allow", "flows": ["ingress"],
+         "messages": ["put"], "key_exprs": [f"{keys_root}/*/hw/estop"]},
     ]
     subjects = [{"id": "world", "cert_common_names": ["world"]}]
-    policies = [{"id": "world", "rules": ["send", "listen", "world-pub", "world-alive"],
+    policies = [{"id": "world", "rules": ["send", "listen", "world-pub", "world-alive", "estop"],
                  "subjects": ["world"]}]
     for i in robots:
         name = f"robot{i}"
         rules += [
             {"id": f"{name}-pub", "permission": "allow", "flows": ["ingress"],
              "messages": ["put", "delete"],
-             "key_exprs": [f"{p}/robot/{i}/**", f"{p}/report/{i}", f"{p}/group/{i}/**"]},
+             "key_exprs": [f"{p}/robot/{i}/**", f"{p}/report/{i}", f"{p}/group/{i}/**",
+                           f"{p}/hw/{i}/cmd"]},
             {"id": f"{name}-alive", "permission": "allow", "flows": ["ingress"],
              "messages": ["liveliness_token"], "key_exprs": [f"{p}/alive/robot/{i}"]},
         ]
         subjects.append({"id": name, "cert_common_names": [name]})
-        policies.append({"id": name, "rules": ["send", "listen", f"{name}-pub", f"{name}-alive"],
-                         "subjects": [name]})
+        policies.append({"id": name, "rules": ["send", "listen", f"{name}-pub", f"{name}-alive",
+                                               "estop"], "subjects": [name]})
+    for k in gateways:
+        name = f"gateway{k}"
+        rules += [
+            {"id": f"{name}-pub", "permission": "allow", "flows": ["ingress"],
+             "messages": ["put", "delete"],
+             "key_exprs": [f"{p}/hw/*/state", f"{p}/hw/gateway/{k}"]},
+            {"id": f"{name}-alive", "permission": "allow", "flows": ["ingress"],
+             "messages": ["liveliness_token"], "key_exprs": [f"{p}/alive/gateway/{k}"]},
+        ]
+        subjects.append({"id": name, "cert_common_names": [name]})
+        policies.append({"id": name, "rules": ["send", "listen", f"{name}-pub", f"{name}-alive",
+                                               "estop"], "subjects": [name]})
     if routers:
         subjects.append({"id": "routers", "cert_common_names": list(routers)})
         policies.append({"id": "routers", "rules": ["send", "listen", "relay"],
@@ -320,7 +361,15 @@ def _host(name: str, data, base: Path) -> Host:
     if not 1 <= port <= 65535 - n + 1:
         raise TeamError(f"{where}.port: {port} is not a usable port for {n} processes")
     zenoh = _path(base, data["zenoh"], f"{where}.zenoh") if data.get("zenoh") else None
-    return Host(name, address, world_address, port, world, tuple(robots), router, zenoh)
+    gateways = data.get("gateways", [])
+    _type(f"{where}.gateways", gateways, list, "a list of radio numbers")
+    for k in gateways:
+        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= 255:
+            raise TeamError(f"{where}.gateways: radio numbers are integers 0..255, got {k!r}")
+    if len(set(gateways)) != len(gateways):
+        raise TeamError(f"{where}.gateways: a radio is listed twice")
+    return Host(name, address, world_address, port, world, tuple(robots), router, zenoh,
+                tuple(gateways))
 
 
 def parse_team(data, base_dir: Path = Path(".")) -> Team:
@@ -399,6 +448,12 @@ def parse_team(data, base_dir: Path = Path(".")) -> Team:
             if r in seen:
                 raise TeamError(f"hosts: robot {r} is on both {seen[r]} and {h.name}")
             seen[r] = h.name
+    radios: dict[int, str] = {}
+    for h in hosts.values():
+        for k in h.gateways:
+            if k in radios:
+                raise TeamError(f"hosts: gateway {k} is on both {radios[k]} and {h.name}")
+            radios[k] = h.name
     if not seen:
         raise TeamError("hosts: no host runs a robot")
     routers = [h.name for h in hosts.values() if h.router]

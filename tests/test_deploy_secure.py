@@ -35,7 +35,7 @@ WAIT = 10.0
 def pki(tmp_path_factory):
     d = tmp_path_factory.mktemp("pki")
     ca = certs_util.make_ca(d)
-    for name in ("world", "robot0", "robot1", "router"):
+    for name in ("world", "robot0", "robot1", "router", "gateway0"):
         certs_util.make_leaf(d, ca, name)
     stranger_ca = certs_util.make_ca(d / "stranger", "stranger-ca")
     # A stranger using a team member's name, signed by the wrong CA.
@@ -47,7 +47,7 @@ def secure_team(d: Path, pki, steps: int = 40, topology: str = "router") -> Path
     ports = free_tcp_ports(4)
     hosts = {"hub": {"address": "127.0.0.1", "port": ports[0], "router": True},
              "ground": {"address": "127.0.0.1", "port": ports[1], "world": True},
-             "a": {"address": "127.0.0.1", "port": ports[2], "robots": [0]},
+             "a": {"address": "127.0.0.1", "port": ports[2], "robots": [0], "gateways": [0]},
              "b": {"address": "127.0.0.1", "port": ports[3], "robots": [1]}}
     if topology == "mesh":
         del hosts["hub"]
@@ -184,6 +184,45 @@ def test_a_robots_certificate_publishes_only_its_own_keys(world_session):
         assert not set(got) & set(forged), got
     finally:
         robot.close()
+
+
+def _allowed_and_forged(session, run, got, arrived, allowed, forged) -> None:
+    """Re-send until every allowed key arrived; by then a forged put, sent first on the same
+    link each round, would have too."""
+    allowed = [f"rtt/{run}/{k}" for k in allowed]
+    forged = [f"rtt/{run}/{k}" for k in forged]
+    assert wait_peer(session)
+    deadline = time.monotonic() + WAIT
+    with arrived:
+        while not set(allowed) <= set(got):
+            assert time.monotonic() < deadline, got
+            for key in forged + allowed:
+                session.put(key, b"x")
+            arrived.wait(0.2)
+    assert not set(got) & set(forged), got
+
+
+def test_the_flight_keys_belong_to_their_owners(world_session):
+    """Gateways were outside the ACL: any member could publish another robot's flight
+    commands or a gateway's drone states. Robot N now commands only drone N, a gateway
+    publishes only drone states and its own status, and anyone may send the e-stop."""
+    team, endpoint, got, arrived, cfgs = world_session
+    assert (cfgs / "zenoh" / "gateway0.json5").is_file()
+    robot = member_session(cfgs / "zenoh" / "robot0.json5", endpoint)
+    try:
+        _allowed_and_forged(robot, team.run, got, arrived, ["hw/0/cmd", "hw/estop"],
+                            ["hw/1/cmd", "hw/0/state", "hw/gateway/0"])
+    finally:
+        robot.close()
+    got.clear()
+    gateway = member_session(cfgs / "zenoh" / "gateway0.json5", endpoint)
+    try:
+        _allowed_and_forged(gateway, team.run, got, arrived,
+                            ["hw/0/state", "hw/1/state", "hw/gateway/0", "hw/estop"],
+                            ["hw/0/cmd", "hw/gateway/1", "robot/0/meas", "group/0/plan",
+                             "world/control"])
+    finally:
+        gateway.close()
 
 
 def test_stranger_cannot_connect(world_session, pki):

@@ -101,7 +101,9 @@ def test_router_topology_and_security(tmp_path):
     rules = {r["id"]: r for r in acl["rules"]}
     assert rules["world-pub"]["key_exprs"] == ["rtt/r1/world/**"]
     assert set(rules["robot1-pub"]["key_exprs"]) == {"rtt/r1/robot/1/**", "rtt/r1/group/1/**",
-                                                     "rtt/r1/report/1"}
+                                                     "rtt/r1/report/1", "rtt/r1/hw/1/cmd"}
+    assert rules["estop"]["key_exprs"] == ["rtt/*/hw/estop"]  # every policy has it
+    assert all("estop" in p["rules"] for p in acl["policies"] if p["id"] != "routers")
     assert rules["robot1-alive"]["key_exprs"] == ["rtt/r1/alive/robot/1"]
     assert acl["default_permission"] == "deny"
 
@@ -114,6 +116,9 @@ def test_router_topology_and_security(tmp_path):
     (lambda d: d["hosts"]["b"].update(robots=[0]), "robot 0 is on both w and b"),
     (lambda d: d["hosts"]["b"].update(world=True), "exactly one host runs the world, found 2"),
     (lambda d: d["hosts"]["b"].update(robots=["one"]), "hosts.b.robots: robot ids are integers"),
+    (lambda d: d["hosts"]["b"].update(gateways=[300]), "hosts.b.gateways: radio numbers are"),
+    (lambda d: (d["hosts"]["b"].update(gateways=[0]), d["hosts"]["w"].update(gateways=[0])),
+     "gateway 0 is on both w and b"),
     (lambda d: d["hosts"]["b"].pop("address"), "hosts.b.address: missing"),
     (lambda d: d["hosts"]["b"].update(robots=[], world_address=None), "hosts.b: runs nothing"),
     (lambda d: d["hosts"]["w"].update(router=True), "a router needs topology: router"),
