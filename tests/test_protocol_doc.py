@@ -8,10 +8,12 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import msgpack
 import pytest
 
 from transport import codec
-from transport.messages import EVENT_KINDS, MESSAGE_TYPES, MODES, EventInfo, Header, Health, Report
+from transport.messages import (EVENT_KINDS, MESSAGE_TYPES, MODES, EventInfo, Header, Health, Limits,
+                                Measurement, Report)
 
 from doc_schema import DocError, DocSchema
 
@@ -143,8 +145,6 @@ def test_a_recorded_run_decodes_by_the_doc_alone(tmp_path):
     import collections
     import queue
 
-    import msgpack
-
     from runtime_util import Hostile
 
     doc = DocSchema()
@@ -163,3 +163,48 @@ def test_a_recorded_run_decodes_by_the_doc_alone(tmp_path):
         seen[doc.decode(key.removeprefix(prefix), msgpack.unpackb(payload, strict_map_key=False))] += 1
     # Health is sent at start-up only, maybe before this listener was subscribed.
     assert set(doc.rows) - {"Health"} <= set(seen), (sorted(doc.rows), seen)
+
+
+def _reason_row(reason: str) -> str:
+    return re.search(rf"^\| `{reason}` \| (.*) \|$", DOC, re.M).group(1).replace("\\|", "|")
+
+
+def test_the_limits_in_the_reasons_table_are_the_codecs():
+    """The doc allowed a 1e5 m range, solve_ms 1e8, 300 tags and steps ≥ 2⁶³, which the
+    codec rejects. Each limit the codec enforces is written in its row, at its value."""
+    L = Limits()
+    out, big = _reason_row("out_of_range"), _reason_row("oversize")
+    for value, documented, text, row in [
+        (L.position, 1e4, "|position| or |zone mean| > 1e4 m", out),
+        (L.speed, 1e3, "|command| > 1e3 m/s", out),
+        (4 * L.position, 4e4, "range ∉ [0, 4e4] m", out),
+        (L.bearing_tol, 1e-6, "|bearing| > π + 1e-6", out),
+        (L.position, 1e4, "`param` ∉ [0, 1e4]", out),
+        (L.members - 1, 255, "robot id ∉ [0, 255]", out),
+        (L.targets - 1, 1023, "target index ∉ [0, 1023]", out),
+        (L.zones - 1, 255, "zone index ∉ [0, 255]", out),
+        (L.max_int, 2**63 - 1, "> 2⁶³ − 1", out),
+        (L.max_time, 1e12, "`t` ∉ [0, 1e12] s", out),
+        (L.solve_ms, 1e7, "`solve_ms` ∉ [0, 1e7]", out),
+        (L.payload_bytes, 1 << 20, "payload > 1 MiB", big),
+        (L.targets, 1024, "> 1024 targets or readings", big),
+        (L.readings, 1024, "> 1024 targets or readings", big),
+        (L.members, 256, "> 256 members, view entries, groups, commands, handed entries, zones",
+         big),
+        (L.zones, 256, "zones, known zones or events", big),
+        (L.members + 1, 257, "> 257 tags in `includes`", big),
+        (L.text, 256, "> 256 chars", big),
+    ]:
+        assert value == documented and text in row, (text, value)
+
+
+@pytest.mark.parametrize("field, value", [
+    ("readings", [[0, 4.1e4, 0.0]]), ("step", 2**63), ("term", 2**63),
+])
+def test_a_value_past_a_documented_limit_is_rejected(field, value):
+    """…and the codec does reject just past each (the other side of the row above)."""
+    m = codec.to_dict(Measurement(0, 1, [0.0, 0.0], True, [(0, 1.0, 0.0)], src="robot/0", seq=1))
+    m[field] = value
+    with pytest.raises(codec.Rejected) as info:
+        codec.Decoder(run="r").decode("rtt/r/robot/0/meas", msgpack.packb(m))
+    assert info.value.reason == "out_of_range"
