@@ -195,11 +195,10 @@ class Team:
         for the Crazyradio gateway `gateway` (it talks to the robots' processes only)."""
         if gateway is not None:
             cert_name = f"gateway{gateway}"
-            robots = [q for q in self.processes() if q.role == "robot"]
-            dial = (self.routers if self.topology == "router" else robots)
+            # parse_team allows gateways only with routers (see there): dial them.
             cfg = {"mode": "peer", "listen": {"endpoints": []},
-                   "connect": {"endpoints": [self.endpoint(q) for q in dial]}}
-            gossip = self.topology == "router"
+                   "connect": {"endpoints": [self.endpoint(q) for q in self.routers]}}
+            gossip = True
         elif p is None:
             host = self.host(monitor_of)
             cert_name = host.processes()[0].name
@@ -461,6 +460,12 @@ def parse_team(data, base_dir: Path = Path(".")) -> Team:
         raise TeamError("topology: router needs a host with router: true")
     if topology == "mesh" and routers:
         raise TeamError(f"hosts.{routers[0]}.router: a router needs topology: router")
+    if topology == "mesh" and radios:
+        # A gateway listens nowhere and dials; in a mesh peers do not forward, so only the
+        # processes it dialled would reach it, and the world's or a launcher's e-stop would
+        # not. Through a router every session does.
+        k = min(radios)
+        raise TeamError(f"hosts.{radios[k]}.gateways: a gateway needs topology: router")
     addresses = {a for h in hosts.values() for a in (h.address, h.world_address) if a}
     if "security" not in data and len(addresses) > 1:
         # A team on several machines crosses a network someone else may be on: TLS and the

@@ -51,6 +51,7 @@ def secure_team(d: Path, pki, steps: int = 40, topology: str = "router") -> Path
              "b": {"address": "127.0.0.1", "port": ports[3], "robots": [1]}}
     if topology == "mesh":
         del hosts["hub"]
+        del hosts["a"]["gateways"]  # a gateway needs the router
     team = {"run": f"sec{ports[0]}", "scenario": "sensing", "clock": "sim", "seed": 1,
             "steps": steps, "topology": topology,
             "security": {"ca": str(pki["ca"].cert), "certs": str(pki["dir"])}, "hosts": hosts}
@@ -98,7 +99,7 @@ def test_secured_team_run_through_a_router(tmp_path, pki):
 def world_session(tmp_path, pki):
     """A session with the world's generated config (TLS + ACL) listening on the world's
     endpoint, subscribed to everything of the run."""
-    team = load_team(secure_team(tmp_path, pki, topology="mesh"))
+    team = load_team(secure_team(tmp_path, pki))
     paths = write_configs(team, "ground", tmp_path / "cfg")
     write_configs(team, "a", tmp_path / "cfg")
     write_configs(team, "b", tmp_path / "cfg")

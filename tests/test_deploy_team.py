@@ -119,6 +119,7 @@ def test_router_topology_and_security(tmp_path):
     (lambda d: d["hosts"]["b"].update(gateways=[300]), "hosts.b.gateways: radio numbers are"),
     (lambda d: (d["hosts"]["b"].update(gateways=[0]), d["hosts"]["w"].update(gateways=[0])),
      "gateway 0 is on both w and b"),
+    (lambda d: d["hosts"]["b"].update(gateways=[0]), "hosts.b.gateways: a gateway needs topology"),
     (lambda d: d["hosts"]["b"].pop("address"), "hosts.b.address: missing"),
     (lambda d: d["hosts"]["b"].update(robots=[], world_address=None), "hosts.b: runs nothing"),
     (lambda d: d["hosts"]["w"].update(router=True), "a router needs topology: router"),
