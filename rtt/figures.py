@@ -18,6 +18,11 @@ if TYPE_CHECKING:
 METHOD_COLORS = {"resilient": "#1f77b4", "vanilla": "#d62728", "individual": "#ff7f0e",
                  "oracle": "#2ca02c"}
 METHOD_ORDER = ("resilient", "individual", "vanilla", "oracle")
+# Line style, width and draw order per method: the lower a line is drawn, the wider it is,
+# and the top two are dashed and dotted, so where curves coincide (oracle on resilient, in
+# every figure before) each still shows.
+METHOD_LINES = {"vanilla": ("-", 3.4, 2), "resilient": ("-", 2.2, 3),
+                "individual": ("--", 1.4, 4), "oracle": (":", 1.6, 5)}
 # Mean curves spanning more than this factor get a log axis, or the low ones flatten to 0.
 LOG_SPREAD = 20.0
 
@@ -64,7 +69,8 @@ def series_panel(ax, t: np.ndarray, curves: dict[str, tuple[np.ndarray, np.ndarr
             # A band below zero has no place on a log axis: it runs to the floor instead.
             lo = np.maximum(lo, floor)
         ax.fill_between(t, lo, mean + std, color=color, alpha=0.18, linewidth=0)
-        ax.plot(t, mean, color=color, linewidth=1.6, label=method)
+        style, width, z = METHOD_LINES.get(method, ("-", 1.6, 2))
+        ax.plot(t, mean, color=color, linestyle=style, linewidth=width, zorder=z, label=method)
     if log:
         ax.set_yscale("log")
         ax.set_ylim(bottom=floor)

@@ -175,3 +175,23 @@ def test_figure_pair_goes_log_only_for_a_wide_spread(tmp_path, scale, log):
     assert ax.get_xlabel() == "time [s]"
     colours = {ln.get_label(): ln.get_color() for ln in ax.lines}
     assert colours == {"resilient": "#1f77b4", "vanilla": "#d62728"}
+
+
+def test_every_method_shows_where_the_curves_coincide(tmp_path):
+    """In every bench figure the oracle curve hid the resilient one. With equal curves for
+    all four methods, each method's colour is still on the rendered trace panel."""
+    from PIL import Image
+
+    from rtt.figures import METHOD_COLORS
+
+    rng = np.random.default_rng(2)
+    base = 0.05 + 0.01 * rng.random((3, 50))
+    cells = {m: _Cell(base, base) for m in ("resilient", "individual", "vanilla", "oracle")}
+    path = trace_mse_figure("demo", cells, tmp_path / "same.png")
+    img = np.asarray(Image.open(path).convert("RGB")).astype(int)
+    panel = img[:, : img.shape[1] // 2]  # the trace panel: no legend patch counts there...
+    panel = panel[int(0.2 * panel.shape[0]):]  # ...below the legend in its upper left
+    for method, hexcol in METHOD_COLORS.items():
+        rgb = np.array([int(hexcol[i:i + 2], 16) for i in (1, 3, 5)])
+        near = (np.abs(panel - rgb).sum(axis=2) < 40).sum()
+        assert near > 50, (method, near)
