@@ -18,25 +18,60 @@ from rtt.bench import (DOC_BEGIN, DOC_END, BenchSpec, RunKey, RunStats, is_compl
                        names_of, run_bench, run_dir, update_doc, write_summary)
 
 ROOT = Path(__file__).resolve().parent.parent
-# 5 seeds: the fewest at which every ordering comes out as it does at 10 (docs/results.md).
-SEEDS = 5
+DOC = ROOT / "docs" / "results.md"
 
 
 def _env() -> dict[str, str]:
     return dict(os.environ, OPENBLAS_NUM_THREADS="1")
 
 
+def _doc_command() -> list[str]:
+    """The bench command docs/results.md gives, as its words after `rtt`."""
+    line = re.search(r"^\.venv/bin/rtt (bench [^\n]+)$", DOC.read_text(), re.M).group(1)
+    return line.split()
+
+
+def _flag(words: list[str], name: str) -> str:
+    return words[words.index(name) + 1]
+
+
+def _block(text: str) -> str:
+    return text[text.index(DOC_BEGIN):text.index(DOC_END)]
+
+
 @pytest.fixture(scope="module")
-def cells(tmp_path_factory):
-    out = tmp_path_factory.mktemp("bench")
-    cells = {}
-    for scenario, methods in (("sensing", ("resilient", "vanilla", "oracle")),
-                              ("mixed", ("resilient", "individual", "vanilla", "oracle"))):
-        spec = BenchSpec((scenario,), methods, SEEDS, out, jobs=2)
-        result = run_bench(spec)
-        assert result.ran == SEEDS * len(methods) and not result.failed, result.failed
-        cells.update(load_cells(spec, names_of(spec.scenarios)))
-    return cells
+def doc_bench(tmp_path_factory):
+    """docs/results.md's own command, run as written but into a scratch --out and a copy
+    of the doc: the orderings below are judged on the doc's seeds, like with like."""
+    tmp = tmp_path_factory.mktemp("docbench")
+    words = _doc_command()
+    words[words.index("--out") + 1] = str(tmp / "bench")
+    words[words.index("--doc") + 1] = str(tmp / "results.md")
+    (tmp / "results.md").write_text(DOC.read_text())
+    done = subprocess.run([sys.executable, "-m", "rtt.cli", *words], env=_env(), cwd=ROOT,
+                          capture_output=True, text=True, timeout=1800)
+    assert done.returncode == 0, done.stderr
+    return tmp, words
+
+
+@pytest.fixture(scope="module")
+def cells(doc_bench):
+    tmp, words = doc_bench
+    scenarios = tuple(w for w in words[1:words.index("--seeds")])
+    spec = BenchSpec(scenarios, tuple(_flag(words, "--methods").split(",")),
+                     int(_flag(words, "--seeds")), tmp / "bench")
+    return load_cells(spec, names_of(spec.scenarios))
+
+
+SEEDS = int(_flag(_doc_command(), "--seeds"))
+
+
+def test_docs_results_table_regenerates_at_head(doc_bench):
+    """docs/results.md's command at HEAD gave other numbers than its table (comm2 vanilla
+    MSE 0.338 against 0.233): the planner had changed after the table was written. Any
+    change that moves a number must rewrite the table (run the doc's command)."""
+    tmp, _ = doc_bench
+    assert _block((tmp / "results.md").read_text()) == _block(DOC.read_text())
 
 
 def _mean_trace(cells, scenario: str, method: str) -> np.ndarray:
@@ -61,20 +96,18 @@ def test_oracle_no_worse_than_resilient_on_sensing(cells):
     assert diff <= noise, (diff, noise)
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "mixed: the one-step planner's wedge between C0 and S2 (issue #14) makes oracle about "
-    "as much worse than resilient as the noise of 5 seeds: a strict xfail until the "
-    "batched EKF, passing since, and failing by 0.0131 against 0.0131 since the QP "
-    "solver became qpOASES. Which side of the line it falls is rounding, not the method."))
+@pytest.mark.xfail(strict=True, reason=(
+    "mixed: the one-step planner's wedge between C0 and S2 (issue #14) makes oracle worse "
+    "than resilient by more than two standard errors at the doc's 10 seeds."))
 def test_oracle_no_worse_than_resilient_on_mixed(cells):
     diff, noise = _diff_and_noise(cells, "mixed", "oracle", "resilient")
     assert diff <= noise, (diff, noise)
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "mixed: individual is not worse than resilient (10 seeds: 0.098 ± 0.016 vs "
-    "0.104 ± 0.011). Sharing zone knowledge cuts attacks and time in zones, but it also "
-    "wedges robot 1 between C0 and S2 more often (7/10 vs 4/10 seeds), which costs trace."))
+    "mixed: individual is not worse than resilient (10 seeds: 0.100 ± 0.014 vs "
+    "0.104 ± 0.010, t = −0.7): knowing more zones early also wedges robot 1 between C0 "
+    "and S2 (issue #14), which costs what the shared knowledge gains."))
 def test_individual_tracks_worse_than_resilient_on_mixed(cells):
     diff, noise = _diff_and_noise(cells, "mixed", "individual", "resilient")
     assert diff > noise, (diff, noise)
