@@ -38,7 +38,8 @@ class SoloStep:
                  readings: list[Reading], knowledge: ZoneKnowledge):
         """Its own EKF on its own readings, and the single-robot plan's parameters."""
         sc = self.sc
-        est = update(predict(estimate, sc.estimator.Q), readings if sensing_ok else [], sc.sensor)
+        est = update(predict(estimate, sc.estimator.Q), readings if sensing_ok else [], sc.sensor,
+                     sc.estimator.filter)
         return est, self._plan_input(est, position, sensing_ok, knowledge)
 
     def _plan_input(self, est: Estimate, position: np.ndarray, sensing_ok: bool,

@@ -136,7 +136,8 @@ class GroupStep:
                 events += [Event(step, m.robot, "zone_known", comm_zone(k))
                            for k in sorted(m.knowledge.comm - group_k.comm)]
                 group_k = group_k | m.knowledge
-        est = update(est, [r for m in members if m.sensing_ok for r in m.readings], sc.sensor)
+        est = update(est, [r for m in members if m.sensing_ok for r in m.readings], sc.sensor,
+                     sc.estimator.filter)
         knowledge = {m.robot: pol.knows(group_k, m.knowledge) for m in members}
         owner_step = step if owner_of(term) == leader else state.owner_step
         new_state = GroupState(est, group_k, step, (leader, term), _recent(includes),

@@ -47,6 +47,7 @@ class BenchSpec:
     transport: str = "memory"  # memory | zenoh
     steps: int | None = None  # None: each scenario's own
     reports: bool = False  # also draw report.png per run (costs ~0.3 s a run)
+    filter: str | None = None  # the measurement update of every run; None: each scenario's
 
 
 @dataclass
@@ -140,9 +141,10 @@ def execute(job: tuple[RunKey, BenchSpec]) -> tuple[RunKey, str | None]:
 
 def _run_memory(key: RunKey, spec: BenchSpec, target: Path) -> None:
     from rtt.memory_run import run_memory
-    from tracking.scenario import load_scenario
+    from tracking.scenario import load_scenario, with_filter
 
-    rec = run_memory(load_scenario(key.scenario), key.method, key.seed, spec.steps)
+    rec = run_memory(with_filter(load_scenario(key.scenario), spec.filter), key.method, key.seed,
+                     spec.steps)
     write_atomic(target / "metrics.json", json.dumps(rec.to_dict()))
 
 
@@ -154,6 +156,8 @@ def _run_zenoh(key: RunKey, spec: BenchSpec, target: Path) -> None:
                "--quiet"]
         if spec.steps is not None:
             cmd += ["--steps", str(spec.steps)]
+        if spec.filter is not None:
+            cmd += ["--filter", spec.filter]
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.PIPE, text=True)
         try:
@@ -314,7 +318,7 @@ def load_cells(spec: BenchSpec, names: dict[str, str]) -> dict[str, dict[str, Ce
 def write_summary(spec: BenchSpec, cells: dict[str, dict[str, Cell]]) -> Path:
     summary = {
         "seeds": spec.seeds, "methods": list(spec.methods), "transport": spec.transport,
-        "steps": spec.steps, "std": "sample standard deviation over seeds (ddof 1)",
+        "steps": spec.steps, "filter": spec.filter, "std": "sample standard deviation over seeds (ddof 1)",
         "stats": {"mean_trace": "run mean of trace[]", "mean_mse": "run mean of mse[]",
                   "final_trace": "last trace[]", "sensing_attacks": "sensing_attack events",
                   "comm_attacks": "comm_attack events",
@@ -353,8 +357,9 @@ def results_markdown(spec: BenchSpec, cells: dict[str, dict[str, Cell]],
     from rtt.figures import ordered
 
     steps = "each scenario's steps" if spec.steps is None else f"{spec.steps} steps"
-    lines = [f"Seeds 0–{spec.seeds - 1}, {steps}, transport {spec.transport}; every cell is "
-             "mean ± sample std over seeds of one number per run.", ""]
+    update = "" if spec.filter is None else f", filter {spec.filter}"
+    lines = [f"Seeds 0–{spec.seeds - 1}, {steps}, transport {spec.transport}{update}; every "
+             "cell is mean ± sample std over seeds of one number per run.", ""]
     for name, by_method in cells.items():
         lines += [f"### {name}", "",
                   "| method | " + " | ".join(c[1] for c in _COLUMNS) + " |",

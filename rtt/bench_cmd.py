@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from tracking.methods import Method
+from tracking.scenario_spec import FILTERS
 
 EXIT_INTERRUPTED = 130
 BAR_WIDTH = 30
@@ -32,6 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "an `rtt run` with one OS process per robot")
     p.add_argument("--steps", type=int, default=None, help="default: each scenario's steps")
     p.add_argument("--reports", action="store_true", help="also draw report.png for every run")
+    p.add_argument("--filter", choices=FILTERS, default=None,
+                   help="the measurement update of every run (default: each scenario's "
+                   "estimator.filter); use a fresh --out per filter")
     p.add_argument("--doc", default=None, metavar="FILE",
                    help="also put the results table into FILE (between its bench markers, "
                    "the rest of the file is kept) and the figures into FILE's figures/ folder")
@@ -55,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     for s in args.scenario:
         load_or_exit(s)  # a bad scenario is a one-line error before any worker starts
     spec = BenchSpec(tuple(dict.fromkeys(args.scenario)), methods, args.seeds, Path(args.out),
-                     args.jobs, args.transport, args.steps, args.reports)
+                     args.jobs, args.transport, args.steps, args.reports, args.filter)
     bar = ProgressBar()
     t0 = time.perf_counter()
     result = run_bench(spec, bar)

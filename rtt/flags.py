@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 
 from tracking.methods import Method
+from tracking.scenario_spec import FILTERS
 
 FAULT_SPECS = ("kill:leader@T, kill:robotN@T, freeze:leader@T+D, cut:robotN@T+D, "
                "drop:robotN=F@T+D, delay:robotN=200ms@T+D, partition:0,1|2,3@T+D (T, D in "
@@ -13,11 +14,15 @@ FAULT_SPECS = ("kill:leader@T, kill:robotN@T, freeze:leader@T+D, cut:robotN@T+D,
 
 
 def add_team_flags(p: argparse.ArgumentParser, *, process: bool = False) -> None:
-    """--method, --seed, --clock and --fault. `process`: the help of a process that
+    """--method, --filter, --seed, --clock and --fault. `process`: the help of a process that
     `rtt run` (or `rtt launch`) starts, which carries out no process fault itself."""
     p.add_argument("--method", choices=[m.value for m in Method], default=Method.RESILIENT.value,
                    help="resilient: the paper's method (default); the others are its "
                    "baselines (see README)")
+    p.add_argument("--filter", choices=FILTERS, default=None,
+                   help="the measurement update: iekf (the default), iplf (consistent per "
+                   "update, docs/results.md) or ekf (the paper's); default: the scenario's "
+                   "estimator.filter")
     p.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
     p.add_argument("--clock", choices=["sim", "wall"], default="sim",
                    help="sim: lockstep on the world's tick, as fast as the processes allow; "

@@ -47,6 +47,7 @@ class LaunchSpec:
     # More Zenoh endpoints every process dials (an observer, a test's hostile peer).
     extra_connect: list[str] = field(default_factory=list)
     backend: str = "sim"  # sim | crazyflie-sim
+    filter: str | None = None  # --filter for every process; None: the scenario's
     env: dict[str, str] = field(default_factory=dict)  # for every child (e.g. RTT_RERUN_*)
 
 
@@ -171,6 +172,8 @@ def launch(spec: LaunchSpec, progress=None) -> int:
               "--seed", str(spec.seed), "--clock", spec.clock, "--log-level", spec.log_level]
     for f in spec.fault_specs:
         common += ["--fault", f]
+    if spec.filter is not None:
+        common += ["--filter", spec.filter]
     logs_dir = spec.out / "logs"
     logs_dir.mkdir(exist_ok=True)
     opened = []

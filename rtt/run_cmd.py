@@ -54,7 +54,9 @@ def run(args: argparse.Namespace) -> int:
     from transport.gate import cannot_fire, parse_fault
 
     os.environ.setdefault("RTT_LAUNCHED_AT", repr(time.time()))  # start-up_s counts from here
-    scenario = load_or_exit(args.scenario)
+    from tracking.scenario import with_filter
+
+    scenario = with_filter(load_or_exit(args.scenario), args.filter)
     seed = scenario.seed if args.seed is None else args.seed
     if args.steps is not None and args.steps <= 0:
         print(f"rtt run: --steps: must be positive, got {args.steps}", file=sys.stderr)
@@ -106,7 +108,8 @@ def run(args: argparse.Namespace) -> int:
 
         spec = LaunchSpec(args.scenario, len(scenario.robots), args.method, seed, out,
                           args.clock, args.steps or scenario.steps, faults, list(args.fault),
-                          extra_connect=list(args.zenoh_connect), backend=args.backend)
+                          extra_connect=list(args.zenoh_connect), backend=args.backend,
+                          filter=args.filter)
         mode = "off" if args.no_rerun else ("live" if args.viewer else "file")
         spec.env = viz.launch_env(out, mode, args.rerun_connect)
         code = launch(spec, progress)

@@ -161,10 +161,12 @@ def test_round_trip_keeps_non_defaults():
     d["sensor"]["bearing"] = {"peak": 7.0, "shape": 0.0}
     d["planner"]["weights"]["comm_slack"] = 0.0
     d["faults"] = ["kill:leader@3"]
+    d["estimator"]["filter"] = "iplf"
     s = parse_scenario(d, "mem.yaml")
     again = parse_scenario(scenario_to_dict(s), "mem.yaml")
     assert again == s
     assert (again.targets[1].sigma, again.robots[1].u_max, again.faults) == (0.25, 0.3, ("kill:leader@3",))
+    assert again.estimator.filter == "iplf"
 
 
 def test_bounds_contains_is_inclusive():
@@ -185,7 +187,7 @@ def test_defaults_fill_optional_sections():
     d["targets"][0]["motion"] = "random_walk"
     s = parse_scenario(d, "mem.yaml")
     assert s.sensor == SensorModel()
-    assert (s.estimator.Q, s.estimator.P0) == (0.05, 0.2)
+    assert (s.estimator.Q, s.estimator.P0, s.estimator.filter) == (0.05, 0.2, "iekf")
     assert (s.planner.weights.trace, s.planner.eps_comm_single) == (10.0, 0.05)
     assert s.comm_zones == () and s.faults == ()
     assert [r.u_max for r in s.robots] == [1.0, 0.25]
@@ -276,6 +278,7 @@ BAD = [
     (_set("estimator.Q", 0.0), "estimator.Q", "positive"),
     (_set("estimator.P0", -0.2), "estimator.P0", "positive"),
     (_set("estimator.R", 1.0), "estimator.R", "unknown field"),
+    (_set("estimator.filter", "ukf"), "estimator.filter", "unknown value"),
     (_set("planner.eps_sensing", 0.5), "planner.eps_sensing", "(0, 0.5)"),
     (_set("planner.eps_comm", 0.0), "planner.eps_comm", "(0, 0.5)"),
     (_set("planner.weights.trace", -1.0), "planner.weights.trace", "non-negative"),

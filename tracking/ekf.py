@@ -1,8 +1,9 @@
-"""Position-only EKF per target, with real nonlinear range/bearing measurements.
+"""Position-only filter per target, with real nonlinear range/bearing measurements.
 
 State is a plain `Estimate` (means and covariances of every target); the functions return
 new estimates and never mutate their inputs, so a coordinator can hand its state to the
-next coordinator as data.
+next coordinator as data. `update` takes the scenario's `estimator.filter`: `iekf` (the
+default) or the paper's `ekf`, both here, or `iplf` (tracking.iplf).
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import iplf
+from .scenario_spec import FILTERS
 from .sensor import (DIST_EPS2, SensorModel, inverse_variances, jacobian, noise_cov,
                      predict_measurement, wrap_angle)
 
@@ -58,20 +61,21 @@ def predict(est: Estimate, q: float) -> Estimate:
     return Estimate(est.means.copy(), est.covs + q * np.eye(2))
 
 
-# Gauss–Newton iterations of the update. At close range the bearing is far from linear
-# over the prior's spread (a robot 0.1 m from a target sees a 0.05 m error as ~30°), and a
-# single linearisation at the prior mean leaves the filter overconfident; re-linearising at
-# the updated mean (the iterated EKF) fixes most of it at a few 2×2 solves per target.
-ITERATIONS = 3
+# Gauss–Newton iterations of the `iekf` update. At close range the bearing is far from
+# linear over the prior's spread (a robot 0.1 m from a target sees a 0.05 m error as ~30°),
+# and a single linearisation at the prior mean leaves the filter overconfident;
+# re-linearising at the updated mean fixes part of it at a few 2×2 solves per target (the
+# iplf fixes the rest).
+IEKF_ITERATIONS = 3
 
 
 def update(est: Estimate, readings: list[Reading], model: SensorModel,
-           iterations: int = ITERATIONS) -> Estimate:
-    """Stack every reading of a target into one update: S = H P Hᵀ + R, K = P Hᵀ S⁻¹,
-    re-linearised at the updated mean `iterations` times (1 = the plain EKF).
+           filter: str = FILTERS[0]) -> Estimate:
+    """Every reading of a target in one update, by the rule `filter` (FILTERS).
 
     Targets with the same number of readings are updated together as one batch of arrays:
     the reading-by-reading form took 16 ms of a 16-robot coordinator's 31 ms step."""
+    batch = _BATCH[filter]
     out = est.copy()
     by_target: dict[int, list[Reading]] = {}
     for r in readings:
@@ -85,15 +89,15 @@ def update(est: Estimate, readings: list[Reading], model: SensorModel,
                           float).reshape(len(targets), n, 2)
         z = np.array([[r.z for r in by_target[j]] for j in targets],
                      float).reshape(len(targets), 2 * n)
-        out.means[idx], out.covs[idx] = _update_batch(est.means[idx], est.covs[idx], robots,
-                                                      z, model, iterations)
+        out.means[idx], out.covs[idx] = batch(est.means[idx], est.covs[idx], robots, z, model)
     return out
 
 
-def _update_batch(prior_mean: np.ndarray, p_prior: np.ndarray, robots: np.ndarray,
-                  z: np.ndarray, model: SensorModel, iterations: int):
+def _ekf_batch(prior_mean: np.ndarray, p_prior: np.ndarray, robots: np.ndarray,
+               z: np.ndarray, model: SensorModel, iterations: int):
     """T targets with n readings each: means (T, 2), covs (T, 2, 2), robots (T, n, 2),
-    z (T, 2n) as [range, bearing] pairs."""
+    z (T, 2n) as [range, bearing] pairs. S = H P Hᵀ + R, K = P Hᵀ S⁻¹, re-linearised at
+    the updated mean `iterations` times (1: the plain EKF)."""
     # R is taken at the prior mean: the noise model, not the linearisation point.
     d0 = robots - prior_mean[:, None, :]
     q_r, q_b = inverse_variances(np.sqrt(np.einsum("tij,tij->ti", d0, d0) + DIST_EPS2), model)
@@ -112,6 +116,18 @@ def _update_batch(prior_mean: np.ndarray, p_prior: np.ndarray, robots: np.ndarra
         mean = prior_mean + np.einsum("tij,tj->ti", k, lin)
     p_post = p_prior - k @ s @ np.swapaxes(k, 1, 2)
     return mean, 0.5 * (p_post + np.swapaxes(p_post, 1, 2))
+
+
+_BATCH = {
+    "iekf": lambda m, p, r, z, model: _ekf_batch(m, p, r, z, model, IEKF_ITERATIONS),
+    # Started at the iterated EKF's posterior: from the prior, the first regression of a
+    # robot inside the prior's spread sees bearings all round and learns almost nothing
+    # (measured: MSE 0.118 against 0.084 m² at 0.1 m, nees_bench's geometry).
+    "iplf": lambda m, p, r, z, model: iplf.update_batch(
+        m, p, r, z, model, start=_ekf_batch(m, p, r, z, model, IEKF_ITERATIONS)),
+    "ekf": lambda m, p, r, z, model: _ekf_batch(m, p, r, z, model, 1),
+}
+assert tuple(_BATCH) == FILTERS
 
 
 def posterior_cov_information(p_prior: np.ndarray, robots: np.ndarray, target: np.ndarray,

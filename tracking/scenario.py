@@ -9,6 +9,7 @@ Pure: numpy and PyYAML only.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -71,6 +72,14 @@ def load_scenario(name_or_path: str) -> Scenario:
     return parse_yaml(text, label)
 
 
+def with_filter(s: Scenario, name: str | None) -> Scenario:
+    """The scenario with its measurement update set to `name` (FILTERS); None keeps the
+    file's `estimator.filter`. The `--filter` flag of `rtt run`, its processes and `rtt bench`."""
+    if name is None or name == s.estimator.filter:
+        return s
+    return dataclasses.replace(s, estimator=dataclasses.replace(s.estimator, filter=name))
+
+
 def shipped_scenarios() -> list[tuple[str, str]]:
     """(name, description) of every shipped scenario, sorted by name."""
     return [(n, load_scenario(n).description) for n in _shipped_names()]
@@ -96,7 +105,7 @@ def scenario_to_dict(s: Scenario) -> dict:
         "assignment": [list(row) for row in s.assignment],
         "sensor": {k: {"peak": getattr(s.sensor, k).peak, "shape": getattr(s.sensor, k).shape}
                    for k in ("range", "bearing")},
-        "estimator": {"Q": s.estimator.Q, "P0": s.estimator.P0},
+        "estimator": {"Q": s.estimator.Q, "P0": s.estimator.P0, "filter": s.estimator.filter},
         "planner": {
             "weights": {k: getattr(s.planner.weights, k)
                         for k in ("control", "trace", "sensing_slack", "comm_slack")},

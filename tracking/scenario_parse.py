@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from tracking.scenario_spec import (DEFAULT_TARGET_SIGMA, MOTIONS, AttackSpec, Bounds,
-                                    EstimatorSpec, PlannerSpec, PlannerWeights, RobotSpec,
+from tracking.scenario_spec import (DEFAULT_TARGET_SIGMA, FILTERS, MOTIONS, AttackSpec,
+                                    Bounds, EstimatorSpec, PlannerSpec, PlannerWeights, RobotSpec,
                                     Scenario, ScenarioError, TargetSpec)
 from tracking.sensor import Channel, SensorModel
 from tracking.zones import CommZone, SensingZone
@@ -290,11 +290,13 @@ def parse_scenario(data: dict, source: str) -> Scenario:
 
     sensor = _parse_sensor(c, c.optional(data, "sensor", {}))
 
-    est = c.mapping(c.optional(data, "estimator", {}), "estimator", (), ("Q", "P0"))
+    est = c.mapping(c.optional(data, "estimator", {}), "estimator", (), ("Q", "P0", "filter"))
     d_est = EstimatorSpec()
     estimator = EstimatorSpec(
         Q=c.number(c.optional(est, "Q", d_est.Q), "estimator.Q", positive=True),
         P0=c.number(c.optional(est, "P0", d_est.P0), "estimator.P0", positive=True),
+        filter=c.string(c.optional(est, "filter", d_est.filter), "estimator.filter",
+                        choices=FILTERS),
     )
 
     planner = _parse_planner(c, c.optional(data, "planner", {}))

@@ -16,6 +16,10 @@ from tracking.weights import Weights
 from tracking.zones import CommZone, SensingZone
 
 MOTIONS = ("linear", "random_walk")
+# The measurement update (tracking.ekf.update): iekf, the default, tracks best in the bench;
+# iplf is consistent per update at close range but pessimistic over a run with the paper's
+# Q (docs/results.md, "Filters"); ekf is the paper's single linearisation.
+FILTERS = ("iekf", "iplf", "ekf")
 DEFAULT_TARGET_SIGMA = 0.1
 
 
@@ -58,6 +62,7 @@ class TargetSpec:
 class EstimatorSpec:
     Q: float = 0.05
     P0: float = 0.2
+    filter: str = FILTERS[0]
 
 
 PlannerWeights = Weights  # the scenario's `planner.weights`, as the planner takes them

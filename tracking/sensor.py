@@ -98,6 +98,30 @@ def measure(robot: np.ndarray, target: np.ndarray, model: SensorModel,
     return z
 
 
+def reported_range_moments(dist, q_r):
+    """Mean and variance of the range a sensor reports, max(0, dist + ε) with
+    ε ~ N(0, 1/q_r) (`measure`): a rectified Gaussian. Close to a target the clamp biases the
+    reading outward (0.1 m away with σ = 0.26 m its mean is 0.16 m), so a filter that takes
+    the reading for dist + ε moves its estimate away from the robot; numpy arrays in, out."""
+    sigma = 1.0 / np.sqrt(q_r)
+    a = dist / sigma
+    cdf = 0.5 * (1.0 + _erf(a / math.sqrt(2.0)))
+    pdf = np.exp(-0.5 * a * a) / math.sqrt(2.0 * math.pi)
+    mean = dist * cdf + sigma * pdf
+    second = (dist * dist + sigma * sigma) * cdf + dist * sigma * pdf
+    # Far from the clamp this is σ² to rounding; the floor keeps a variance positive.
+    return mean, np.maximum(second - mean * mean, 1e-12 * sigma * sigma)
+
+
+def _erf(x):
+    """erf, elementwise, to 1.5e-7 (Abramowitz & Stegun 7.1.26): numpy has none and the
+    filter needs no more."""
+    t = 1.0 / (1.0 + 0.3275911 * np.abs(x))
+    poly = t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027
+                                                                          + t * 1.061405429))))
+    return np.sign(x) * (1.0 - poly * np.exp(-x * x))
+
+
 def wrap_angle(a):
     """Angle(s) in (−π, π]."""
     if np.ndim(a) == 0:
