@@ -6,9 +6,10 @@ import sys
 
 import numpy as np
 import pytest
+import yaml
 
 from rtt.memory_run import run_memory
-from tracking.scenario import load_scenario
+from tracking.scenario import SCENARIO_DIR, load_scenario
 
 
 @pytest.fixture(scope="module")
@@ -81,12 +82,41 @@ def test_jammed_robot_escapes_far_enough_to_recover():
     for seed in range(3):
         m = run_memory(sc, "resilient", seed).to_dict()
         for r, per in m["per_robot"].items():
-            modes = per["mode"]
-            longest = run = 0
-            for x in modes:
-                run = run + 1 if x in ("jammed", "escaping") else 0
-                longest = max(longest, run)
+            longest = _longest(per["mode"], ("jammed", "escaping"))
             assert longest < 60, (seed, r, longest)  # under 6 s without a radio
+
+
+def _longest(modes, kinds) -> int:
+    longest = run = 0
+    for x in modes:
+        run = run + 1 if x in kinds else 0
+        longest = max(longest, run)
+    return longest
+
+
+def test_a_blind_robot_escapes_far_enough_to_recover(tmp_path):
+    """A narrow sensing zone (cov 0.1) on a convoy's lane: its ε1 = 0.05 margin (0.62 m) ends
+    inside the 0.69 m where the field stays above recover_eps, and a blind robot, which adds
+    nothing to the trace, rested there blind for the rest of the run (trace 20 m²). While a
+    robot is blind its plan's margin clears the recovery region, so every robot sees again."""
+    from tracking.scenario_parse import parse_scenario
+
+    data = yaml.safe_load((SCENARIO_DIR / "sensing.yaml").read_text())
+    data.update(name="convoy", steps=400, bounds={"x": [-7.0, 4.0], "y": [-3.0, 3.0]},
+                u_max=0.5, assignment=[[1, 0, 0], [0, 1, 0], [0, 0, 1]],
+                attack={"period": 1.0, "recover_eps": 0.15})
+    data["robots"] = [{"id": i, "start": [-1.8 - 1.5 * i, 0.5 if i % 2 else -0.5]}
+                      for i in range(3)]
+    data["targets"] = [{"id": i, "start": [-1.5 - 1.5 * i, 0.0], "velocity": [0.1, 0.0],
+                        "motion": "linear"} for i in range(3)]
+    data["planner"]["eps_sensing"] = 0.05
+    data["zones"]["sensing"] = [{"mean": [0.0, 0.0], "cov": [0.1, 0.1], "clearance": 0.1}]
+    sc = parse_scenario(data, str(tmp_path / "convoy.yaml"))
+    for seed in range(2):
+        m = run_memory(sc, "resilient", seed).to_dict()
+        assert max(m["trace"]) < 2.0, seed
+        for r, per in m["per_robot"].items():
+            assert _longest(per["mode"], ("sensing_attacked",)) < 100, (seed, r)  # 10 s
 
 
 def test_a_coordinator_jammed_briefly_keeps_its_team_and_its_term():

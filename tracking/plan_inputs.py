@@ -64,11 +64,29 @@ def plan_input(scenario: Scenario, robot_ids: Sequence[int], positions: Mapping[
         comm_zones=list(scenario.comm_zones),
         sensing_mask=sens_mask,
         comm_mask=comm_mask,
-        eps_sensing=pl.eps_sensing,
+        eps_sensing=_blind_risk(scenario, [i for i in ids if i in set(active)
+                                            and not can_sense.get(i, False)], knowledge),
         eps_comm=_lone_risk(scenario, ids, knowledge) if single else pl.eps_comm,
         weights=_weights(scenario, escape),
         use_c_star=not single,
     )
+
+
+def _blind_risk(scenario: Scenario, blind, knowledge: Mapping[int, ZoneKnowledge]) -> float:
+    """ε1 of a plan: `eps_sensing`, made stricter while a robot of it is blind (sensing-
+    attacked) and the margin of a sensing zone it knows would end inside that zone's
+    no-recovery region (φ ≥ recover_eps): the sensing counterpart of `_lone_risk`.
+
+    A blind robot adds nothing to the trace term, so it rests where the margin leaves it; a
+    margin short of the recovery radius left it blind for good (a zone of cov 0.1 with
+    ε1 = 0.05 and recover_eps 0.15: margin 0.62 m against a 0.69 m recovery radius; three
+    escorts of a convoy sat blind at it for the rest of the run). ε1 is one number per plan,
+    so the group's other robots keep the wider margin too until the blind one recovers.
+    """
+    eps = scenario.planner.eps_sensing
+    needed = max((recovery_coefficient(scenario.sensing_zones[l].cov, scenario.attack.recover_eps)
+                  for i in blind for l in knowledge[i].sensing), default=0.0)
+    return min(eps, risk_for_coefficient(RECOVERY_CUSHION * needed)) if needed > 0 else eps
 
 
 def _lone_risk(scenario: Scenario, ids, knowledge: Mapping[int, ZoneKnowledge]) -> float:
