@@ -468,3 +468,14 @@ def test_a_plain_install_runs_a_shipped_scenario_from_another_directory(tmp_path
                          capture_output=True, text=True, cwd=elsewhere, env=env, timeout=300)
     assert run.returncode == 0, run.stdout + run.stderr
     assert (elsewhere / "out" / "metrics.json").is_file()
+
+
+def test_the_convoys_of_results_md_load_and_say_what_they_are():
+    """benchmarks/convoys/ holds the collaboration study of docs/results.md; its command
+    runs them by path, so a file the schema refuses would break the doc's figures."""
+    files = sorted((SCENARIO_DIR.parents[1] / "benchmarks" / "convoys").glob("*.yaml"))
+    assert len(files) == 6
+    for f in files:
+        s = load_scenario(str(f))
+        assert s.name == f.stem and len(s.robots) == len(s.targets) >= 3
+        assert len(s.sensing_zones) == 1 and not s.comm_zones

@@ -1,0 +1,66 @@
+# A convoy built to show where sharing zone knowledge pays (docs/results.md).
+name: convoy5-cov0.2-0.5s
+description: '5 robots escort 5 targets down one lane through a sensing zone: the first attacked warns
+  the others (docs/results.md, collaboration)'
+dt: 0.1
+steps: 600
+seed: 0
+bounds:
+  x: [-7.5, 4.0]
+  y: [-3.0, 3.0]
+u_max: 0.5
+robots:
+- id: 0
+  start: [-1.8, -0.5]
+- id: 1
+  start: [-2.8, 0.5]
+- id: 2
+  start: [-3.8, -0.5]
+- id: 3
+  start: [-4.8, 0.5]
+- id: 4
+  start: [-5.8, -0.5]
+targets:
+- id: 0
+  start: [-1.5, 0.0]
+  velocity: [0.1, 0.0]
+  motion: linear
+- id: 1
+  start: [-2.5, 0.0]
+  velocity: [0.1, 0.0]
+  motion: linear
+- id: 2
+  start: [-3.5, 0.0]
+  velocity: [0.1, 0.0]
+  motion: linear
+- id: 3
+  start: [-4.5, 0.0]
+  velocity: [0.1, 0.0]
+  motion: linear
+- id: 4
+  start: [-5.5, 0.0]
+  velocity: [0.1, 0.0]
+  motion: linear
+assignment:
+- [1, 0, 0, 0, 0]
+- [0, 1, 0, 0, 0]
+- [0, 0, 1, 0, 0]
+- [0, 0, 0, 1, 0]
+- [0, 0, 0, 0, 1]
+sensor:
+  range: {peak: 15.0, shape: 0.2}
+  bearing: {peak: 15.0, shape: 0.2}
+estimator: {Q: 0.05, P0: 0.2}
+planner:
+  weights: {control: 0.05, trace: 10.0, sensing_slack: 100.0, comm_slack: 100.0}
+  eps_sensing: 0.05
+  eps_comm: 0.05
+  eps_comm_single: 0.05
+zones:
+  sensing:
+  - mean: [0.0, 0.0]
+    cov: [0.2, 0.2]
+    clearance: 0.1
+  comm: []
+attack: {period: 0.5, recover_eps: 0.1}
+faults: []
