@@ -329,6 +329,29 @@ def _unknown(where: str, data: dict, allowed: set[str]) -> None:
         raise TeamError(f"{where}: unknown field {extra[0]!r} (known: {', '.join(sorted(allowed))})")
 
 
+def _owners(hosts: dict[str, Host], field: str, what: str) -> dict[int, str]:
+    """Which host holds each robot (or gateway) id; an id on two hosts is an error."""
+    owner: dict[int, str] = {}
+    for h in hosts.values():
+        for k in getattr(h, field):
+            if k in owner:
+                raise TeamError(f"hosts: {what} {k} is on both {owner[k]} and {h.name}")
+            owner[k] = h.name
+    return owner
+
+
+def _small_ids(data: dict, where: str, what: str, one: str) -> list[int]:
+    """`where` (a host's `robots` or `gateways`): a list of distinct integers 0..255, the
+    range of an id on the wire."""
+    ids = data.get(where.rsplit(".", 1)[1], [])
+    _type(where, ids, list, f"a list of {what}")
+    for k in ids:
+        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= 255:
+            raise TeamError(f"{where}: {what} are integers 0..255, got {k!r}")
+    if len(set(ids)) != len(ids):
+        raise TeamError(f"{where}: {one} is listed twice")
+    return ids
+
 def _host(name: str, data, base: Path) -> Host:
     where = f"hosts.{name}"
     if not isinstance(name, str) or not _NAME_RE.match(name):
@@ -345,13 +368,7 @@ def _host(name: str, data, base: Path) -> Host:
         if a is not None and (not a or any(c in a for c in " /,")):
             raise TeamError(f"{where}.{label}: not an address: {a!r}")
     port = _type(f"{where}.port", data.get("port", DEFAULT_PORT), int, "a port number")
-    robots = data.get("robots", [])
-    _type(f"{where}.robots", robots, list, "a list of robot ids")
-    for r in robots:
-        if isinstance(r, bool) or not isinstance(r, int) or not 0 <= r <= 255:
-            raise TeamError(f"{where}.robots: robot ids are integers 0..255, got {r!r}")
-    if len(set(robots)) != len(robots):
-        raise TeamError(f"{where}.robots: a robot is listed twice")
+    robots = _small_ids(data, f"{where}.robots", "robot ids", "a robot")
     world = _type(f"{where}.world", data.get("world", False), bool, "true or false")
     router = _type(f"{where}.router", data.get("router", False), bool, "true or false")
     n = len(robots) + world + router
@@ -360,13 +377,7 @@ def _host(name: str, data, base: Path) -> Host:
     if not 1 <= port <= 65535 - n + 1:
         raise TeamError(f"{where}.port: {port} is not a usable port for {n} processes")
     zenoh = _path(base, data["zenoh"], f"{where}.zenoh") if data.get("zenoh") else None
-    gateways = data.get("gateways", [])
-    _type(f"{where}.gateways", gateways, list, "a list of radio numbers")
-    for k in gateways:
-        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= 255:
-            raise TeamError(f"{where}.gateways: radio numbers are integers 0..255, got {k!r}")
-    if len(set(gateways)) != len(gateways):
-        raise TeamError(f"{where}.gateways: a radio is listed twice")
+    gateways = _small_ids(data, f"{where}.gateways", "radio numbers", "a radio")
     return Host(name, address, world_address, port, world, tuple(robots), router, zenoh,
                 tuple(gateways))
 
@@ -441,18 +452,8 @@ def parse_team(data, base_dir: Path = Path(".")) -> Team:
     if len(worlds) != 1:
         raise TeamError(f"hosts: exactly one host runs the world, found {len(worlds)}"
                         + (f" ({', '.join(worlds)})" if worlds else ""))
-    seen: dict[int, str] = {}
-    for h in hosts.values():
-        for r in h.robots:
-            if r in seen:
-                raise TeamError(f"hosts: robot {r} is on both {seen[r]} and {h.name}")
-            seen[r] = h.name
-    radios: dict[int, str] = {}
-    for h in hosts.values():
-        for k in h.gateways:
-            if k in radios:
-                raise TeamError(f"hosts: gateway {k} is on both {radios[k]} and {h.name}")
-            radios[k] = h.name
+    seen = _owners(hosts, "robots", "robot")
+    radios = _owners(hosts, "gateways", "gateway")
     if not seen:
         raise TeamError("hosts: no host runs a robot")
     routers = [h.name for h in hosts.values() if h.router]
