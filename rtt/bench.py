@@ -318,7 +318,8 @@ def load_cells(spec: BenchSpec, names: dict[str, str]) -> dict[str, dict[str, Ce
 def write_summary(spec: BenchSpec, cells: dict[str, dict[str, Cell]]) -> Path:
     summary = {
         "seeds": spec.seeds, "methods": list(spec.methods), "transport": spec.transport,
-        "steps": spec.steps, "filter": spec.filter, "std": "sample standard deviation over seeds (ddof 1)",
+        "steps": spec.steps, "filter": spec.filter,
+        "std": "sample standard deviation over seeds (ddof 1)",
         "stats": {"mean_trace": "run mean of trace[]", "mean_mse": "run mean of mse[]",
                   "final_trace": "last trace[]", "sensing_attacks": "sensing_attack events",
                   "comm_attacks": "comm_attack events",

@@ -138,8 +138,9 @@ def _deep_merge(base: dict, over: dict) -> dict:
 
 def write_configs(team, host: str, out: Path) -> dict[str, Path]:
     """OUT/zenoh/<process>.json5 for each process of `host`, `monitor.json5` for its
-    launcher, and `gateway<K>.json5` for each gateway it lists (`rtt gateway --zenoh`). A base config (team or host `zenoh:`) is read with zenoh's own parser and the
-    generated values are laid over it."""
+    launcher, and `gateway<K>.json5` for each gateway it lists (`rtt gateway --zenoh`). A
+    base config (team or host `zenoh:`) is read with zenoh's own parser and the generated
+    values are laid over it."""
     import zenoh
 
     d = out / "zenoh"

@@ -26,8 +26,10 @@ def _env() -> dict[str, str]:
 
 
 def _doc_command() -> list[str]:
-    """The bench command docs/results.md gives, as its words after `rtt`."""
-    line = re.search(r"^\.venv/bin/rtt (bench [^\n]+)$", DOC.read_text(), re.M).group(1)
+    """The bench command that writes docs/results.md's table (the one with --doc), as its
+    words after `rtt`."""
+    line = re.search(r"^\.venv/bin/rtt (bench [^\n]+ --doc [^\n]+)$", DOC.read_text(),
+                     re.M).group(1)
     return line.split()
 
 

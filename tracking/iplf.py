@@ -3,8 +3,8 @@
 An EKF linearises range/bearing at one point, and close to a target that point says little:
 0.1 m from a target a 0.05 m error turns the bearing by ~30°, and the range folds at 0. The
 EKF (and, less so, the iterated EKF) then reports a covariance far smaller than its error
-(Monte Carlo NEES 13–60 at 0.1 m, benchmarks/nees_bench.py). Here the measurement model is fitted
-instead of differentiated: a statistical linear regression of the reading on the target's
+(Monte Carlo NEES 13–60 at 0.1 m, benchmarks/nees_bench.py). Here the measurement model is
+fitted instead of differentiated: a statistical linear regression of the reading on the target's
 position over a Gauss–Hermite grid of the current posterior, z ≈ A x + b + e with e's
 covariance Ω the noise plus the fit's own residual; the Kalman update with that linear model
 is repeated at the new posterior (García-Fernández et al., "Posterior linearization filter",

@@ -64,8 +64,8 @@ def plan_input(scenario: Scenario, robot_ids: Sequence[int], positions: Mapping[
         comm_zones=list(scenario.comm_zones),
         sensing_mask=sens_mask,
         comm_mask=comm_mask,
-        eps_sensing=_blind_risk(scenario, [i for i in ids if i in set(active)
-                                            and not can_sense.get(i, False)], knowledge),
+        eps_sensing=_blind_risk(scenario, [i for i, a in zip(ids, act)
+                                            if a and not can_sense.get(i, False)], knowledge),
         eps_comm=_lone_risk(scenario, ids, knowledge) if single else pl.eps_comm,
         weights=_weights(scenario, escape),
         use_c_star=not single,
