@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from transport import keys
 from transport.gate import parse_fault
 
 DEFAULT_PORT = 7447
@@ -146,9 +147,6 @@ class Team:
     def gateway_radios(self) -> list[int]:
         return sorted(k for h in self.hosts.values() for k in h.gateways)
 
-    def gateway_host(self, radio: int) -> Host:
-        return next(h for h in self.hosts.values() if radio in h.gateways)
-
     @property
     def routers(self) -> list[Process]:
         return [p for p in self.processes() if p.role == "router"]
@@ -256,8 +254,7 @@ def access_control(run: str, robots: list[int], routers: list[str] = (),
     is not secret). Routers relay for others, so what they forward is allowed; a router
     applies the same rules to what it receives first-hand, which is where a forgery stops.
     """
-    keys_root = "rtt"
-    p = f"{keys_root}/{run}"
+    p = f"{keys.ROOT}/{run}"
     declares = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query",
                 "query", "reply", "declare_queryable"]
     rules = [
@@ -265,43 +262,34 @@ def access_control(run: str, robots: list[int], routers: list[str] = (),
          "messages": ["put", "delete", "liveliness_token", *declares], "key_exprs": [f"{p}/**"]},
         {"id": "listen", "permission": "allow", "flows": ["ingress"], "messages": declares,
          "key_exprs": [f"{p}/**"]},
-        {"id": "world-pub", "permission": "allow", "flows": ["ingress"],
-         "messages": ["put", "delete"], "key_exprs": [f"{p}/world/**"]},
-        {"id": "world-alive", "permission": "allow", "flows": ["ingress"],
-         "messages": ["liveliness_token"], "key_exprs": [f"{p}/alive/world/**"]},
         {"id": "relay", "permission": "allow", "flows": ["ingress"],
          "messages": ["put", "delete", "liveliness_token"], "key_exprs": [f"{p}/**"]},
         {"id": "estop", "permission": "allow", "flows": ["ingress"],
-         "messages": ["put"], "key_exprs": [f"{keys_root}/*/hw/estop"]},
+         "messages": ["put"], "key_exprs": [f"{keys.ROOT}/*/hw/estop"]},
     ]
-    subjects = [{"id": "world", "cert_common_names": ["world"]}]
-    policies = [{"id": "world", "rules": ["send", "listen", "world-pub", "world-alive", "estop"],
-                 "subjects": ["world"]}]
+    subjects: list[dict] = []
+    policies: list[dict] = []
+
+    def identity(name: str, publishes: list[str], token: str) -> None:
+        """One certificate: its own keys to publish, its liveliness token, and the shared
+        rules (send, listen, the e-stop)."""
+        rules.extend([
+            {"id": f"{name}-pub", "permission": "allow", "flows": ["ingress"],
+             "messages": ["put", "delete"], "key_exprs": publishes},
+            {"id": f"{name}-alive", "permission": "allow", "flows": ["ingress"],
+             "messages": ["liveliness_token"], "key_exprs": [token]},
+        ])
+        subjects.append({"id": name, "cert_common_names": [name]})
+        policies.append({"id": name, "rules": ["send", "listen", f"{name}-pub", f"{name}-alive",
+                                               "estop"], "subjects": [name]})
+
+    identity("world", [f"{p}/world/**"], f"{p}/alive/world/**")
     for i in robots:
-        name = f"robot{i}"
-        rules += [
-            {"id": f"{name}-pub", "permission": "allow", "flows": ["ingress"],
-             "messages": ["put", "delete"],
-             "key_exprs": [f"{p}/robot/{i}/**", f"{p}/report/{i}", f"{p}/group/{i}/**",
-                           f"{p}/hw/{i}/cmd"]},
-            {"id": f"{name}-alive", "permission": "allow", "flows": ["ingress"],
-             "messages": ["liveliness_token"], "key_exprs": [f"{p}/alive/robot/{i}"]},
-        ]
-        subjects.append({"id": name, "cert_common_names": [name]})
-        policies.append({"id": name, "rules": ["send", "listen", f"{name}-pub", f"{name}-alive",
-                                               "estop"], "subjects": [name]})
+        identity(f"robot{i}", [f"{p}/robot/{i}/**", f"{p}/report/{i}", f"{p}/group/{i}/**",
+                               f"{p}/hw/{i}/cmd"], f"{p}/alive/robot/{i}")
     for k in gateways:
-        name = f"gateway{k}"
-        rules += [
-            {"id": f"{name}-pub", "permission": "allow", "flows": ["ingress"],
-             "messages": ["put", "delete"],
-             "key_exprs": [f"{p}/hw/*/state", f"{p}/hw/gateway/{k}"]},
-            {"id": f"{name}-alive", "permission": "allow", "flows": ["ingress"],
-             "messages": ["liveliness_token"], "key_exprs": [f"{p}/alive/gateway/{k}"]},
-        ]
-        subjects.append({"id": name, "cert_common_names": [name]})
-        policies.append({"id": name, "rules": ["send", "listen", f"{name}-pub", f"{name}-alive",
-                                               "estop"], "subjects": [name]})
+        identity(f"gateway{k}", [f"{p}/hw/*/state", f"{p}/hw/gateway/{k}"],
+                 f"{p}/alive/gateway/{k}")
     if routers:
         subjects.append({"id": "routers", "cert_common_names": list(routers)})
         policies.append({"id": "routers", "rules": ["send", "listen", "relay"],
@@ -340,10 +328,11 @@ def _owners(hosts: dict[str, Host], field: str, what: str) -> dict[int, str]:
     return owner
 
 
-def _small_ids(data: dict, where: str, what: str, one: str) -> list[int]:
-    """`where` (a host's `robots` or `gateways`): a list of distinct integers 0..255, the
-    range of an id on the wire."""
-    ids = data.get(where.rsplit(".", 1)[1], [])
+def _small_ids(data: dict, where: str, key: str, what: str, one: str) -> list[int]:
+    """`data[key]` (a host's `robots` or `gateways`): a list of distinct integers 0..255,
+    the range of an id on the wire."""
+    where = f"{where}.{key}"
+    ids = data.get(key, [])
     _type(where, ids, list, f"a list of {what}")
     for k in ids:
         if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= 255:
@@ -351,6 +340,7 @@ def _small_ids(data: dict, where: str, what: str, one: str) -> list[int]:
     if len(set(ids)) != len(ids):
         raise TeamError(f"{where}: {one} is listed twice")
     return ids
+
 
 def _host(name: str, data, base: Path) -> Host:
     where = f"hosts.{name}"
@@ -368,7 +358,7 @@ def _host(name: str, data, base: Path) -> Host:
         if a is not None and (not a or any(c in a for c in " /,")):
             raise TeamError(f"{where}.{label}: not an address: {a!r}")
     port = _type(f"{where}.port", data.get("port", DEFAULT_PORT), int, "a port number")
-    robots = _small_ids(data, f"{where}.robots", "robot ids", "a robot")
+    robots = _small_ids(data, where, "robots", "robot ids", "a robot")
     world = _type(f"{where}.world", data.get("world", False), bool, "true or false")
     router = _type(f"{where}.router", data.get("router", False), bool, "true or false")
     n = len(robots) + world + router
@@ -377,7 +367,7 @@ def _host(name: str, data, base: Path) -> Host:
     if not 1 <= port <= 65535 - n + 1:
         raise TeamError(f"{where}.port: {port} is not a usable port for {n} processes")
     zenoh = _path(base, data["zenoh"], f"{where}.zenoh") if data.get("zenoh") else None
-    gateways = _small_ids(data, f"{where}.gateways", "radio numbers", "a radio")
+    gateways = _small_ids(data, where, "gateways", "radio numbers", "a radio")
     return Host(name, address, world_address, port, world, tuple(robots), router, zenoh,
                 tuple(gateways))
 
