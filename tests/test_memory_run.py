@@ -6,7 +6,6 @@ import sys
 
 import numpy as np
 import pytest
-import yaml
 
 from rtt.memory_run import run_memory
 from tracking.scenario import SCENARIO_DIR, load_scenario
@@ -94,24 +93,16 @@ def _longest(modes, kinds) -> int:
     return longest
 
 
-def test_a_blind_robot_escapes_far_enough_to_recover(tmp_path):
-    """A narrow sensing zone (cov 0.1) on a convoy's lane: its ε1 = 0.05 margin (0.62 m) ends
-    inside the 0.69 m where the field stays above recover_eps, and a blind robot, which adds
-    nothing to the trace, rested there blind for the rest of the run (trace 20 m²). While a
-    robot is blind its plan's margin clears the recovery region, so every robot sees again."""
-    from tracking.scenario_parse import parse_scenario
+CONVOY = SCENARIO_DIR.parents[1] / "benchmarks" / "convoys" / "convoy3-cov0.1-1s.yaml"
 
-    data = yaml.safe_load((SCENARIO_DIR / "sensing.yaml").read_text())
-    data.update(name="convoy", steps=400, bounds={"x": [-7.0, 4.0], "y": [-3.0, 3.0]},
-                u_max=0.5, assignment=[[1, 0, 0], [0, 1, 0], [0, 0, 1]],
-                attack={"period": 1.0, "recover_eps": 0.15})
-    data["robots"] = [{"id": i, "start": [-1.8 - 1.5 * i, 0.5 if i % 2 else -0.5]}
-                      for i in range(3)]
-    data["targets"] = [{"id": i, "start": [-1.5 - 1.5 * i, 0.0], "velocity": [0.1, 0.0],
-                        "motion": "linear"} for i in range(3)]
-    data["planner"]["eps_sensing"] = 0.05
-    data["zones"]["sensing"] = [{"mean": [0.0, 0.0], "cov": [0.1, 0.1], "clearance": 0.1}]
-    sc = parse_scenario(data, str(tmp_path / "convoy.yaml"))
+
+def test_a_blind_robot_escapes_far_enough_to_recover():
+    """A narrow sensing zone (cov 0.1) on a convoy's lane (docs/results.md's convoy): its
+    ε1 = 0.05 margin (0.62 m) ends inside the 0.69 m where the field stays above
+    recover_eps, and a blind robot, which adds nothing to the trace, rested there blind for
+    the rest of the run (trace 20 m²). While a robot is blind its plan's margin clears the
+    recovery region, so every robot sees again."""
+    sc = load_scenario(str(CONVOY))
     for seed in range(2):
         m = run_memory(sc, "resilient", seed).to_dict()
         assert max(m["trace"]) < 2.0, seed

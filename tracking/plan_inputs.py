@@ -72,32 +72,34 @@ def plan_input(scenario: Scenario, robot_ids: Sequence[int], positions: Mapping[
     )
 
 
+def _risk_that_recovers(eps: float, zones, recover_eps: float) -> float:
+    """`eps`, or the stricter risk whose chance margin clears every one of `zones`' regions
+    where the field stays at or above `recover_eps`.
+
+    An attacked robot recovers only once the field drops below recover_eps, and one that
+    gains nothing from moving (jammed and alone, or blind) rests where the margin leaves it:
+    a margin short of that region keeps it attacked for good."""
+    needed = max((recovery_coefficient(z.cov, recover_eps) for z in zones), default=0.0)
+    return min(eps, risk_for_coefficient(RECOVERY_CUSHION * needed)) if needed > 0 else eps
+
+
 def _blind_risk(scenario: Scenario, blind, knowledge: Mapping[int, ZoneKnowledge]) -> float:
     """ε1 of a plan: `eps_sensing`, made stricter while a robot of it is blind (sensing-
-    attacked) and the margin of a sensing zone it knows would end inside that zone's
-    no-recovery region (φ ≥ recover_eps): the sensing counterpart of `_lone_risk`.
+    attacked), for the sensing zones it knows.
 
-    A blind robot adds nothing to the trace term, so it rests where the margin leaves it; a
-    margin short of the recovery radius left it blind for good (a zone of cov 0.1 with
-    ε1 = 0.05 and recover_eps 0.15: margin 0.62 m against a 0.69 m recovery radius; three
-    escorts of a convoy sat blind at it for the rest of the run). ε1 is one number per plan,
-    so the group's other robots keep the wider margin too until the blind one recovers.
+    A blind robot adds nothing to the trace term; a zone of cov 0.1 with ε1 = 0.05 and
+    recover_eps 0.15 has a 0.62 m margin against a 0.69 m recovery radius, and three escorts
+    of a convoy sat blind at it for the rest of the run. ε1 is one number per plan, so the
+    group's other robots keep the wider margin too until the blind one recovers.
     """
-    eps = scenario.planner.eps_sensing
-    needed = max((recovery_coefficient(scenario.sensing_zones[l].cov, scenario.attack.recover_eps)
-                  for i in blind for l in knowledge[i].sensing), default=0.0)
-    return min(eps, risk_for_coefficient(RECOVERY_CUSHION * needed)) if needed > 0 else eps
+    zones = [scenario.sensing_zones[l] for i in blind for l in knowledge[i].sensing]
+    return _risk_that_recovers(scenario.planner.eps_sensing, zones, scenario.attack.recover_eps)
 
 
 def _lone_risk(scenario: Scenario, ids, knowledge: Mapping[int, ZoneKnowledge]) -> float:
-    """ε2 of the lone robot's plan: `eps_comm_single`, made stricter where its margin would
-    end inside a known comm zone's no-recovery region (φ ≥ recover_eps).
-
-    A jammed robot recovers only once the field drops below recover_eps; a margin that stops
-    short of that keeps it jammed for good (comm2 with ε = 0.1: κσ = 0.70 m against a
-    0.77 m recovery radius, the robot sat there jammed for the rest of the run).
-    """
-    eps = scenario.planner.eps_comm_single
-    needed = max((recovery_coefficient(scenario.comm_zones[k].cov, scenario.attack.recover_eps)
-                  for i in ids for k in knowledge[i].comm), default=0.0)
-    return min(eps, risk_for_coefficient(RECOVERY_CUSHION * needed)) if needed > 0 else eps
+    """ε2 of the lone robot's plan: `eps_comm_single`, made stricter for the comm zones it
+    knows (comm2 with ε = 0.1: κσ = 0.70 m against a 0.77 m recovery radius, the robot sat
+    there jammed for the rest of the run)."""
+    zones = [scenario.comm_zones[k] for i in ids for k in knowledge[i].comm]
+    return _risk_that_recovers(scenario.planner.eps_comm_single, zones,
+                               scenario.attack.recover_eps)
