@@ -34,8 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from tracking.ekf import Estimate, Reading, update  # noqa: E402
 from tracking.scenario_spec import FILTERS  # noqa: E402
-from tracking.sensor import (DIST_EPS2, SensorModel, _erf, inverse_variances,  # noqa: E402
-                             measure, wrap_angle)
+from tracking.sensor import (DIST_EPS2, SensorModel, inverse_variances, measure,  # noqa: E402
+                             normal_cdf, wrap_angle)
 
 DISTANCES = (0.1, 0.2, 0.5, 1.0, 2.0)
 MODEL = SensorModel()
@@ -54,8 +54,7 @@ def exact_posterior(prior_var: float, robots: np.ndarray, z: np.ndarray, n: int 
     for i, (zr, zb) in enumerate(z):
         sr = 1.0 / np.sqrt(q_r[:, i])
         if zr <= 0.0:  # a clamped reading says only that d + ε ≤ 0
-            cdf = 0.5 * (1.0 + _erf(-dist[:, i] / sr / np.sqrt(2.0)))
-            logp += np.log(np.maximum(cdf, 1e-300))
+            logp += np.log(np.maximum(normal_cdf(-dist[:, i] / sr), 1e-300))
         else:
             logp += -0.5 * ((zr - dist[:, i]) / sr) ** 2 - np.log(sr)
         db = wrap_angle(zb - np.arctan2(d[:, i, 1], d[:, i, 0]))

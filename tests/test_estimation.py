@@ -9,8 +9,8 @@ from hypothesis import strategies as st
 from tracking.ekf import Estimate, Reading, posterior_cov_information, predict, update
 from tracking.fusion import covariance_intersection, merge_estimates
 from tracking.scenario_spec import FILTERS
-from tracking.sensor import (SensorModel, inverse_variances, measure, predict_measurement,
-                             reported_range_moments)
+from tracking.sensor import (SensorModel, inverse_variances, measure, normal_cdf,
+                             predict_measurement, reported_range_moments)
 
 MODEL = SensorModel()
 coord = st.floats(-4.0, 4.0, allow_nan=False)
@@ -108,6 +108,13 @@ def test_reported_range_moments_are_those_of_the_clamped_sensor(dist):
     mean, var = reported_range_moments(np.array(dist), q_r)
     assert abs(mean - draws.mean()) < 3e-3 and abs(var - draws.var()) < 3e-3
     assert (mean > dist + 0.05) == (dist < 0.2)
+
+
+def test_normal_cdf_is_the_standard_normals():
+    from statistics import NormalDist
+
+    x = np.linspace(-6.0, 6.0, 121)
+    assert normal_cdf(x) == pytest.approx([NormalDist().cdf(v) for v in x], abs=2e-7)
 
 
 @pytest.mark.parametrize("rule", FILTERS)

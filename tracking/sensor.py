@@ -105,7 +105,7 @@ def reported_range_moments(dist, q_r):
     the reading for dist + ε moves its estimate away from the robot; numpy arrays in, out."""
     sigma = 1.0 / np.sqrt(q_r)
     a = dist / sigma
-    cdf = 0.5 * (1.0 + _erf(a / math.sqrt(2.0)))
+    cdf = normal_cdf(a)
     pdf = np.exp(-0.5 * a * a) / math.sqrt(2.0 * math.pi)
     mean = dist * cdf + sigma * pdf
     second = (dist * dist + sigma * sigma) * cdf + dist * sigma * pdf
@@ -113,13 +113,14 @@ def reported_range_moments(dist, q_r):
     return mean, np.maximum(second - mean * mean, 1e-12 * sigma * sigma)
 
 
-def _erf(x):
-    """erf, elementwise, to 1.5e-7 (Abramowitz & Stegun 7.1.26): numpy has none and the
-    filter needs no more."""
+def normal_cdf(a):
+    """Φ(a), elementwise, through erf to 1.5e-7 (Abramowitz & Stegun 7.1.26): numpy has no
+    erf and the filter needs no more."""
+    x = np.asarray(a, float) / math.sqrt(2.0)
     t = 1.0 / (1.0 + 0.3275911 * np.abs(x))
     poly = t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027
                                                                           + t * 1.061405429))))
-    return np.sign(x) * (1.0 - poly * np.exp(-x * x))
+    return 0.5 * (1.0 + np.sign(x) * (1.0 - poly * np.exp(-x * x)))
 
 
 def wrap_angle(a):
