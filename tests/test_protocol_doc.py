@@ -6,30 +6,20 @@ added to a Struct and not to the doc, or a doc entry the code lacks, fails here 
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import msgpack
 import pytest
 
 from transport import codec
-from transport.messages import (EVENT_KINDS, MESSAGE_TYPES, MODES, EventInfo, Header, Health, Limits,
-                                Measurement, Report)
+from transport.messages import (EVENT_KINDS, MESSAGE_TYPES, MODES, EventInfo, Header, Health,
+                                Limits, Measurement, Report)
 
 from doc_schema import DocError, DocSchema
 
-DOC = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
-# A documented field: a backticked lower-case name, alone or followed by its type.
-FIELD = re.compile(r"`([a-z_][a-z0-9_]*)(?::[^`]*)?`")
-
-
-def _rows() -> dict[str, str]:
-    """Message name → its row in the Messages table."""
-    out = {}
-    for line in DOC.splitlines():
-        m = re.match(r"\| `([A-Z][A-Za-z]+)` \| (.*) \|$", line)
-        if m:
-            out[m.group(1)] = m.group(2)
-    return out
+# One reading of the doc (tests/doc_schema.py) for every check here and the doc decoder.
+SCHEMA = DocSchema()
+DOC = SCHEMA.text
+ROWS = SCHEMA.rows  # message name → {field: its type in the row, or None}
 
 
 def _wire_fields(cls) -> list[str]:
@@ -37,12 +27,8 @@ def _wire_fields(cls) -> list[str]:
     return [f for f in cls.__struct_encode_fields__ if f not in header]
 
 
-def _undocumented(cls, row: str) -> list[str]:
-    documented = set(FIELD.findall(row))
-    return [f for f in _wire_fields(cls) if f not in documented]
-
-
-ROWS = _rows()
+def _undocumented(cls, row: dict) -> list[str]:
+    return [f for f in _wire_fields(cls) if f not in row]
 
 
 @pytest.mark.parametrize("kind", sorted(MESSAGE_TYPES))
@@ -62,37 +48,32 @@ def test_no_typed_field_in_the_doc_that_the_message_lacks(kind):
     # EventInfo is described inside the Report row
     allowed = set(_wire_fields(cls)) | ({f for f in EventInfo.__struct_encode_fields__}
                                         if cls.__name__ == "Report" else set())
-    claimed = set(re.findall(r"`([a-z_][a-z0-9_]*): ", row))
+    claimed = {name for name, typ in row.items() if typ is not None}
     assert claimed <= allowed, f"{cls.__name__}: the doc claims {sorted(claimed - allowed)}"
 
 
 def test_the_header_table_is_the_header():
-    table = DOC.split("### Header (every message)")[1].split("###")[0]
-    documented = re.findall(r"^\| `([a-z]+)` \|", table, re.M)
-    assert documented == list(Header.__struct_encode_fields__)
+    assert list(SCHEMA.header) == list(Header.__struct_encode_fields__)
 
 
 def test_the_kinds_list_is_every_kind():
-    m = re.search(r"of the key \(`([a-z ]+)`\)", DOC)
-    assert m and sorted(m.group(1).split()) == sorted(MESSAGE_TYPES)
+    assert SCHEMA.kinds == set(MESSAGE_TYPES)
 
 
 def test_every_event_kind_and_eventinfo_field_is_documented():
-    event = DocSchema().nested["EventInfo"]
+    event = SCHEMA.nested["EventInfo"]
     assert list(event) == list(EventInfo.__struct_encode_fields__)
     kinds = [k.strip().strip('"') for k in event["kind"].split("|")]
     assert kinds == list(EVENT_KINDS)
 
 
 def test_the_mode_line_is_every_mode():
-    modes = [m.strip().strip('"') for m in DocSchema().types["mode"].split("|")]
+    modes = [m.strip().strip('"') for m in SCHEMA.types["mode"].split("|")]
     assert modes == list(MODES)
 
 
 def test_every_rejection_reason_is_in_the_reasons_table():
-    documented = set(re.findall(r"^\| `([a-z_]+)`(?: / `([a-z_]+)`)? \|", DOC, re.M))
-    names = {n for pair in documented for n in pair if n}
-    assert set(codec.REASONS) <= names, sorted(set(codec.REASONS) - names)
+    assert set(codec.REASONS) <= SCHEMA.reasons, sorted(set(codec.REASONS) - SCHEMA.reasons)
 
 
 def test_the_doc_check_sees_a_field_the_doc_lacks():
@@ -131,7 +112,7 @@ def _report() -> dict:
 ])
 def test_the_doc_decoder_refuses_what_the_doc_does_not_say(key, payload, why):
     """The doc decoder must be able to fail, or a clean recorded run proves nothing."""
-    doc = DocSchema()
+    doc = SCHEMA
     assert doc.decode("robot/0/health", _health()) == "Health"
     assert doc.decode("report/0", _report()) == "Report"
     with pytest.raises(DocError, match=why):
@@ -147,7 +128,7 @@ def test_a_recorded_run_decodes_by_the_doc_alone(tmp_path):
 
     from runtime_util import Hostile
 
-    doc = DocSchema()
+    doc = SCHEMA
     with Hostile(tmp_path / "run", "comm", "--steps", "120", "--fault", "kill:robot1@6") as h:
         done = h.finish()
         heard = []
