@@ -257,7 +257,6 @@ def test_the_recording_and_the_report_draw_every_zone_alike(tmp_path):
         assert half == pytest.approx(z.semi_axes, rel=1e-4), z.key
 
 
-
 def test_the_map_shows_y_up_as_report_png_does(tmp_path):
     """Rerun's 2D view draws y down, so the live map was report.png mirrored: robot 1 and
     target 1 at the top of one and the bottom of the other. Whatever the recording shows
@@ -279,6 +278,8 @@ def test_the_map_shows_y_up_as_report_png_does(tmp_path):
                    zones=viz.zone_table(sc), primary=True)
     rec.static_scene(sc.bounds)
     rec.world_step(0, 0.0, targets, positions=robots)
+    for i, p in robots.items():
+        rec.robot_step(0, 0.0, i, p, "nominal")
     rec.close()
     s = viz.read_summary(viz.finish(tmp_path))
 
@@ -301,7 +302,9 @@ def test_the_map_shows_y_up_as_report_png_does(tmp_path):
     drawn.update({z: np.mean(ring, axis=0) for z, (ring,) in
                   ((p.split("/")[2], r) for p, r in s["strips"].items()
                    if p.startswith("world/zones_truth/"))})
-    drawn.update({f"r{i}": p for i, p in robots.items()})
+    drawn.update({f"r{i}": s["points"][f"world/robots/robot{i}"][0] for i in robots})
+    assert np.array([drawn[f"r{i}"] for i in robots]) == pytest.approx(
+        np.array(list(robots.values())))
     names = sorted(drawn)
     assert len(names) == len(targets) + len(robots) + 5
     for a in names:

@@ -32,9 +32,12 @@ Entity paths, on timelines `step` (sequence) and `sim_time` (seconds). In a run 
 logs them all, each robot's from its report (`robot_step` for every report it records):
 robot processes record nothing, since importing Rerun and recording cost each of 16 of them
 1.2 s of start-up CPU and ~1.3 ms a step. The column names the call that logs it:
+    world                                static, the mirror that puts y up         static_scene
     world/bounds                         static, map outline                       static_scene
-    world/zones_truth/<zone>/{fill,outline,label}  static, dimmed, every zone            static_scene
-    world/zones_known/robot<c>/<zone>/{fill,outline,label}  a group's known zones, from the step
+    world/zones_truth/<zone>/{fill,outline,label}
+                                         static, dimmed, every zone                static_scene
+    world/zones_known/robot<c>/<zone>/{fill,outline,label}
+                                         a group's known zones, from the step
                                          coordinator c knew them; cleared when c stops
                                          coordinating                              robot_step
     world/targets/target<j>              target truth point                        world_step
@@ -43,7 +46,7 @@ robot processes record nothing, since importing Rerun and recording cost each of
     world/links                          who can reach whom (the radio's groups)   world_step
     world/robots/robot<i>                robot, coloured by mode (grey when dead)  robot_step
                                          (dead: world_step)
-    world/trails/robot<i>                its trail, in its colour (viz.palette)      robot_step
+    world/trails/robot<i>                its trail, in its colour (viz.palette)    robot_step
     world/estimates/robot<i>/{means,ellipses}  the estimate robot i plans with while it
                                          coordinates or plans alone                robot_step
     world/attacks/robot<i>/{sensing,comm}  red + sensing attacks, blue + comm      events
