@@ -1,32 +1,33 @@
-"""Simulated Crazyflies that speak CRTP over UDP, so the gateway runs real cflib against them.
+"""Simulated Crazyflies that speak CRTP over UDP, so real cflib (the gateway, or Bitcraze's
+own example scripts) flies them as it would a Crazyflie 2.1 on current firmware.
 
 cflib's UDP link driver (`udp://host:port`) carries exactly one CRTP packet per datagram, so
-a simulated drone is a UDP socket that answers the packets the firmware would answer. We
-implement the subset cflib touches during link setup and flight:
+a simulated drone is a UDP socket that answers the packets the firmware would answer:
 
 | port | channel | what |
 | --- | --- | --- |
-| 15 link control | 0 echo, 1 source, 3 null | link probe ("Bitcraze Crazyflie"), latency pings |
+| 15 link control | 0 echo, 1 source, 3 null | link probe ("Bitcraze Crazyflie"), latency pings, bandwidth tests |
 | 13 platform | 1 version, 0 commands | protocol version (12), firmware name, legacy arming |
-| 5 log | 0 TOC v2, 1 settings, 2 data | TOC info/items (CRC = CRC32 of the TOC, so cflib's TOC cache hits), create/append/start/stop/delete/reset blocks, periodic data |
-| 2 param | 0 TOC v2, 1 read, 2 write, 3 misc | values, writes echoed |
-| 4 memory | 0 info | zero memories |
+| 5 log | 0 TOC v2, 1 settings, 2 data | the firmware's log TOC (hardware.cf_log, cf_toc.tsv), blocks, periodic data |
+| 2 param | 0 TOC v2, 1 read, 2 write, 3 misc | the firmware's parameter TOC and types, set by name, persistent and default values (hardware.cf_params) |
+| 4 memory | 0 info, 1 read, 2 write | trajectory memory, memory tester (hardware.cf_memory) |
 | 3 commander | 0 | RPYT; thrust 0 (what `close_link` sends) stops the motors |
-| 7 generic commander | 0 setpoints, 1 meta | stop, position, velocity-world, hover; notify-setpoint-stop |
-| 8 high-level commander | 0 | takeoff, land, go_to (1 and 2), stop, group mask |
-| 9 supervisor | 0 info, 1 command | state bitfield, arm, crash recovery, emergency stop |
-| 6 localization | 1 generic | legacy emergency stop |
+| 7 generic commander | 0 setpoints, 1 meta | stop, velocity-world, z-distance, alt-hold, hover (body frame), full state, position (with yaw); notify-setpoint-stop |
+| 8 high-level commander | 0 | take-off/land (duration or velocity), go_to (1, 2; linear), stop, define/start trajectory (poly4d), group mask (hardware.cf_planner) |
+| 9 supervisor | 0 info, 1 command | state bitfield, arm, crash recovery, emergency stop, emergency-stop watchdog |
+| 6 localization | 1 generic | legacy emergency stop and its watchdog |
 
-Dynamics are deliberately simple: a position setpoint is tracked to first order with time
-constant `tau` (speed-capped); a velocity setpoint is flown as given; high-level trajectories
-are smoothstep interpolations. The firmware's rules that matter for safety are kept: low-level
-setpoints pre-empt the high-level commander until notify-setpoint-stop; the commander
-watchdog levels the drone 0.5 s after the last low-level setpoint and cuts the motors at 2 s;
-an emergency stop cuts the motors and locks the drone; the high-level commander has no
-watchdog. Every received setpoint and safety-relevant event is time-stamped for tests.
-
-Its size (about 640 lines): one drone's firmware, port by port as in the table; split
-by port, the link, watchdog and supervisor state every port shares would be scattered.
+Dynamics are deliberately simple: the drone tracks its setpoint to first order (time
+constant `tau`), with the firmware position controller's velocity caps (posCtlPid.xVelMax,
+yVelMax, zVelMax × the controller's 1.1 overhead) on position setpoints; a velocity is flown
+as given, in the world frame or rotated by the drone's yaw for body-frame (hover) setpoints;
+yaw follows a yaw setpoint or integrates a yaw rate. The firmware's rules that matter for
+safety are kept: low-level setpoints pre-empt the high-level commander until notify-setpoint-
+stop; the commander watchdog levels the drone 0.5 s after the last low-level setpoint and
+at 2 s cuts the motors and locks the supervisor until reboot (`reboot()`); an emergency stop,
+or an emergency-stop watchdog not renewed within 1 s, cuts the motors and locks; the high-
+level commander has no watchdog. Every received setpoint and safety-relevant event is time-
+stamped for tests. What still differs from a real Crazyflie: deploy/flight-test.md §10.
 """
 
 from __future__ import annotations
@@ -37,12 +38,17 @@ import socket
 import struct
 import threading
 import time
-import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from transport.config import free_ports
+
+from .cf_log import LogPort
+from .cf_memory import MemoryPort
+from .cf_params import ParamPort
+from .cf_planner import Hold, Move, TrajectoryStore, in_group, wrap
+from .cf_toc import tocs
 
 log = logging.getLogger("rtt.cfsim")
 
@@ -56,86 +62,53 @@ P_PLATFORM, P_LINK = 0xD, 0xF
 
 WDT_LEVEL_S = 0.5  # firmware COMMANDER_WDT_TIMEOUT_STABILIZE
 WDT_CUT_S = 2.0  # firmware COMMANDER_WDT_TIMEOUT_SHUTDOWN
+ESTOP_WDT_S = 1.0  # firmware DEFAULT_EMERGENCY_STOP_WATCHDOG_TIMEOUT
+VEL_MAX_OVERHEAD = 1.1  # firmware position_controller_pid.c velMaxOverhead
+YAW_TAU_S = 0.05
 PHYSICS_HZ = 50.0  # at least this often, whatever the log blocks ask
 GRAVITY = 9.81
-ENOENT, E2BIG, EEXIST, ENOMEM = 2, 7, 17, 12
+RCVBUF = 1 << 21  # a burst of back-to-back packets waits here, not on the floor
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux
 
-# (group, name, log type id): 1 u8, 2 u16, 4 i8, 7 float.
-LOG_TOC = [
-    ("stateEstimate", "x", 7), ("stateEstimate", "y", 7), ("stateEstimate", "z", 7),
-    ("stateEstimate", "vx", 7), ("stateEstimate", "vy", 7), ("stateEstimate", "vz", 7),
-    ("pm", "vbat", 7), ("pm", "state", 4), ("supervisor", "info", 2),
-]
-LOG_PACK = {1: "<B", 2: "<H", 3: "<I", 4: "<b", 5: "<h", 6: "<i", 7: "<f", 8: "<e"}
-# (group, name, param type id, value): 0x08 u8, 0x06 float; 0x40 marks read-only.
-PARAM_TOC = [
-    ("commander", "enHighLevel", 0x08, 1), ("stabilizer", "estimator", 0x08, 2),
-    ("stabilizer", "controller", 0x08, 1), ("kalman", "resetEstimation", 0x08, 0),
-    ("supervisor", "infdmp", 0x08, 0), ("sim", "tau", 0x06, 0.03),
-]
-PARAM_PACK = {0x08: "<B", 0x09: "<H", 0x0A: "<I", 0x00: "<b", 0x01: "<h", 0x02: "<i",
-              0x05: "<e", 0x06: "<f", 0x07: "<d"}
-
-
-def _toc_crc(entries) -> int:
-    """Stands in for the firmware's TOC hash: equal TOCs give equal CRCs (cache hits)."""
-    blob = b"".join(bytes([e[2]]) + e[0].encode() + b"\0" + e[1].encode() + b"\0"
-                    for e in entries)
-    return zlib.crc32(blob) & 0xFFFFFFFF
-
-
-LOG_CRC = _toc_crc(LOG_TOC)
-PARAM_CRC = _toc_crc(PARAM_TOC)
+# Decks whose presence the deck.* parameters declare, and what each makes the firmware do.
+POSITIONING_DECKS = {"bcFlow", "bcFlow2", "bcLighthouse4", "bcLoco", "bcDWM1000"}
 
 
 def header(port: int, channel: int) -> int:
     return (port & 0xF) << 4 | 3 << 2 | (channel & 0x3)
 
 
-def smoothstep(s: float) -> float:
-    s = min(1.0, max(0.0, s))
-    return s * s * (3.0 - 2.0 * s)
-
-
 @dataclass
-class _Trajectory:
-    start: np.ndarray
-    goal: np.ndarray
-    t0: float
-    duration: float
-    kind: str  # takeoff | land | goto
-
-    def at(self, now: float) -> np.ndarray:
-        s = smoothstep((now - self.t0) / self.duration) if self.duration > 0 else 1.0
-        return self.start + (self.goal - self.start) * s
-
-    def finished(self, now: float) -> bool:
-        return now >= self.t0 + self.duration
-
-
-@dataclass
-class _LogBlock:
-    ident: int
-    items: list = field(default_factory=list)  # (toc index, fetch type)
-    period_s: float = 0.0
-    next_t: float = 0.0
-    running: bool = False
+class LowLevel:
+    """The last low-level setpoint, as the firmware's setpoint_t holds it (axes set by mode)."""
+    kind: str
+    pos: np.ndarray | None = None  # absolute x, y (or None: velocity or hold)
+    vel: np.ndarray | None = None  # x, y velocity
+    body: bool = False  # vel is in the body frame (hover)
+    z: float | None = None  # absolute height
+    vz: float | None = None
+    yaw: float | None = None  # rad, absolute
+    yaw_rate: float = 0.0  # rad/s when yaw is None
 
 
 class SimCrazyflie:
     """One simulated drone on one UDP port. `silent=True`: the socket is bound and reads
-    packets but never answers (a drone whose link never comes up)."""
+    packets but never answers (a drone whose link never comes up). `decks`: the deck.*
+    parameters that read 1 (e.g. "bcFlow2")."""
 
     def __init__(self, name: str, start, port: int = 0, host: str = "127.0.0.1",
                  tau: float = 0.03, vbat: float = 4.1, drain_v_per_s: float = 0.0,
-                 silent: bool = False, max_speed: float = 3.0):
+                 silent: bool = False, decks=(), yaw: float = 0.0):
         self.name = name
         self.tau = tau
-        self.max_speed = max_speed
         self.silent = silent
         self.drain = drain_v_per_s
+        self.decks = tuple(decks)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF)
+        except OSError:
+            pass
         self._sock.bind((host, port))
         self.host, self.port = self._sock.getsockname()
         try:
@@ -148,30 +121,49 @@ class SimCrazyflie:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"cfsim-{name}", daemon=True)
-        start = np.array(list(start) + [0.0] * (3 - len(start)), float)[:3]
-        self.p = start.copy()
+        self._start = np.array(list(start) + [0.0] * (3 - len(start)), float)[:3]
+        self._start_yaw = yaw
+        # Observations for tests (monotonic times): low-level setpoint arrivals, events,
+        # and the flown path (time, x, y, z, yaw) at every physics step.
+        self.setpoint_times: list[float] = []
+        self.events: list[tuple[float, str, str]] = []
+        self.path: list[tuple[float, float, float, float, float]] = []
+        self.packets_in = 0
+        self.dropped = 0  # malformed packets
+        self.echoes = 0
+        self._vbat = vbat
+        self._boot()
+
+    def _boot(self) -> None:
+        """Power-on state: what a reboot restores."""
+        self.p = self._start.copy()
         self.v = np.zeros(3)
+        self.yaw = self._start_yaw
+        self.yaw_rate = 0.0
         self.motors = False
         self.locked = False
         self.crashed = False
         self.armed = True  # a Crazyflie 2.x arms itself
-        self._vbat = vbat
-        self._vbat_override: float | None = None
-        self._traj: _Trajectory | None = None  # the high-level commander's plan
-        self._ll_active = False  # a low-level setpoint holds priority
-        self._ll_kind = ""
-        self._ll_value = np.zeros(3)
+        self._plan = None  # the high-level commander's plan
+        self._hold = Hold(self.p, self.yaw)
+        self._ll: LowLevel | None = None  # a low-level setpoint holds priority
         self._ll_last = -math.inf
-        self._hold = start.copy()  # what the drone holds when nobody commands it
         self._level = False
-        self._blocks: dict[int, _LogBlock] = {}
-        self._params = {i: e[3] for i, e in enumerate(PARAM_TOC)}
+        self._estop_wdt: float | None = None  # last emergency-stop watchdog notification
+        self._group_mask = 0
         self._last_phys = time.monotonic()
         self._t0 = time.monotonic()
-        # Observations for tests (monotonic times): low-level setpoint arrivals and events.
-        self.setpoint_times: list[float] = []
-        self.events: list[tuple[float, str, str]] = []
-        self.packets_in = 0
+        self._kalman_var = 0.0
+        self._logs = LogPort()
+        self.traj = TrajectoryStore()
+        self.mem = MemoryPort(self.traj.memory)
+        positioning = any(d in POSITIONING_DECKS for d in self.decks)
+        overrides = {e.full: 0.0 for e in tocs()[1].entries if e.group == "deck"}
+        overrides.update({f"deck.{d}": 1.0 for d in self.decks})
+        # cf2: 1 MiB of flash; the estimator and controller the firmware's auto-select picks.
+        overrides.update({"cpu.flash": 1024, "stabilizer.estimator": 2 if positioning else 1,
+                          "stabilizer.controller": 1})
+        self.params = ParamPort(overrides, self._param_written)
 
     # ------------------------------------------------------------------ public
     @property
@@ -188,6 +180,12 @@ class SimCrazyflie:
             self._thread.join(2.0)
         self._sock.close()
 
+    def reboot(self) -> None:
+        """Power-cycle: the only way out of a locked supervisor."""
+        with self._lock:
+            self._boot()
+            self._event("reboot")
+
     def set_vbat(self, volts: float | None) -> None:
         """Force the battery reading (None: back to the model)."""
         with self._lock:
@@ -195,9 +193,10 @@ class SimCrazyflie:
 
     def snapshot(self) -> dict:
         with self._lock:
-            return {"position": self.p.tolist(), "motors": self.motors, "locked": self.locked,
-                    "crashed": self.crashed, "ll_active": self._ll_active,
-                    "level": self._level, "vbat": self._battery()}
+            return {"position": self.p.tolist(), "yaw": self.yaw, "motors": self.motors,
+                    "locked": self.locked, "crashed": self.crashed,
+                    "ll_active": self._ll is not None, "level": self._level,
+                    "vbat": self._battery()}
 
     def first_event(self, kind: str, after: float = -math.inf) -> float | None:
         with self._lock:
@@ -234,6 +233,8 @@ class SimCrazyflie:
         self.events.append((time.monotonic(), kind, detail))
         log.debug("%s: %s %s", self.name, kind, detail)
 
+    _vbat_override: float | None = None
+
     def _battery(self) -> float:
         if self._vbat_override is not None:
             return self._vbat_override
@@ -258,8 +259,9 @@ class SimCrazyflie:
         return time.monotonic()
 
     def _next_due(self, now: float) -> float:
-        due = [b.next_t for b in self._blocks.values() if b.running]
-        return max(0.001, min([now + 1.0 / PHYSICS_HZ] + due) - now)
+        due = self._logs.next_due()
+        nxt = now + 1.0 / PHYSICS_HZ if due is None else min(now + 1.0 / PHYSICS_HZ, due)
+        return max(0.001, nxt - now)
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -288,26 +290,52 @@ class SimCrazyflie:
                         self._peer = addr
                         try:
                             self._handle(now, raw[0], raw[1:])
-                        except (struct.error, IndexError, ValueError) as exc:
+                        except (struct.error, IndexError, ValueError, KeyError) as exc:
+                            self.dropped += 1
                             log.debug("%s: bad packet %r: %s", self.name, raw, exc)
-                self._emit_logs(now)
+                for pkt in self._logs.due(now, self._t0, self._log_value):
+                    self._send(P_LOG, 2, pkt)
 
     # ------------------------------------------------------------------ physics
     def _motors_off(self, why: str) -> None:
         if self.motors:
             self._event("motors_off", why)
         self.motors = False
-        self._traj = None
-        self._ll_active = False
+        self._plan = None
+        self._ll = None
         self._level = False
+        self.yaw_rate = 0.0
+
+    def _lock_supervisor(self, why: str) -> None:
+        """The firmware's supervisor Locked state: motors off until reboot."""
+        if not self.locked:
+            self._event("locked", why)
+        self.locked = True
+        self._motors_off(why)
+
+    def _vel_caps(self) -> np.ndarray:
+        g = self.params.get
+        return VEL_MAX_OVERHEAD * np.array([g("posCtlPid.xVelMax"), g("posCtlPid.yVelMax"),
+                                            max(g("posCtlPid.zVelMax"), 0.5)])
+
+    def _track(self, target: np.ndarray, dt: float, caps: np.ndarray | None) -> np.ndarray:
+        """Exact first-order step towards target (a late tick cannot overshoot), capped."""
+        step = (target - self.p) * (1.0 - math.exp(-dt / self.tau))
+        if caps is not None:
+            step = np.clip(step, -caps * dt, caps * dt)
+        return step
 
     def _physics(self, now: float) -> None:
         dt = min(0.2, max(0.0, now - self._last_phys))
         self._last_phys = now
+        if self._estop_wdt is not None and now - self._estop_wdt > ESTOP_WDT_S:
+            self._estop_wdt = None
+            self._emergency("emergency-stop watchdog")
         if dt <= 0:
             return
         if self.motors:
             self._vbat = max(3.0, self._vbat - self.drain * dt)
+            self._kalman_var *= math.exp(-dt / 0.05)
         if not self.motors:
             if self.p[2] > 0:  # falling
                 self.v[:2] = 0
@@ -318,92 +346,182 @@ class SimCrazyflie:
                         self.crashed = True
                         self._event("crash", f"{self.v[2]:.2f} m/s")
                     self.v[:] = 0
+            self._kalman_var *= math.exp(-dt / 0.05)
             return
-        if self._ll_active:
+        if self._ll is not None:
             age = now - self._ll_last
             if age > WDT_CUT_S:
                 self._event("watchdog_cut", f"{age:.2f}")
-                self._motors_off("watchdog")
+                self._lock_supervisor("commander watchdog")
                 return
             if age > WDT_LEVEL_S and not self._level:
                 self._level = True
                 self._event("watchdog_level", f"{age:.2f}")
-        if self._ll_active and self._level:
+        if self._ll is not None and self._level:
             self.v[:2] *= math.exp(-dt / 1.0)  # level attitude: the drone coasts
             self.v[2] = 0.0
-            self.p += self.v * dt
-        elif self._ll_active and self._ll_kind == "velocity":
-            self.v = self._ll_value.copy()
-            self.p += self.v * dt
+            self.yaw_rate = 0.0
+            step = self.v * dt
+        elif self._ll is not None:
+            step = self._low_level_step(self._ll, dt)
         else:
-            target = self._ll_value if self._ll_active else (
-                self._traj.at(now) if self._traj is not None else self._hold)
-            # Exact first-order step, so a late physics tick cannot make it overshoot.
-            step = (target - self.p) * (1.0 - math.exp(-dt / self.tau))
-            speed = float(np.linalg.norm(step)) / dt
-            if speed > self.max_speed:
-                step *= self.max_speed / speed
-            self.v = step / dt
-            self.p = self.p + step
-            if self._ll_active:
-                pass
-            elif self._traj is not None and self._traj.finished(now):
-                self._hold = self._traj.goal.copy()
-                if self._traj.kind == "land" and self._traj.goal[2] <= 0.02:
+            plan = self._plan or self._hold
+            sp = plan.at(now)
+            step = self._track(sp.pos, dt, None)
+            dyaw = wrap(sp.yaw - self.yaw) * (1.0 - math.exp(-dt / YAW_TAU_S))
+            self.yaw_rate = dyaw / dt
+            self.yaw = wrap(self.yaw + dyaw)
+            if self._plan is not None and self._plan.finished(now):
+                done, self._plan = self._plan, None
+                end = done.at(now)
+                self._hold = Hold(end.pos, end.yaw)
+                self._event("plan_done", done.kind)
+                if done.kind == "land" and end.pos[2] <= 0.02:
                     self._event("landed", "")
                     self._motors_off("landed")
-                self._traj = None
+        self.v = step / dt
+        self.p = self.p + step
         self.p[2] = max(0.0, self.p[2])
+        self.path.append((now, float(self.p[0]), float(self.p[1]), float(self.p[2]), self.yaw))
 
-    def _setpoint(self, now: float, kind: str, value) -> None:
+    def _low_level_step(self, sp: LowLevel, dt: float) -> np.ndarray:
+        caps = self._vel_caps()
+        if sp.yaw is not None:
+            dyaw = wrap(sp.yaw - self.yaw) * (1.0 - math.exp(-dt / YAW_TAU_S))
+            self.yaw_rate = dyaw / dt
+        else:
+            self.yaw_rate = sp.yaw_rate
+        yaw_mid = self.yaw + self.yaw_rate * dt / 2  # body velocities turn with the drone
+        self.yaw = wrap(self.yaw + self.yaw_rate * dt)
+        step = np.zeros(3)
+        if sp.pos is not None:
+            target = np.array([sp.pos[0], sp.pos[1], self.p[2]])
+            step[:2] = self._track(target, dt, caps)[:2]
+        elif sp.vel is not None:
+            vx, vy = sp.vel
+            if sp.body:
+                c, s = math.cos(yaw_mid), math.sin(yaw_mid)
+                vx, vy = c * vx - s * vy, s * vx + c * vy
+            step[:2] = (vx * dt, vy * dt)
+        if sp.z is not None:
+            step[2] = self._track(np.array([0, 0, sp.z]) + self.p * [1, 1, 0], dt, caps)[2]
+        elif sp.vz is not None:
+            step[2] = sp.vz * dt
+        return step
+
+    def _setpoint(self, now: float, sp: LowLevel | None) -> None:
         if self.locked:
             return
-        if kind == "stop":
-            self._ll_active = False
+        if sp is None:  # a stop setpoint
+            self._ll = None
             self._motors_off("stop setpoint")
             return
         self.setpoint_times.append(self._rx_stamp)
-        if not self._ll_active:
-            self._event("ll_start", kind)
-        self._ll_active, self._ll_kind, self._level = True, kind, False
-        self._ll_value = np.array(value, float)
+        if self._ll is None:
+            self._event("ll_start", sp.kind)
+        self._ll, self._level = sp, False
         self._ll_last = now
         if not self.motors:
             self.motors = True
-            self._event("motors_on", kind)
+            self._event("motors_on", sp.kind)
 
-    def _hl(self, now: float, kind: str, goal, duration: float) -> None:
-        if self.locked or not self.armed:
-            return
-        start = self._traj.at(now) if self._traj is not None else self.p.copy()
-        self._traj = _Trajectory(start, np.array(goal, float), now, max(0.0, duration), kind)
-        if kind == "takeoff" and not self.motors:
+    def _start_plan(self, now: float, plan) -> None:
+        self._plan = plan
+        if plan.kind == "takeoff" and not self.motors:
             self.motors = True
             self._event("motors_on", "takeoff")
-        self._event(kind, f"{[round(float(g), 3) for g in goal]} in {duration:.2f}s")
+        self._event(plan.kind, f"in {plan.duration:.2f}s")
 
     def _supervisor_bits(self) -> int:
         flying = self.motors and self.p[2] > 0.02
-        hl_active = self.motors and not self._ll_active and self._traj is not None
+        hl_active = self.motors and self._ll is None and self._plan is not None
         bits = [not self.locked, self.armed, True, not self.locked and not self.crashed,
                 flying, False, self.locked, self.crashed, hl_active,
-                self._traj is None, False]
+                self._plan is None, False]
         return sum(1 << i for i, b in enumerate(bits) if b)
+
+    def _param_written(self, name: str, value) -> None:
+        """Writes that the firmware acts on."""
+        self._event("param", f"{name}={value}")
+        if name == "kalman.resetEstimation" and value:
+            self._kalman_var = 1.0  # the filter restarts from its initial variances
+            self.params.set(name, 0)  # the estimator clears the flag once it has reset
+        elif name == "stabilizer.stop" and value:
+            self._motors_off("stabilizer.stop")
+        elif name == "hlCommander.groupmask":
+            self._group_mask = int(value)
+
+    def _log_value(self, entry) -> float:
+        g, n = entry.group, entry.name
+        kalman = self.params.get("stabilizer.estimator") == 2
+        if g in ("stateEstimate", "kalman", "ctrltarget", "posCtl", "locSrv"):
+            xyz = {"x": 0, "y": 1, "z": 2}
+            key = n[-1].lower() if n.startswith(("state", "target", "var")) else n
+            if g == "kalman" and not kalman:
+                return 0.0
+            if n in ("x", "y", "z") or (g == "kalman" and n in ("stateX", "stateY", "stateZ")):
+                return float(self.p[xyz[key]])
+            if g == "stateEstimate" and n in ("vx", "vy", "vz"):
+                return float(self.v[xyz[n[1]]])
+            if g == "kalman" and n in ("statePX", "statePY", "statePZ"):  # body-frame velocity
+                c, s = math.cos(self.yaw), math.sin(self.yaw)
+                body = (c * self.v[0] + s * self.v[1], -s * self.v[0] + c * self.v[1],
+                        self.v[2])
+                return float(body[xyz[key]])
+            if g == "kalman" and n.startswith("var"):
+                return 1e-4 + self._kalman_var
+            if n == "yaw":
+                return math.degrees(self.yaw)
+            if g == "kalman" and n in ("q0", "q3"):
+                return math.cos(self.yaw / 2) if n == "q0" else math.sin(self.yaw / 2)
+            if g == "stateEstimate" and n in ("qw", "qz"):
+                return math.cos(self.yaw / 2) if n == "qw" else math.sin(self.yaw / 2)
+            return 0.0
+        if g == "stabilizer":
+            return {"yaw": math.degrees(self.yaw),
+                    "thrust": 36000.0 if self.motors else 0.0}.get(n, 0.0)
+        if g == "gyro" and n == "z":
+            return math.degrees(self.yaw_rate)
+        if g == "acc" and n == "z":
+            return 1.0
+        if g == "pm":
+            v = self._battery()
+            return {"vbat": v, "vbatMV": v * 1000, "state": 3 if v < 3.1 else 0,
+                    "batteryLevel": max(0, min(100, (v - 3.0) / 1.2 * 100))}.get(n, 0.0)
+        if g == "supervisor" and n == "info":
+            return self._supervisor_bits()
+        if g == "sys":
+            return {"canfly": int(not self.locked), "isFlying": int(self.motors),
+                    "isTumbled": 0}.get(n, 0)
+        if (g, n) == ("range", "zrange") and "bcFlow2" in self.decks:
+            return self.p[2] * 1000
+        return 0.0
 
     # ------------------------------------------------------------------ CRTP
     def _handle(self, now: float, hdr: int, data: bytes) -> None:
         port, channel = (hdr & 0xF0) >> 4, hdr & 0x3
-        handler = {
-            P_LINK: self._link, P_PLATFORM: self._platform, P_LOG: self._log,
-            P_PARAM: self._param, P_MEM: self._mem, P_COMMANDER: self._rpyt,
-            P_GENERIC: self._generic, P_HL: self._high_level, P_SUPERVISOR: self._super,
-            P_LOC: self._localization,
-        }.get(port)
-        if handler is not None:
-            handler(now, channel, data)
+        if port == P_LINK:
+            self._link(now, channel, data)
+        elif port == P_PARAM:
+            for ch, out in self.params.handle(channel, data):
+                self._send(P_PARAM, ch, out)
+        elif port == P_LOG:
+            for ch, out in self._logs.handle(now, channel, data):
+                self._send(P_LOG, ch, out)
+        elif port == P_MEM:
+            answer = self.mem.handle(channel, data)
+            if answer is not None:
+                self._send(P_MEM, *answer)
+        else:
+            handler = {P_PLATFORM: self._platform, P_COMMANDER: self._rpyt,
+                       P_GENERIC: self._generic, P_HL: self._high_level,
+                       P_SUPERVISOR: self._super, P_LOC: self._localization}.get(port)
+            if handler is not None:
+                handler(now, channel, data)
 
     def _link(self, now, channel, data):
-        if channel == 0:  # echo (cflib's latency ping)
+        if channel == 0:  # echo (cflib's latency ping, sys_test's bandwidth test)
+            self.echoes += 1
             self._send(P_LINK, 0, data)
         elif channel == 1:  # source: the magic string tells cflib to ask for the version
             self._send(P_LINK, 1, b"Bitcraze Crazyflie" + bytes(12))
@@ -420,175 +538,120 @@ class SimCrazyflie:
             self.armed = bool(data[1]) if len(data) > 1 else True
             self._send(P_PLATFORM, 0, bytes([1, 1, int(self.armed)]))
 
-    def _toc(self, port, data, entries, crc):
-        cmd = data[0]
-        if cmd == 3:  # info v2: count, crc, max blocks, max ops
-            self._send(port, 0, struct.pack("<BHIBB", 3, len(entries), crc, 16, 128))
-        elif cmd == 2:  # item v2
-            ident = struct.unpack("<H", data[1:3])[0]
-            if ident < len(entries):
-                g, n, t = entries[ident][:3]
-                self._send(port, 0, struct.pack("<BH", 2, ident) + bytes([t]) + g.encode()
-                           + b"\0" + n.encode() + b"\0")
-
-    def _log(self, now, channel, data):
-        if channel == 0:
-            self._toc(P_LOG, data, LOG_TOC, LOG_CRC)
-            return
-        if channel != 1:
-            return
-        cmd = data[0]
-        ident = data[1] if len(data) > 1 else 0
-        status = 0
-        if cmd == 5:  # reset
-            self._blocks.clear()
-            self._send(P_LOG, 1, bytes([5, 0, 0]))
-            return
-        if cmd in (6, 7):  # create / append, v2 items: (type byte, id lo, id hi)
-            if cmd == 6 and ident in self._blocks:
-                status = EEXIST
-            elif cmd == 7 and ident not in self._blocks:
-                status = ENOENT
-            elif cmd == 6 and len(self._blocks) >= 16:
-                status = ENOMEM
-            else:
-                items = []
-                for k in range(2, len(data) - 2, 3):
-                    fetch = data[k] & 0x0F
-                    toc_id = struct.unpack("<H", data[k + 1:k + 3])[0]
-                    if toc_id >= len(LOG_TOC) or fetch not in LOG_PACK:
-                        status = ENOENT
-                        break
-                    items.append((toc_id, fetch))
-                block = self._blocks.get(ident) or _LogBlock(ident)
-                size = sum(struct.calcsize(LOG_PACK[f]) for _, f in block.items + items)
-                if status == 0 and size > 26:
-                    status = E2BIG
-                if status == 0:
-                    block.items += items
-                    self._blocks[ident] = block
-        elif cmd == 2:  # delete
-            status = 0 if self._blocks.pop(ident, None) is not None else ENOENT
-        elif cmd == 3:  # start, period in 10 ms
-            block = self._blocks.get(ident)
-            if block is None:
-                status = ENOENT
-            else:
-                block.period_s = max(1, data[2]) * 0.01
-                block.next_t = now
-                block.running = True
-        elif cmd == 4:  # stop
-            block = self._blocks.get(ident)
-            if block is None:
-                status = ENOENT
-            else:
-                block.running = False
-        else:
-            return
-        self._send(P_LOG, 1, bytes([cmd, ident, status]))
-
-    def _log_value(self, toc_id: int):
-        g, n, _ = LOG_TOC[toc_id]
-        if g == "stateEstimate":
-            return float({"x": self.p[0], "y": self.p[1], "z": self.p[2], "vx": self.v[0],
-                          "vy": self.v[1], "vz": self.v[2]}[n])
-        if (g, n) == ("pm", "vbat"):
-            return self._battery()
-        if (g, n) == ("pm", "state"):
-            return 3 if self._battery() < 3.1 else 0
-        return self._supervisor_bits()
-
-    def _emit_logs(self, now: float) -> None:
-        ts = int((now - self._t0) * 1000) & 0xFFFFFF
-        for block in self._blocks.values():
-            if not block.running or now < block.next_t:
-                continue
-            block.next_t = max(block.next_t + block.period_s, now - block.period_s)
-            body = b""
-            for toc_id, fetch in block.items:
-                value = self._log_value(toc_id)
-                fmt = LOG_PACK[fetch]
-                if fmt not in ("<f", "<e"):
-                    value = int(value)
-                body += struct.pack(fmt, value)
-            self._send(P_LOG, 2, bytes([block.ident]) + ts.to_bytes(3, "little") + body)
-
-    def _param(self, now, channel, data):
-        if channel == 0:
-            self._toc(P_PARAM, data, PARAM_TOC, PARAM_CRC)
-        elif channel == 1:  # read: id → id, status, value
-            ident = struct.unpack("<H", data[:2])[0]
-            if ident in self._params:
-                fmt = PARAM_PACK[PARAM_TOC[ident][2] & 0x0F]
-                self._send(P_PARAM, 1, data[:2] + bytes([0]) + struct.pack(fmt, self._params[ident]))
-        elif channel == 2:  # write: id, value → echoed
-            ident = struct.unpack("<H", data[:2])[0]
-            if ident in self._params and not PARAM_TOC[ident][2] & 0x40:
-                fmt = PARAM_PACK[PARAM_TOC[ident][2] & 0x0F]
-                self._params[ident] = struct.unpack(fmt, data[2:2 + struct.calcsize(fmt)])[0]
-                if PARAM_TOC[ident][:2] == ("sim", "tau"):
-                    self.tau = max(0.005, float(self._params[ident]))
-                self._send(P_PARAM, 2, data[:2] + struct.pack(fmt, self._params[ident]))
-
-    def _mem(self, now, channel, data):
-        if channel == 0 and data and data[0] == 1:  # number of memories
-            self._send(P_MEM, 0, bytes([1, 0]))
-
     def _rpyt(self, now, channel, data):
-        _, _, _, thrust = struct.unpack("<fffH", data[:14])
+        _, _, yawrate, thrust = struct.unpack("<fffH", data[:14])
         if thrust == 0:
-            self._setpoint(now, "stop", None)
+            self._setpoint(now, None)
         else:  # attitude flight is not simulated: hold where it is
-            self._setpoint(now, "position", self.p.copy())
+            self._setpoint(now, LowLevel("rpyt", pos=self.p[:2].copy(), z=float(self.p[2]),
+                                         yaw_rate=math.radians(-yawrate)))
 
     def _generic(self, now, channel, data):
         if channel == 1:
             if data[0] == 0:  # notify setpoint stop: the high-level commander may take over
-                if self._ll_active:
-                    self._ll_active, self._level = False, False
-                    self._hold = self.p.copy()
-                    self._traj = None
+                if self._ll is not None:
+                    self._ll, self._level = None, False
+                    self._hold = Hold(self.p, self.yaw)
+                    self._plan = None
                     self._event("notify_stop", "")
             return
-        kind = data[0]
+        kind, body = data[0], data[1:]
+        f4 = lambda: struct.unpack("<ffff", body[:16])  # noqa: E731
         if kind == 0:
-            self._setpoint(now, "stop", None)
-        elif kind == 7:
-            x, y, z, _yaw = struct.unpack("<ffff", data[1:17])
-            self._setpoint(now, "position", (x, y, z))
-        elif kind in (1, 8):
-            vx, vy, vz, _ = struct.unpack("<ffff", data[1:17])
-            self._setpoint(now, "velocity", (vx, vy, vz))
-        elif kind in (5, 10):  # hover: body velocities (yaw stays 0 here) at a height
-            vx, vy, _, z = struct.unpack("<ffff", data[1:17])
-            self._setpoint(now, "velocity", (vx, vy, (z - self.p[2]) / max(self.tau, 0.1)))
+            self._setpoint(now, None)
+        elif kind in (1, 8):  # velocity world (1: legacy, yaw rate of the opposite sign)
+            vx, vy, vz, rate = f4()
+            self._setpoint(now, LowLevel("velocity", vel=np.array([vx, vy]), vz=vz,
+                                         yaw_rate=math.radians(-rate if kind == 1 else rate)))
+        elif kind in (2, 9):  # z distance: roll, pitch (not simulated), yaw rate, height
+            _, _, rate, z = f4()
+            self._setpoint(now, LowLevel("zdistance", pos=self.p[:2].copy(), z=z,
+                                         yaw_rate=math.radians(-rate if kind == 2 else rate)))
+        elif kind == 4:  # alt hold: roll, pitch, yaw rate, vertical speed
+            _, _, rate, vz = f4()
+            self._setpoint(now, LowLevel("althold", pos=self.p[:2].copy(), vz=vz,
+                                         yaw_rate=math.radians(rate)))
+        elif kind in (5, 10):  # hover: body-frame velocity, yaw rate, height
+            vx, vy, rate, z = f4()
+            self._setpoint(now, LowLevel("hover", vel=np.array([vx, vy]), body=True, z=z,
+                                         yaw_rate=math.radians(-rate if kind == 5 else rate)))
+        elif kind == 6:  # full state: mm, mm/s, mm/s², compressed quaternion, mrad/s
+            x, y, z = struct.unpack("<hhh", body[:6])
+            rate = struct.unpack("<h", body[26:28])[0] / 1000.0
+            self._setpoint(now, LowLevel("fullstate", pos=np.array([x, y]) / 1000.0,
+                                         z=z / 1000.0, yaw_rate=rate))
+        elif kind == 7:  # position, yaw in degrees
+            x, y, z, yaw = f4()
+            self._setpoint(now, LowLevel("position", pos=np.array([x, y]), z=z,
+                                         yaw=math.radians(yaw)))
+        elif kind == 11:  # manual (attitude, thrust percentage): hold where it is
+            self._setpoint(now, LowLevel("manual", pos=self.p[:2].copy(), z=float(self.p[2])))
         else:
-            self._setpoint(now, "position", self.p.copy())
+            raise ValueError(f"setpoint type {kind}")
 
     def _high_level(self, now, channel, data):
         cmd = data[0]
+        if cmd == 0:  # set group mask (deprecated in the firmware: hlCommander.groupmask)
+            self._group_mask = data[1]
+            self.params.set("hlCommander.groupmask", data[1])
+            return
+        if cmd == 6:  # define trajectory: id, location, type, offset, pieces
+            ident, location, kind, offset, n = struct.unpack("<BBBIB", data[1:9])
+            self.traj.define(ident, location, kind, offset, n)
+            return
+        if not in_group(data[1], self._group_mask) or self.locked or not self.armed:
+            return
+        start = (self._plan or self._hold).at(now) if self._ll is None else None
+        pos = start.pos if start is not None else self.p.copy()
+        yaw = start.yaw if start is not None else self.yaw
         if cmd in (7, 8):  # takeoff_2 / land_2: group, height, yaw, use current yaw, duration
-            _, _, height, _yaw, _cur, duration = struct.unpack("<BBff?f", data[:15])
-            base = self._traj.at(now) if self._traj is not None else self.p
-            goal = (base[0], base[1], height)
-            self._hl(now, "takeoff" if cmd == 7 else "land", goal, duration)
+            _, _, height, goal_yaw, cur, duration = struct.unpack("<BBff?f", data[:15])
+            self._hl_vertical(now, cmd == 7, pos, yaw, height, yaw if cur else goal_yaw,
+                              duration)
+        elif cmd in (9, 10):  # with velocity: group, height, relative, yaw, current yaw, v
+            _, _, height, rel, goal_yaw, cur, vel = struct.unpack("<BBf?f?f", data[:16])
+            if rel:
+                height = pos[2] + height if cmd == 9 else pos[2] - height
+            vel = vel if vel > 0 else self.params.get(
+                "hlCommander.vtoff" if cmd == 9 else "hlCommander.vland")
+            self._hl_vertical(now, cmd == 9, pos, yaw, height, yaw if cur else goal_yaw,
+                              abs(height - pos[2]) / max(vel, 1e-3))
         elif cmd == 3:  # stop: motors off
             self._event("hl_stop", "")
-            if not self._ll_active:
+            if self._ll is None:
                 self._motors_off("hl stop")
-        elif cmd in (4, 12):
+        elif cmd in (4, 12):  # go_to (2 has the linear flag)
             if cmd == 4:
-                _, _, rel, x, y, z, _yaw, duration = struct.unpack("<BBBfffff", data[:23])
+                _, _, rel, x, y, z, goal_yaw, duration = struct.unpack("<BBBfffff", data[:23])
+                linear = False
             else:
-                _, _, rel, _lin, x, y, z, _yaw, duration = struct.unpack("<BBBBfffff", data[:24])
-            goal = np.array([x, y, z]) + (self.p if rel else 0)
-            if self.motors:
-                self._hl(now, "goto", goal, duration)
+                _, _, rel, linear, x, y, z, goal_yaw, duration = struct.unpack(
+                    "<BBBBfffff", data[:24])
+            goal = np.array([x, y, z]) + (pos if rel else 0)
+            goal_yaw = goal_yaw + yaw if rel else goal_yaw
+            if self.motors and self._ll is None:
+                self._start_plan(now, Move("goto", pos, yaw, goal, goal_yaw, now, duration,
+                                           bool(linear)))
+        elif cmd in (5, 13):  # start trajectory
+            if cmd == 5:
+                _, _, rel, rev, ident, scale = struct.unpack("<BBBBBf", data[:10])
+                rel_yaw = False
+            else:
+                _, _, rel, rel_yaw, rev, ident, scale = struct.unpack("<BBBBBBf", data[:11])
+            if self.motors and self._ll is None and ident in self.traj.definitions:
+                self._start_plan(now, self.traj.start(ident, now, scale, bool(rev), bool(rel),
+                                                      bool(rel_yaw), pos, yaw))
+
+    def _hl_vertical(self, now, takeoff, pos, yaw, height, goal_yaw, duration):
+        if not takeoff and not self.motors:
+            return
+        goal = np.array([pos[0], pos[1], height])
+        self._start_plan(now, Move("takeoff" if takeoff else "land", pos, yaw, goal, goal_yaw,
+                                   now, duration))
 
     def _emergency(self, why: str) -> None:
         self._event("estop", why)
-        self.locked = True
-        self._motors_off("emergency stop")
+        self._lock_supervisor("emergency stop")
 
     def _super(self, now, channel, data):
         cmd = data[0]
@@ -597,6 +660,8 @@ class SimCrazyflie:
         elif channel == 1:
             if cmd == 0x03:
                 self._emergency("supervisor")
+            elif cmd == 0x04:
+                self._estop_wdt = now
             elif cmd == 0x01:
                 ok = not self.locked
                 if ok:
@@ -610,6 +675,8 @@ class SimCrazyflie:
     def _localization(self, now, channel, data):
         if channel == 1 and data and data[0] == 3:
             self._emergency("localization")
+        elif channel == 1 and data and data[0] == 4:
+            self._estop_wdt = now
 
 
 class SimFleet:
