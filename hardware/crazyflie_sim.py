@@ -67,6 +67,7 @@ VEL_MAX_OVERHEAD = 1.1  # firmware position_controller_pid.c velMaxOverhead
 YAW_TAU_S = 0.05
 PHYSICS_HZ = 50.0  # at least this often, whatever the log blocks ask
 GRAVITY = 9.81
+CRASH_SPEED = 2.0  # m/s at impact: a fall from 20 cm (a few cm, as a landing ends, is none)
 RCVBUF = 1 << 21  # a burst of back-to-back packets waits here, not on the floor
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux
 
@@ -337,14 +338,17 @@ class SimCrazyflie:
             self._vbat = max(3.0, self._vbat - self.drain * dt)
             self._kalman_var *= math.exp(-dt / 0.05)
         if not self.motors:
-            if self.p[2] > 0:  # falling
+            if self.p[2] > 0:  # falling, integrated exactly (a long tick must not add speed)
                 self.v[:2] = 0
-                self.v[2] -= GRAVITY * dt
-                self.p[2] = max(0.0, self.p[2] + self.v[2] * dt)
-                if self.p[2] == 0.0:
-                    if self.v[2] < -1.0:
+                z0, v0 = self.p[2], self.v[2]
+                self.p[2] = z0 + v0 * dt - GRAVITY * dt * dt / 2
+                self.v[2] = v0 - GRAVITY * dt
+                if self.p[2] <= 0.0:
+                    impact = math.sqrt(v0 * v0 + 2 * GRAVITY * z0)
+                    if impact > CRASH_SPEED:
                         self.crashed = True
-                        self._event("crash", f"{self.v[2]:.2f} m/s")
+                        self._event("crash", f"{-impact:.2f} m/s")
+                    self.p[2] = 0.0
                     self.v[:] = 0
             self._kalman_var *= math.exp(-dt / 0.05)
             return
