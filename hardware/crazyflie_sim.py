@@ -32,6 +32,7 @@ stamped for tests. What still differs from a real Crazyflie: deploy/flight-test.
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import socket
@@ -69,7 +70,13 @@ PHYSICS_HZ = 50.0  # at least this often, whatever the log blocks ask
 GRAVITY = 9.81
 CRASH_SPEED = 2.0  # m/s at impact: a fall from 20 cm (a few cm, as a landing ends, is none)
 RCVBUF = 1 << 21  # a burst of back-to-back packets waits here, not on the floor
+# The firmware's link paces what it sends (a radio or USB link carries a few thousand
+# packets a second, acknowledged); UDP does not, and a client whose reader thread waits on
+# the GIL while its main thread sends loses the datagrams its socket buffer cannot hold.
+# So answers leave at most TX_RATE a second, in bursts of TX_BURST.
+TX_RATE, TX_BURST = 4000.0, 32
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux
+_SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux: datagrams the socket dropped
 
 # Decks whose presence the deck.* parameters declare, and what each makes the firmware do.
 POSITIONING_DECKS = {"bcFlow", "bcFlow2", "bcLighthouse4", "bcLoco", "bcDWM1000"}
@@ -112,10 +119,11 @@ class SimCrazyflie:
             pass
         self._sock.bind((host, port))
         self.host, self.port = self._sock.getsockname()
-        try:
-            self._sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-        except OSError:
-            pass  # then arrival is stamped when read
+        for opt in (_SO_TIMESTAMPNS, _SO_RXQ_OVFL):
+            try:
+                self._sock.setsockopt(socket.SOL_SOCKET, opt, 1)
+            except OSError:
+                pass  # then arrival is stamped when read, drops are not counted
         self._wall_offset = time.time() - time.monotonic()
         self._rx_stamp = time.monotonic()
         self._peer = None
@@ -131,6 +139,9 @@ class SimCrazyflie:
         self.path: list[tuple[float, float, float, float, float]] = []
         self.packets_in = 0
         self.dropped = 0  # malformed packets
+        self.rx_overflow = 0  # datagrams lost to a full socket buffer (the kernel's count)
+        self._txq: collections.deque = collections.deque()
+        self._tokens, self._tx_t = float(TX_BURST), time.monotonic()
         self.echoes = 0
         self._vbat = vbat
         self._boot()
@@ -244,10 +255,20 @@ class SimCrazyflie:
     def _send(self, port: int, channel: int, data: bytes) -> None:
         if self.silent or self._peer is None:
             return
-        try:
-            self._sock.sendto(bytes([header(port, channel)]) + bytes(data), self._peer)
-        except OSError as exc:
-            log.debug("%s: send failed: %s", self.name, exc)
+        self._txq.append((bytes([header(port, channel)]) + bytes(data), self._peer))
+        self._flush(time.monotonic())
+
+    def _flush(self, now: float) -> None:
+        """Send what the link's pace allows now (a token bucket of TX_BURST)."""
+        self._tokens = min(TX_BURST, self._tokens + (now - self._tx_t) * TX_RATE)
+        self._tx_t = now
+        while self._txq and self._tokens >= 1.0:
+            pkt, peer = self._txq.popleft()
+            self._tokens -= 1.0
+            try:
+                self._sock.sendto(pkt, peer)
+            except OSError as exc:
+                log.debug("%s: send failed: %s", self.name, exc)
 
     def _kernel_stamp(self, ancillary) -> float:
         """When the packet reached the socket (the kernel's stamp, on the monotonic clock),
@@ -262,40 +283,58 @@ class SimCrazyflie:
     def _next_due(self, now: float) -> float:
         due = self._logs.next_due()
         nxt = now + 1.0 / PHYSICS_HZ if due is None else min(now + 1.0 / PHYSICS_HZ, due)
+        if self._txq:
+            return max(0.0002, min(nxt - now, (1.0 - self._tokens) / TX_RATE))
         return max(0.001, nxt - now)
+
+    def _recv(self):
+        """One datagram (payload, stamp, sender) or None; counts the kernel's drops."""
+        raw, anc, _flags, addr = self._sock.recvmsg(64, 128)
+        for level, kind, data in anc:
+            if level == socket.SOL_SOCKET and kind == _SO_RXQ_OVFL and len(data) >= 4:
+                self.rx_overflow = struct.unpack("I", data[:4])[0]
+        return raw, self._kernel_stamp(anc), addr
 
     def _run(self) -> None:
         while not self._stop.is_set():
             # Wake for the next packet or the next log sample: the dynamics integrate
             # exactly over any interval, so no fixed physics tick is needed.
             self._sock.settimeout(self._next_due(time.monotonic()))
+            batch = []
             try:
-                raw, anc, _flags, addr = self._sock.recvmsg(64, 64)
-                stamp = self._kernel_stamp(anc)
-            except socket.timeout:
-                raw = None
+                batch.append(self._recv())
+                # Then drain what queued meanwhile without blocking: a burst (cflib's
+                # bandwidth test sends 1000 back to back) is answered at once instead of
+                # one physics step per packet, and the socket buffer does not overflow.
+                self._sock.settimeout(0.0)
+                while len(batch) < 512:
+                    batch.append(self._recv())
+            except (socket.timeout, BlockingIOError):
+                pass
             except OSError:
                 if self._stop.is_set():
                     return
-                raw = None
             now = time.monotonic()
-            self._rx_stamp = stamp if raw else now
             if now - self._last_phys > 0.15:
                 log.warning("%s: simulation thread stalled %.0f ms", self.name,
                             (now - self._last_phys) * 1e3)
             with self._lock:
+                self._rx_stamp = now
                 self._physics(now)
-                if raw:
+                for raw, stamp, addr in batch:
+                    self._rx_stamp = stamp
                     self.packets_in += 1
-                    if not self.silent:
-                        self._peer = addr
-                        try:
-                            self._handle(now, raw[0], raw[1:])
-                        except (struct.error, IndexError, ValueError, KeyError) as exc:
-                            self.dropped += 1
-                            log.debug("%s: bad packet %r: %s", self.name, raw, exc)
+                    if self.silent or not raw:
+                        continue
+                    self._peer = addr
+                    try:
+                        self._handle(now, raw[0], raw[1:])
+                    except (struct.error, IndexError, ValueError, KeyError) as exc:
+                        self.dropped += 1
+                        log.debug("%s: bad packet %r: %s", self.name, raw, exc)
                 for pkt in self._logs.due(now, self._t0, self._log_value):
                     self._send(P_LOG, 2, pkt)
+                self._flush(time.monotonic())
 
     # ------------------------------------------------------------------ physics
     def _motors_off(self, why: str) -> None:

@@ -300,3 +300,20 @@ def test_swarm_go_tos_reach_their_relative_goals(runs):
         for goal in _relative_goals(start, 1.0, box):
             assert np.linalg.norm(pts[:, 1:4] - goal, axis=1).min() < 0.03, (d.name, goal)
         assert _landed(d)
+
+
+def test_sys_test_link_latency_and_bandwidth_lose_no_packet(tmp_path):
+    """cflib's sys_test link tests (echo latency; bandwidth: 1000 back-to-back echoes, each
+    answered in order) against the sim, their 'usb://0' literal pointed at it."""
+    src = _sdist(CFLIB) / "sys_test" / "single_cf_grounded"
+    with SimFleet([(0.0, 0.0)]) as fleet:
+        d = fleet.drones[0]
+        for f in ("single_cf_grounded.py", "test_link.py"):
+            (tmp_path / f).write_text((src / f).read_text().replace("'usb://0'", repr(d.uri)))
+        proc = subprocess.run([sys.executable, "-m", "unittest", "-v", "test_link"],
+                              cwd=tmp_path, env=dict(ENV, CFLIB_URI=d.uri), text=True,
+                              capture_output=True, timeout=120)
+        print(proc.stdout[-2000:], proc.stderr[-2000:])
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        assert "Ran 4 tests" in proc.stderr
+        assert d.echoes == 4 * 1000 and d.rx_overflow == 0
