@@ -49,6 +49,7 @@ from .cf_log import LogPort
 from .cf_memory import MemoryPort
 from .cf_params import ParamPort
 from .cf_planner import Hold, Move, TrajectoryStore, in_group, wrap
+from .cf_telemetry import log_value
 from .cf_toc import tocs
 
 log = logging.getLogger("rtt.cfsim")
@@ -165,7 +166,7 @@ class SimCrazyflie:
         self._group_mask = 0
         self._last_phys = time.monotonic()
         self._t0 = time.monotonic()
-        self._kalman_var = 0.0
+        self.kalman_var = 0.0
         self._logs = LogPort()
         self.traj = TrajectoryStore()
         self.mem = MemoryPort(self.traj.memory)
@@ -208,7 +209,7 @@ class SimCrazyflie:
             return {"position": self.p.tolist(), "yaw": self.yaw, "motors": self.motors,
                     "locked": self.locked, "crashed": self.crashed,
                     "ll_active": self._ll is not None, "level": self._level,
-                    "vbat": self._battery()}
+                    "vbat": self.battery()}
 
     def first_event(self, kind: str, after: float = -math.inf) -> float | None:
         with self._lock:
@@ -247,7 +248,7 @@ class SimCrazyflie:
 
     _vbat_override: float | None = None
 
-    def _battery(self) -> float:
+    def battery(self) -> float:
         if self._vbat_override is not None:
             return self._vbat_override
         return self._vbat
@@ -375,7 +376,7 @@ class SimCrazyflie:
             return
         if self.motors:
             self._vbat = max(3.0, self._vbat - self.drain * dt)
-            self._kalman_var *= math.exp(-dt / 0.05)
+            self.kalman_var *= math.exp(-dt / 0.05)
         if not self.motors:
             if self.p[2] > 0:  # falling, integrated exactly (a long tick must not add speed)
                 self.v[:2] = 0
@@ -389,7 +390,7 @@ class SimCrazyflie:
                         self._event("crash", f"{-impact:.2f} m/s")
                     self.p[2] = 0.0
                     self.v[:] = 0
-            self._kalman_var *= math.exp(-dt / 0.05)
+            self.kalman_var *= math.exp(-dt / 0.05)
             return
         if self._ll is not None:
             age = now - self._ll_last
@@ -418,7 +419,6 @@ class SimCrazyflie:
                 done, self._plan = self._plan, None
                 end = done.at(now)
                 self._hold = Hold(end.pos, end.yaw)
-                self._event("plan_done", done.kind)
                 if done.kind == "land" and end.pos[2] <= 0.02:
                     self._event("landed", "")
                     self._motors_off("landed")
@@ -475,7 +475,7 @@ class SimCrazyflie:
             self._event("motors_on", "takeoff")
         self._event(plan.kind, f"in {plan.duration:.2f}s")
 
-    def _supervisor_bits(self) -> int:
+    def supervisor_bits(self) -> int:
         flying = self.motors and self.p[2] > 0.02
         hl_active = self.motors and self._ll is None and self._plan is not None
         bits = [not self.locked, self.armed, True, not self.locked and not self.crashed,
@@ -487,7 +487,7 @@ class SimCrazyflie:
         """Writes that the firmware acts on."""
         self._event("param", f"{name}={value}")
         if name == "kalman.resetEstimation" and value:
-            self._kalman_var = 1.0  # the filter restarts from its initial variances
+            self.kalman_var = 1.0  # the filter restarts from its initial variances
             self.params.set(name, 0)  # the estimator clears the flag once it has reset
         elif name == "stabilizer.stop" and value:
             self._motors_off("stabilizer.stop")
@@ -495,50 +495,7 @@ class SimCrazyflie:
             self._group_mask = int(value)
 
     def _log_value(self, entry) -> float:
-        g, n = entry.group, entry.name
-        kalman = self.params.get("stabilizer.estimator") == 2
-        if g in ("stateEstimate", "kalman", "ctrltarget", "posCtl", "locSrv"):
-            xyz = {"x": 0, "y": 1, "z": 2}
-            key = n[-1].lower() if n.startswith(("state", "target", "var")) else n
-            if g == "kalman" and not kalman:
-                return 0.0
-            if n in ("x", "y", "z") or (g == "kalman" and n in ("stateX", "stateY", "stateZ")):
-                return float(self.p[xyz[key]])
-            if g == "stateEstimate" and n in ("vx", "vy", "vz"):
-                return float(self.v[xyz[n[1]]])
-            if g == "kalman" and n in ("statePX", "statePY", "statePZ"):  # body-frame velocity
-                c, s = math.cos(self.yaw), math.sin(self.yaw)
-                body = (c * self.v[0] + s * self.v[1], -s * self.v[0] + c * self.v[1],
-                        self.v[2])
-                return float(body[xyz[key]])
-            if g == "kalman" and n.startswith("var"):
-                return 1e-4 + self._kalman_var
-            if n == "yaw":
-                return math.degrees(self.yaw)
-            if g == "kalman" and n in ("q0", "q3"):
-                return math.cos(self.yaw / 2) if n == "q0" else math.sin(self.yaw / 2)
-            if g == "stateEstimate" and n in ("qw", "qz"):
-                return math.cos(self.yaw / 2) if n == "qw" else math.sin(self.yaw / 2)
-            return 0.0
-        if g == "stabilizer":
-            return {"yaw": math.degrees(self.yaw),
-                    "thrust": 36000.0 if self.motors else 0.0}.get(n, 0.0)
-        if g == "gyro" and n == "z":
-            return math.degrees(self.yaw_rate)
-        if g == "acc" and n == "z":
-            return 1.0
-        if g == "pm":
-            v = self._battery()
-            return {"vbat": v, "vbatMV": v * 1000, "state": 3 if v < 3.1 else 0,
-                    "batteryLevel": max(0, min(100, (v - 3.0) / 1.2 * 100))}.get(n, 0.0)
-        if g == "supervisor" and n == "info":
-            return self._supervisor_bits()
-        if g == "sys":
-            return {"canfly": int(not self.locked), "isFlying": int(self.motors),
-                    "isTumbled": 0}.get(n, 0)
-        if (g, n) == ("range", "zrange") and "bcFlow2" in self.decks:
-            return self.p[2] * 1000
-        return 0.0
+        return log_value(self, entry)
 
     # ------------------------------------------------------------------ CRTP
     def _handle(self, now: float, hdr: int, data: bytes) -> None:
@@ -699,7 +656,7 @@ class SimCrazyflie:
     def _super(self, now, channel, data):
         cmd = data[0]
         if channel == 0 and cmd == 0x0C:
-            self._send(P_SUPERVISOR, 0, struct.pack("<BH", 0x8C, self._supervisor_bits()))
+            self._send(P_SUPERVISOR, 0, struct.pack("<BH", 0x8C, self.supervisor_bits()))
         elif channel == 1:
             if cmd == 0x03:
                 self._emergency("supervisor")

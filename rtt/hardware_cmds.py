@@ -101,6 +101,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--ports", type=int, nargs="+", required=True, help="one UDP port per robot")
     c.add_argument("--silent", type=int, action="append", default=[],
                    help="robot whose simulated link never answers (repeatable)")
+    c.add_argument("--deck", action="append", default=[],
+                   help="a deck the drones declare present, as its deck.* parameter "
+                   "(e.g. bcFlow2; repeatable)")
     c.add_argument("--tau", type=float, default=0.03, help="position tracking time constant, s")
     c.add_argument("--vbat", type=float, default=4.1)
     c.add_argument("--drain", type=float, default=0.0, help="battery drain in flight, V/s")
@@ -219,7 +222,7 @@ def cfsim_main(args) -> int:
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     signal.signal(signal.SIGINT, lambda *_: done.set())
     with SimFleet(starts, args.ports, args.silent, tau=args.tau, vbat=args.vbat,
-                  drain_v_per_s=args.drain) as fleet:
+                  drain_v_per_s=args.drain, decks=args.deck) as fleet:
         print("cfsim: " + " ".join(fleet.uris), flush=True)
         done.wait()
         stats = fleet.stats()

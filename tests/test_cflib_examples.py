@@ -53,6 +53,8 @@ EXAMPLES = {
                           expect=("Have fetched all parameter values",
                                   "Read back: pid_attitude.pitch_kd=0.1234")),
     "sbs_connect_log_param": Example("step-by-step/sbs_connect_log_param.py"),
+    "persistent_params": Example("parameters/persistent_params.py",
+                                 expect=("Persisted ring.effect!", "Cleared ring.effect!")),
     "autonomous_sequence": Example("autonomy/autonomous_sequence.py"),
     "motion_commander_demo": Example("autonomy/motion_commander_demo.py"),
     "sbs_motion_commander": Example("step-by-step/sbs_motion_commander.py", decks=("bcFlow2",),
