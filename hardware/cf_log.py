@@ -10,6 +10,7 @@ values…], at most 26 bytes of values per block.
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass, field
 from typing import Callable
@@ -99,6 +100,8 @@ class LogPort:
             body = b""
             for entry, fmt in block.items:
                 v = value(entry)
+                if not math.isfinite(v):
+                    v = 0.0
                 if fmt in ("<f", "<e"):
                     body += struct.pack(fmt, float(v))
                 else:

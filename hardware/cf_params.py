@@ -11,6 +11,7 @@ Wire facts (firmware param_logic.c / param_task.c, cflib param.py), protocol ≥
   [8, id] → [8, id, status, value]; 4 persistent state [4, id] → [4, id, stored?, default
   (, stored value)]; 3 store / 5 clear [cmd, id] → [cmd, id, status]. A value the
   firmware changes itself is announced as [1, id u16] (MISC_VALUE_UPDATED).
+A non-finite value written to a float parameter is stored as given, as the firmware does.
 Persistent storage lasts as long as the simulated drone (it has no flash to survive in).
 """
 
@@ -86,7 +87,9 @@ class ParamPort:
             size = struct.calcsize(e.fmt)
             value = struct.unpack(e.fmt, data[2:2 + size])[0]
             self._write(e, value)
-            return [(2, data[:2] + pack(e, self.values[ident]))]
+            # The firmware echoes the packet it wrote, before anything acts on the value
+            # (kalman.resetEstimation is cleared by the estimator later, not in the echo).
+            return [(2, data[:2 + size])]
         if channel == 3:
             return self._misc(data)
         return []

@@ -83,6 +83,11 @@ _SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux: datagrams the socket
 POSITIONING_DECKS = {"bcFlow", "bcFlow2", "bcLighthouse4", "bcLoco", "bcDWM1000"}
 
 
+def _finite(*values: float) -> None:
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError("non-finite value")  # dropped and counted by SimCrazyflie._run
+
+
 def header(port: int, channel: int) -> int:
     return (port & 0xF) << 4 | 3 << 2 | (channel & 0x3)
 
@@ -330,7 +335,7 @@ class SimCrazyflie:
                     self._peer = addr
                     try:
                         self._handle(now, raw[0], raw[1:])
-                    except (struct.error, IndexError, ValueError, KeyError) as exc:
+                    except Exception as exc:  # noqa: BLE001 - whatever arrives, the drone flies on
                         self.dropped += 1
                         log.debug("%s: bad packet %r: %s", self.name, raw, exc)
                 for pkt in self._logs.due(now, self._t0, self._log_value):
@@ -453,6 +458,9 @@ class SimCrazyflie:
         return step
 
     def _setpoint(self, now: float, sp: LowLevel | None) -> None:
+        if sp is not None and not all(np.isfinite(v).all() for v in (
+                sp.pos, sp.vel, sp.z, sp.vz, sp.yaw, sp.yaw_rate) if v is not None):
+            raise ValueError("non-finite setpoint")  # dropped and counted by _run
         if self.locked:
             return
         if sp is None:  # a stop setpoint
@@ -469,6 +477,10 @@ class SimCrazyflie:
             self._event("motors_on", sp.kind)
 
     def _start_plan(self, now: float, plan) -> None:
+        ends = (plan.at(now), plan.at(now + plan.duration)) if math.isfinite(plan.duration) \
+            else ()
+        if not ends or not all(np.isfinite(e.pos).all() and math.isfinite(e.yaw) for e in ends):
+            raise ValueError("non-finite plan")  # dropped and counted by _run
         self._plan = plan
         if plan.kind == "takeoff" and not self.motors:
             self.motors = True
@@ -606,10 +618,12 @@ class SimCrazyflie:
         yaw = start.yaw if start is not None else self.yaw
         if cmd in (7, 8):  # takeoff_2 / land_2: group, height, yaw, use current yaw, duration
             _, _, height, goal_yaw, cur, duration = struct.unpack("<BBff?f", data[:15])
+            _finite(height, goal_yaw, duration)
             self._hl_vertical(now, cmd == 7, pos, yaw, height, yaw if cur else goal_yaw,
                               duration)
         elif cmd in (9, 10):  # with velocity: group, height, relative, yaw, current yaw, v
             _, _, height, rel, goal_yaw, cur, vel = struct.unpack("<BBf?f?f", data[:16])
+            _finite(height, goal_yaw, vel)
             if rel:
                 height = pos[2] + height if cmd == 9 else pos[2] - height
             vel = vel if vel > 0 else self.params.get(
@@ -627,6 +641,7 @@ class SimCrazyflie:
             else:
                 _, _, rel, linear, x, y, z, goal_yaw, duration = struct.unpack(
                     "<BBBBfffff", data[:24])
+            _finite(x, y, z, goal_yaw, duration)
             goal = np.array([x, y, z]) + (pos if rel else 0)
             goal_yaw = goal_yaw + yaw if rel else goal_yaw
             if self.motors and self._ll is None:
@@ -638,6 +653,7 @@ class SimCrazyflie:
                 rel_yaw = False
             else:
                 _, _, rel, rel_yaw, rev, ident, scale = struct.unpack("<BBBBBBf", data[:11])
+            _finite(scale)
             if self.motors and self._ll is None and ident in self.traj.definitions:
                 self._start_plan(now, self.traj.start(ident, now, scale, bool(rev), bool(rel),
                                                       bool(rel_yaw), pos, yaw))

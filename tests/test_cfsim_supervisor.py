@@ -5,41 +5,13 @@ from __future__ import annotations
 
 import struct
 
-import pytest
+import numpy as np
 
-from hardware.crazyflie_sim import SimFleet
+from cfsim_util import link, position, send  # noqa: F401 (link: a fixture)
 from hardware.testing import wait_until
 
 
-@pytest.fixture
-def link():
-    import cflib.crtp
-    from hardware.link import init_drivers
-
-    init_drivers()
-    with SimFleet([(0.0, 0.0)]) as fleet:
-        d = fleet.drones[0]
-        lk = cflib.crtp.get_link_driver(d.uri)
-        try:
-            yield d, lk
-        finally:
-            lk.close()
-
-
-def send(lk, port, channel, data: bytes) -> None:
-    from cflib.crtp.crtpstack import CRTPPacket
-
-    pk = CRTPPacket()
-    pk.set_header(port, channel)
-    pk.data = data
-    lk.send_packet(pk)
-
-
-def position(lk, x, y, z, yaw=0.0):
-    send(lk, 7, 0, struct.pack("<Bffff", 7, x, y, z, yaw))
-
-
-def test_watchdog_cut_locks_the_drone_until_reboot(link):
+def test_watchdog_cut_locks_the_drone_until_reboot(link):  # noqa: F811
     d, lk = link
     position(lk, 0, 0, 0.5)
     assert wait_until(lambda: d.p[2] > 0.4, 3)
@@ -54,7 +26,7 @@ def test_watchdog_cut_locks_the_drone_until_reboot(link):
     assert wait_until(lambda: d.motors, 2)
 
 
-def test_emergency_stop_watchdog_not_renewed_locks(link):
+def test_emergency_stop_watchdog_not_renewed_locks(link):  # noqa: F811
     d, lk = link
     position(lk, 0, 0, 0.3)
     send(lk, 9, 1, bytes([0x04]))  # supervisor: arm the emergency-stop watchdog
@@ -69,7 +41,7 @@ def test_emergency_stop_watchdog_not_renewed_locks(link):
     assert d.locked and not d.motors
 
 
-def test_malformed_packets_are_dropped_and_counted(link):
+def test_malformed_packets_are_dropped_and_counted(link):  # noqa: F811
     d, lk = link
     send(lk, 7, 0, bytes([7, 1, 2]))  # a position setpoint cut short
     send(lk, 8, 0, bytes([12]))  # a go_to without its body
@@ -80,3 +52,16 @@ def test_malformed_packets_are_dropped_and_counted(link):
     while pk is not None and (pk.port, pk.channel) != (15, 0):
         pk = lk.receive_packet(2)
     assert pk is not None and bytes(pk.data) == b"ping"
+
+
+def test_non_finite_setpoints_are_dropped_not_flown(link):  # noqa: F811
+    d, lk = link
+    position(lk, 0, 0, 0.3)
+    assert wait_until(lambda: d.p[2] > 0.25, 2)
+    position(lk, float("nan"), 0, 0.3)
+    send(lk, 7, 1, struct.pack("<BI", 0, 0))  # notify setpoint stop: the high level flies
+    send(lk, 8, 0, struct.pack("<BBBBfffff", 12, 0, 0, 0, 1.0, float("inf"), 1.0, 0.0, 2.0))
+    assert wait_until(lambda: d.dropped == 2, 2)
+    send(lk, 8, 0, struct.pack("<BBBBfffff", 12, 0, 0, 0, 0.1, 0.0, 0.3, 0.0, 0.5))
+    assert wait_until(lambda: abs(d.p[0] - 0.1) < 0.01, 3)
+    assert np.isfinite(d.p).all()
