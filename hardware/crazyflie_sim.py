@@ -12,7 +12,7 @@ a simulated drone is a UDP socket that answers the packets the firmware would an
 | 2 param | 0 TOC v2, 1 read, 2 write, 3 misc | the firmware's parameter TOC and types, set by name, persistent and default values (hardware.cf_params) |
 | 4 memory | 0 info, 1 read, 2 write | trajectory memory, memory tester (hardware.cf_memory) |
 | 3 commander | 0 | RPYT; thrust 0 (what `close_link` sends) stops the motors |
-| 7 generic commander | 0 setpoints, 1 meta | stop, velocity-world, z-distance, alt-hold, hover (body frame), full state, position (with yaw); notify-setpoint-stop |
+| 7 generic commander | 0 setpoints, 1 meta | stop, velocity-world, z-distance, alt-hold, hover (body frame), full state, position (with yaw), manual (hardware.cf_setpoints); notify-setpoint-stop |
 | 8 high-level commander | 0 | take-off/land (duration or velocity), go_to (1, 2; linear), stop, define/start trajectory (poly4d), group mask (hardware.cf_planner) |
 | 9 supervisor | 0 info, 1 command | state bitfield, arm, crash recovery, emergency stop, emergency-stop watchdog |
 | 6 localization | 1 generic | legacy emergency stop and its watchdog |
@@ -39,7 +39,6 @@ import socket
 import struct
 import threading
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -49,6 +48,7 @@ from .cf_log import LogPort
 from .cf_memory import MemoryPort
 from .cf_params import ParamPort
 from .cf_planner import Hold, Move, TrajectoryStore, in_group, wrap
+from .cf_setpoints import LowLevel, decode_setpoint
 from .cf_telemetry import log_value
 from .cf_toc import tocs
 
@@ -90,19 +90,6 @@ def _finite(*values: float) -> None:
 
 def header(port: int, channel: int) -> int:
     return (port & 0xF) << 4 | 3 << 2 | (channel & 0x3)
-
-
-@dataclass
-class LowLevel:
-    """The last low-level setpoint, as the firmware's setpoint_t holds it (axes set by mode)."""
-    kind: str
-    pos: np.ndarray | None = None  # absolute x, y (or None: velocity or hold)
-    vel: np.ndarray | None = None  # x, y velocity
-    body: bool = False  # vel is in the body frame (hover)
-    z: float | None = None  # absolute height
-    vz: float | None = None
-    yaw: float | None = None  # rad, absolute
-    yaw_rate: float = 0.0  # rad/s when yaw is None
 
 
 class SimCrazyflie:
@@ -567,39 +554,8 @@ class SimCrazyflie:
                     self._plan = None
                     self._event("notify_stop", "")
             return
-        kind, body = data[0], data[1:]
-        f4 = lambda: struct.unpack("<ffff", body[:16])  # noqa: E731
-        if kind == 0:
-            self._setpoint(now, None)
-        elif kind in (1, 8):  # velocity world (1: legacy, yaw rate of the opposite sign)
-            vx, vy, vz, rate = f4()
-            self._setpoint(now, LowLevel("velocity", vel=np.array([vx, vy]), vz=vz,
-                                         yaw_rate=math.radians(-rate if kind == 1 else rate)))
-        elif kind in (2, 9):  # z distance: roll, pitch (not simulated), yaw rate, height
-            _, _, rate, z = f4()
-            self._setpoint(now, LowLevel("zdistance", pos=self.p[:2].copy(), z=z,
-                                         yaw_rate=math.radians(-rate if kind == 2 else rate)))
-        elif kind == 4:  # alt hold: roll, pitch, yaw rate, vertical speed
-            _, _, rate, vz = f4()
-            self._setpoint(now, LowLevel("althold", pos=self.p[:2].copy(), vz=vz,
-                                         yaw_rate=math.radians(rate)))
-        elif kind in (5, 10):  # hover: body-frame velocity, yaw rate, height
-            vx, vy, rate, z = f4()
-            self._setpoint(now, LowLevel("hover", vel=np.array([vx, vy]), body=True, z=z,
-                                         yaw_rate=math.radians(-rate if kind == 5 else rate)))
-        elif kind == 6:  # full state: mm, mm/s, mm/s², compressed quaternion, mrad/s
-            x, y, z = struct.unpack("<hhh", body[:6])
-            rate = struct.unpack("<h", body[26:28])[0] / 1000.0
-            self._setpoint(now, LowLevel("fullstate", pos=np.array([x, y]) / 1000.0,
-                                         z=z / 1000.0, yaw_rate=rate))
-        elif kind == 7:  # position, yaw in degrees
-            x, y, z, yaw = f4()
-            self._setpoint(now, LowLevel("position", pos=np.array([x, y]), z=z,
-                                         yaw=math.radians(yaw)))
-        elif kind == 11:  # manual (attitude, thrust percentage): hold where it is
-            self._setpoint(now, LowLevel("manual", pos=self.p[:2].copy(), z=float(self.p[2])))
-        else:
-            raise ValueError(f"setpoint type {kind}")
+        # A stop setpoint decodes to None; an unknown type raises (dropped and counted).
+        self._setpoint(now, decode_setpoint(data[0], data[1:], self.p))
 
     def _high_level(self, now, channel, data):
         cmd = data[0]
