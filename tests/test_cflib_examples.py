@@ -233,6 +233,10 @@ def test_circle_right_is_a_circle_and_turn_left_turns(runs):
     assert np.linalg.norm(pts[b, 1:3] - (pts[a, 1:3] + 1.0 * right)) < 0.06
     assert math.degrees(dyaw2) == pytest.approx(90, abs=8)
     assert np.linalg.norm(pts[e, 1:3] - pts[c, 1:3]) < 0.03
+    # Then, facing -y: move_distance(-1, 0, 0.5) backs up along +y to y = 0, and
+    # start_left(0.5 m/s) for about 1 s drifts along +x: body-frame moves after the turn.
+    assert pts[-1, 2] == pytest.approx(0.0, abs=0.05)
+    assert 0.3 < pts[-1, 1] < 0.8
 
 
 def test_motion_commander_takes_off_to_its_height_with_a_flow_deck(runs):
