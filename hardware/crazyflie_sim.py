@@ -79,9 +79,6 @@ TX_RATE, TX_BURST = 4000.0, 32
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux
 _SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40)  # Linux: datagrams the socket dropped
 
-# Decks whose presence the deck.* parameters declare, and what each makes the firmware do.
-POSITIONING_DECKS = {"bcFlow", "bcFlow2", "bcLighthouse4", "bcLoco", "bcDWM1000"}
-
 
 def _finite(*values: float) -> None:
     if not all(math.isfinite(v) for v in values):
@@ -162,11 +159,12 @@ class SimCrazyflie:
         self._logs = LogPort()
         self.traj = TrajectoryStore()
         self.mem = MemoryPort(self.traj.memory)
-        positioning = any(d in POSITIONING_DECKS for d in self.decks)
         overrides = {e.full: 0.0 for e in tocs()[1].entries if e.group == "deck"}
         overrides.update({f"deck.{d}": 1.0 for d in self.decks})
-        # cf2: 1 MiB of flash; the estimator and controller the firmware's auto-select picks.
-        overrides.update({"cpu.flash": 1024, "stabilizer.estimator": 2 if positioning else 1,
+        # cf2: 1 MiB of flash. The Kalman estimator and the PID controller: what the
+        # firmware's auto-select runs on a drone with a positioning system, which a
+        # simulated drone (its position known) stands for.
+        overrides.update({"cpu.flash": 1024, "stabilizer.estimator": 2,
                           "stabilizer.controller": 1})
         self.params = ParamPort(overrides, self._param_written)
 

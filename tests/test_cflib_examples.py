@@ -195,6 +195,10 @@ def test_autonomous_sequence_visits_each_waypoint_at_capped_speed(runs):
     assert np.abs(v).max() <= 1.1 * 1.01, np.abs(v).max()
     assert np.abs(v).max() > 1.0  # the 0.8 m steps are flown at the cap
     assert d.first_event("motors_off") is not None and pts[-1, 3] < 0.05
+    # What it printed from its kalman.stateX/Y/Z log block: live, up to the 1.2 m waypoints.
+    printed = [tuple(map(float, m)) for m in re.findall(
+        r"pos: \(([-\d.e]+), ([-\d.e]+), ([-\d.e]+)\)", runs["autonomous_sequence"].output)]
+    assert len(printed) > 40 and max(z for _, _, z in printed) == pytest.approx(1.2, abs=0.02)
 
 
 def _turns(pts: np.ndarray, min_rate=math.radians(10)):

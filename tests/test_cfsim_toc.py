@@ -53,7 +53,7 @@ def test_param_values_read_as_their_types(cf):
     assert cf.param.get_value("deck.bcFlow2") == "1"  # declared present
     assert cf.param.get_value("deck.bcLighthouse4") == "0"
     assert float(cf.param.get_value("posCtlPid.xVelMax")) == 1.0
-    assert cf.param.get_value("stabilizer.estimator") == "2"  # a positioning deck: Kalman
+    assert cf.param.get_value("stabilizer.estimator") == "2"  # Kalman, as with positioning
     cf.param.set_value("posCtlPid.xVelMax", 0.5)  # a write that takes effect
     assert wait_until(lambda: sim.params.get("posCtlPid.xVelMax") == 0.5, 2)
     assert sim._vel_caps()[0] == pytest.approx(0.55)
