@@ -134,11 +134,12 @@ class SimCrazyflie:
         self._tokens, self._tx_t = float(TX_BURST), time.monotonic()
         self.echoes = 0
         self._vbat = vbat
-        self._boot()
+        self._vbat_override: float | None = None
+        self._boot(self._start)
 
-    def _boot(self) -> None:
-        """Power-on state: what a reboot restores."""
-        self.p = self._start.copy()
+    def _boot(self, where: np.ndarray) -> None:
+        """Power-on state at `where`: what a reboot restores."""
+        self.p = np.array(where, float)
         self.v = np.zeros(3)
         self.yaw = self._start_yaw
         self.yaw_rate = 0.0
@@ -186,7 +187,7 @@ class SimCrazyflie:
     def reboot(self) -> None:
         """Power-cycle: the only way out of a locked supervisor."""
         with self._lock:
-            self._boot()
+            self._boot([self.p[0], self.p[1], 0.0])  # where it lies
             self._event("reboot")
 
     def set_vbat(self, volts: float | None) -> None:
@@ -235,8 +236,6 @@ class SimCrazyflie:
     def _event(self, kind: str, detail: str = "") -> None:
         self.events.append((time.monotonic(), kind, detail))
         log.debug("%s: %s %s", self.name, kind, detail)
-
-    _vbat_override: float | None = None
 
     def battery(self) -> float:
         if self._vbat_override is not None:
