@@ -8,7 +8,9 @@ the installed version's sdist, and 0.1.31's for the swarm high-level-commander e
 $RTT_CACHE_DIR/cflib-sdist (default ~/.cache/rtt/cflib-sdist); with no network the tests
 skip, saying so. The URI: scripts that read it through `uri_helper.uri_from_env` get
 CFLIB_URI; the swarm scripts' URI literals are rewritten in a temporary copy. All scripts
-run at once (each against its own drones): most of their time is their own sleeps.
+run at once (each against its own drones): most of their time is their own sleeps. cflib
+0.1.34's `cflib.crtp.init_drivers()`, which every script calls, always registers the UDP
+driver (after the radio and USB ones), so `udp://` URIs need nothing more.
 """
 
 from __future__ import annotations
