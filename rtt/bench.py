@@ -48,6 +48,7 @@ class BenchSpec:
     steps: int | None = None  # None: each scenario's own
     reports: bool = False  # also draw report.png per run (costs ~0.3 s a run)
     filter: str | None = None  # the measurement update of every run; None: each scenario's
+    horizon: int | None = None  # the planner look-ahead of every run; None: each scenario's
 
 
 @dataclass
@@ -141,10 +142,10 @@ def execute(job: tuple[RunKey, BenchSpec]) -> tuple[RunKey, str | None]:
 
 def _run_memory(key: RunKey, spec: BenchSpec, target: Path) -> None:
     from rtt.memory_run import run_memory
-    from tracking.scenario import load_scenario, with_filter
+    from tracking.scenario import load_scenario, with_options
 
-    rec = run_memory(with_filter(load_scenario(key.scenario), spec.filter), key.method, key.seed,
-                     spec.steps)
+    rec = run_memory(with_options(load_scenario(key.scenario), spec.filter, spec.horizon),
+                     key.method, key.seed, spec.steps)
     write_atomic(target / "metrics.json", json.dumps(rec.to_dict()))
 
 
@@ -158,6 +159,8 @@ def _run_zenoh(key: RunKey, spec: BenchSpec, target: Path) -> None:
             cmd += ["--steps", str(spec.steps)]
         if spec.filter is not None:
             cmd += ["--filter", spec.filter]
+        if spec.horizon is not None:
+            cmd += ["--horizon", str(spec.horizon)]
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.PIPE, text=True)
         try:
@@ -318,7 +321,7 @@ def load_cells(spec: BenchSpec, names: dict[str, str]) -> dict[str, dict[str, Ce
 def write_summary(spec: BenchSpec, cells: dict[str, dict[str, Cell]]) -> Path:
     summary = {
         "seeds": spec.seeds, "methods": list(spec.methods), "transport": spec.transport,
-        "steps": spec.steps, "filter": spec.filter,
+        "steps": spec.steps, "filter": spec.filter, "horizon": spec.horizon,
         "std": "sample standard deviation over seeds (ddof 1)",
         "stats": {"mean_trace": "run mean of trace[]", "mean_mse": "run mean of mse[]",
                   "final_trace": "last trace[]", "sensing_attacks": "sensing_attack events",
@@ -359,6 +362,7 @@ def results_markdown(spec: BenchSpec, cells: dict[str, dict[str, Cell]],
 
     steps = "each scenario's steps" if spec.steps is None else f"{spec.steps} steps"
     update = "" if spec.filter is None else f", filter {spec.filter}"
+    update += "" if spec.horizon is None else f", planner horizon {spec.horizon}"
     lines = [f"Seeds 0–{spec.seeds - 1}, {steps}, transport {spec.transport}{update}; every "
              "cell is mean ± sample std over seeds of one number per run.", ""]
     for name, by_method in cells.items():

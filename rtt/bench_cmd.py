@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+from rtt.flags import add_horizon_flag, horizon_error
 from tracking.methods import Method
 from tracking.scenario_spec import FILTERS
 
@@ -36,6 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--filter", choices=FILTERS, default=None,
                    help="the measurement update of every run (default: each scenario's "
                    "estimator.filter); use a fresh --out per filter")
+    add_horizon_flag(p)
     p.add_argument("--doc", default=None, metavar="FILE",
                    help="also put the results table into FILE (between its bench markers, "
                    "the rest of the file is kept) and the figures into FILE's figures/ folder")
@@ -56,10 +58,14 @@ def run(args: argparse.Namespace) -> int:
         if value is not None and (value < 0 or (value == 0 and name != "--jobs")):
             print(f"rtt bench: {name}: must be positive, got {value}", file=sys.stderr)
             return 2
+    if horizon_error(args.horizon):
+        print(f"rtt bench: {horizon_error(args.horizon)}", file=sys.stderr)
+        return 2
     for s in args.scenario:
         load_or_exit(s)  # a bad scenario is a one-line error before any worker starts
     spec = BenchSpec(tuple(dict.fromkeys(args.scenario)), methods, args.seeds, Path(args.out),
-                     args.jobs, args.transport, args.steps, args.reports, args.filter)
+                     args.jobs, args.transport, args.steps, args.reports, args.filter,
+                     args.horizon)
     bar = ProgressBar()
     t0 = time.perf_counter()
     result = run_bench(spec, bar)

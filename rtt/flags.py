@@ -6,11 +6,25 @@ from __future__ import annotations
 import argparse
 
 from tracking.methods import Method
-from tracking.scenario_spec import FILTERS
+from tracking.scenario_spec import FILTERS, MAX_HORIZON
 
 FAULT_SPECS = ("kill:leader@T, kill:robotN@T, freeze:leader@T+D, cut:robotN@T+D, "
                "drop:robotN=F@T+D, delay:robotN=200ms@T+D, partition:0,1|2,3@T+D (T, D in "
                "seconds of run time)")
+
+
+def add_horizon_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--horizon", type=int, default=None, metavar="N",
+                   help="control steps every plan looks ahead: 1 is the paper's one-step "
+                   f"planner, 2..{MAX_HORIZON} the receding-horizon one (docs/results.md); "
+                   "default: the scenario's planner.horizon")
+
+
+def horizon_error(value: int | None) -> str | None:
+    """What is wrong with a --horizon value, or None."""
+    if value is not None and not 1 <= value <= MAX_HORIZON:
+        return f"--horizon: must be 1 .. {MAX_HORIZON}, got {value}"
+    return None
 
 
 def add_team_flags(p: argparse.ArgumentParser, *, process: bool = False) -> None:
@@ -23,6 +37,7 @@ def add_team_flags(p: argparse.ArgumentParser, *, process: bool = False) -> None
                    help="the measurement update: iekf (the default), iplf (consistent per "
                    "update, docs/results.md) or ekf (the paper's); default: the scenario's "
                    "estimator.filter")
+    add_horizon_flag(p)
     p.add_argument("--seed", type=int, default=None, help="default: the scenario's seed")
     p.add_argument("--clock", choices=["sim", "wall"], default="sim",
                    help="sim: lockstep on the world's tick, as fast as the processes allow; "

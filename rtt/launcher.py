@@ -48,6 +48,7 @@ class LaunchSpec:
     extra_connect: list[str] = field(default_factory=list)
     backend: str = "sim"  # sim | crazyflie-sim
     filter: str | None = None  # --filter for every process; None: the scenario's
+    horizon: int | None = None  # --horizon for every process; None: the scenario's
     env: dict[str, str] = field(default_factory=dict)  # for every child (e.g. RTT_RERUN_*)
 
 
@@ -174,6 +175,8 @@ def launch(spec: LaunchSpec, progress=None) -> int:
         common += ["--fault", f]
     if spec.filter is not None:
         common += ["--filter", spec.filter]
+    if spec.horizon is not None:
+        common += ["--horizon", str(spec.horizon)]
     logs_dir = spec.out / "logs"
     logs_dir.mkdir(exist_ok=True)
     opened = []

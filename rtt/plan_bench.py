@@ -52,6 +52,8 @@ def make_scenario(robots: int, targets: int, sensing: int, comm: int,
 
 
 def plan_input(sc: BenchScenario, weights=None):
+    """Every robot senses and plans around every zone; Q is the bench's (a horizon plan
+    predicts the covariance between its stages with it)."""
     from tracking.planner import PlanInput, Weights
 
     m, n = len(sc.positions), len(sc.targets)
@@ -61,7 +63,7 @@ def plan_input(sc: BenchScenario, weights=None):
         active=np.ones(m, bool), can_sense=np.ones(m, bool), assignment=np.ones((m, n)),
         target_means=sc.targets.copy(), target_prior_covs=sc.prior_covs.copy(),
         sensing_zones=sc.sensing, comm_zones=sc.comm, eps_sensing=0.05, eps_comm=0.1,
-        weights=weights or Weights())
+        weights=weights or Weights(), process_noise=Q_PROCESS)
 
 
 def advance(sc: BenchScenario, u: np.ndarray, rng: np.random.Generator, sensor) -> None:
@@ -82,12 +84,15 @@ def advance(sc: BenchScenario, u: np.ndarray, rng: np.random.Generator, sensor) 
 
 
 def run_bench(robots: int, targets: int, sensing: int, comm: int, solves: int,
-              seed: int, compiled: bool | None = None) -> dict:
-    from tracking.planner import PlanShape, Planner
+              seed: int, compiled: bool | None = None, horizon: int = 1) -> dict:
+    """Solve times of the planner as the runtime runs it: with its iteration budget."""
+    from tracking.planner import PlanShape, Planner, iteration_budget
     from tracking.sensor import SensorModel
 
     sensor = SensorModel()
-    planner = Planner(PlanShape(robots, targets, sensing, comm), DT, sensor, compiled=compiled)
+    shape = PlanShape(robots, targets, sensing, comm, horizon)
+    planner = Planner(shape, DT, sensor, compiled=compiled,
+                      max_iter=iteration_budget(shape, DT))
     sc = make_scenario(robots, targets, sensing, comm, seed)
     rng = np.random.default_rng(seed + 1)
     ms, iters, fallbacks = [], [], 0
@@ -100,6 +105,7 @@ def run_bench(robots: int, targets: int, sensing: int, comm: int, solves: int,
     ms_a = np.array(ms)
     return {
         "robots": robots, "targets": targets, "sensing_zones": sensing, "comm_zones": comm,
+        "horizon": horizon,
         "solves": solves, "seed": seed, "compiled": planner.compiled,
         "build_s": round(planner.build_seconds, 3),
         "median_ms": round(float(np.median(ms_a)), 3),
@@ -111,13 +117,14 @@ def run_bench(robots: int, targets: int, sensing: int, comm: int, solves: int,
 
 
 def _row(r: dict) -> str:
-    return (f"{r['robots']:>3}x{r['targets']:<3} {r['sensing_zones']}s+{r['comm_zones']}c "
+    return (f"{r['robots']:>3}x{r['targets']:<3} {r['horizon']:>2} "
+            f"{r['sensing_zones']}s+{r['comm_zones']}c "
             f"{r['build_s']:>8.2f} {r['median_ms']:>9.3f} {r['p95_ms']:>9.3f} "
             f"{r['max_ms']:>9.3f} {r['median_iter']:>6.1f} {r['max_iter']:>5} "
             f"{r['fallbacks']:>5}  {'C' if r['compiled'] else 'VM'}")
 
 
-_HEADER = ("shape    zones   build_s    med_ms    p95_ms    max_ms  med_it max_it "
+_HEADER = ("shape    N  zones   build_s    med_ms    p95_ms    max_ms  med_it max_it "
            "fallb  code")
 
 
@@ -125,6 +132,7 @@ def handler(args: argparse.Namespace) -> int:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     for flag, value, least in (("--robots", args.robots, 1), ("--targets", args.targets, 1),
                                ("--solves", args.solves, 1), ("--seed", args.seed, 0),
+                               ("--horizon", args.horizon, 1),
                                ("--sensing-zones", args.sensing_zones, 0),
                                ("--comm-zones", args.comm_zones, 0)):
         if value < least:  # --robots 0 segfaulted inside CasADi
@@ -141,7 +149,7 @@ def handler(args: argparse.Namespace) -> int:
         print(_HEADER, flush=True)
     for m, n, s, c in shapes:
         try:
-            r = run_bench(m, n, s, c, args.solves, args.seed, compiled)
+            r = run_bench(m, n, s, c, args.solves, args.seed, compiled, args.horizon)
         except KeyboardInterrupt:
             print("rtt plan-bench: interrupted", file=sys.stderr)
             return 130
@@ -159,13 +167,16 @@ def register(subparsers) -> None:
         description="Builds a seeded random scenario of the given shape (robots left, targets "
         "right, every zone known and between them), runs K warm-started solves while robots "
         "follow their plans and targets drift, and reports build time, median/p95/max solve "
-        "time, iterations and fallbacks.")
+        "time, iterations and fallbacks. Each solve has the iteration budget the runtime "
+        "gives that shape (tracking.planner.iteration_budget).")
     p.add_argument("--robots", type=int, default=4, help="robots M (default 4)")
     p.add_argument("--targets", type=int, default=4, help="targets N (default 4)")
     p.add_argument("--sensing-zones", type=int, default=3, help="sensing zone slots (default 3)")
     p.add_argument("--comm-zones", type=int, default=2, help="comm zone slots (default 2)")
     p.add_argument("--solves", type=int, default=300, help="warm-started solves (default 300)")
     p.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
+    p.add_argument("--horizon", type=int, default=1,
+                   help="control steps the plan looks ahead (default 1, the paper's planner)")
     p.add_argument("--json", action="store_true", help="print one JSON object (a list with --all)")
     p.add_argument("--all", action="store_true",
                    help="run 2x2, 4x4, 8x8, 16x16, 32x32 with 3 sensing + 2 comm zones")

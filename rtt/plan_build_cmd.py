@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from rtt.flags import add_horizon_flag, horizon_error
 from tracking.scenario import Scenario
 
 
@@ -37,20 +38,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("plan-build", help="compile the planners of scenarios ahead of a run",
                        description=__doc__.split("\n\n")[1])
     p.add_argument("scenario", nargs="+", help="shipped scenario name or path")
+    add_horizon_flag(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from rtt.scenarios_cmd import load_or_exit
     from rtt import planner_cache
+    from rtt.scenarios_cmd import load_or_exit
+    from tracking.scenario import with_options
 
+    if horizon_error(args.horizon):
+        print(f"rtt plan-build: {horizon_error(args.horizon)}", file=sys.stderr)
+        return 2
     for name in args.scenario:
-        sc = load_or_exit(name)
+        sc = with_options(load_or_exit(name), horizon=args.horizon)
         if not prebuild(sc):
             print(f"rtt plan-build: {name}: no C compiler or the compile failed; the planner "
                   "will run uncompiled (slower)", file=sys.stderr)
             return 1
         for shape in shapes_of(sc):
+            ahead = f" horizon {shape.horizon}" if shape.horizon > 1 else ""
             print(f"{name}: {shape.robots}x{shape.targets} zones {shape.sensing_slots}+"
-                  f"{shape.comm_slots} -> {planner_cache.shape_dir(shape, sc.dt, sc.sensor)}")
+                  f"{shape.comm_slots}{ahead} -> "
+                  f"{planner_cache.shape_dir(shape, sc.dt, sc.sensor)}")
     return 0

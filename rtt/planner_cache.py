@@ -30,8 +30,8 @@ from typing import Callable
 import casadi as ca
 
 from tracking.planner_model import CSTAR_P, Layout, PlanShape
-from tracking.planner_solver import (DEFAULT_KIND, SolverBundle, problem, quiet_native_stdout,
-                                     solver_options, vm_bundle)
+from tracking.planner_solver import (DEFAULT_KIND, SolverBundle, clipped_hessian, problem,
+                                     quiet_native_stdout, solver_options, vm_bundle)
 from tracking.sensor import Channel, SensorModel
 
 log = logging.getLogger(__name__)
@@ -62,12 +62,13 @@ def _source_digest() -> str:
     (The option and policy code does not reach the generated C; bump MODEL_VERSION if
     `tracking.planner_solver.hessian_for` changes.)
     """
+    import tracking.planner_horizon as horizon
     import tracking.planner_model as model
     import tracking.sensor as sensor_mod
     import tracking.zones as zones_mod
 
     h = hashlib.sha256()
-    for mod in (model, sensor_mod, zones_mod):
+    for mod in (model, horizon, sensor_mod, zones_mod):
         h.update(Path(mod.__file__).read_bytes())
     return h.hexdigest()
 
@@ -82,7 +83,8 @@ def cache_key(shape: PlanShape, dt: float, sensor: SensorModel, kind: str) -> st
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
-# Above this many robot–target pairs gcc takes minutes (~6 min at 32×32), so by default a
+# Above this many robot–target pairs (times the horizon: each stage is one more copy of
+# them) gcc takes minutes (~6 min at 32×32), so by default a
 # missing library is compiled in a detached background process for later planners, and
 # this one runs in the interpreter; below it, compiling inline takes seconds.
 INLINE_COMPILE_MAX_PAIRS = 64
@@ -96,7 +98,8 @@ def compile_mode(compiled: bool | None, shape: PlanShape) -> str:
             compiled = env not in ("0", "no", "false", "")
     if compiled is False:
         return "off"
-    if compiled is True or shape.robots * shape.targets <= INLINE_COMPILE_MAX_PAIRS:
+    size = shape.robots * shape.targets * shape.horizon
+    if compiled is True or size <= INLINE_COMPILE_MAX_PAIRS:
         return "inline"
     return "background"
 
@@ -108,7 +111,7 @@ def compiled_solver(shape: PlanShape, dt: float, sensor: SensorModel, *, max_ite
     at 16×16, 16 processes at once); otherwise the problem is built and, by `compile_mode`,
     compiled first or run in CasADi's VM."""
     kind = solver_kind()
-    name, opts = solver_options(kind, max_iter)
+    name, opts = solver_options(kind, max_iter, shape.horizon)
     mode = compile_mode(compiled, shape)
     if mode != "off":
         libs = _cached_libs(shape, dt, sensor, kind, cache_dir)
@@ -133,10 +136,10 @@ def compiled_solver(shape: PlanShape, dt: float, sensor: SensorModel, *, max_ite
 def _load(libs: tuple[Path, Path], name: str, opts: dict, layout: Layout) -> SolverBundle | None:
     nlp_so, hess_so = libs
     try:
-        solver = ca.nlpsol("plan", name, str(nlp_so),
-                           dict(opts, hess_lag=ca.external("nlp_hess_l", str(hess_so))))
+        hess = clipped_hessian(ca.external("nlp_hess_l", str(hess_so)), layout)
+        solver = ca.nlpsol("plan", name, str(nlp_so), dict(opts, hess_lag=hess))
         traces = ca.external("traces", str(hess_so))
-        return SolverBundle(solver, traces, layout, True)
+        return SolverBundle(solver, traces, layout, True, hess)
     except RuntimeError as exc:
         _warn_once(f"loading compiled planner failed ({exc}); using the interpreter")
         return None
@@ -219,7 +222,7 @@ def ensure_compiled(shape: PlanShape, dt: float, sensor: SensorModel, *,
     if _compiler() is None:
         _warn_once("no C compiler found; the planner runs uncompiled")
         return False
-    name, opts = solver_options(kind, max_iter)
+    name, opts = solver_options(kind, max_iter, shape.horizon)
     prob, hess, nlp = problem(shape, dt, sensor, kind)
     return _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob, cache_dir,
                           progress) is not None
@@ -240,8 +243,10 @@ def _compiled_libs(shape, dt, sensor, kind, name, opts, nlp, hess, prob, cache_d
         with _compile_lock(root):
             if nlp_so.exists() and hess_so.exists():  # compiled while we waited
                 return nlp_so, hess_so
+            ahead = f", horizon {shape.horizon}" if shape.horizon > 1 else ""
             with _Ticker(progress, f"compiling planner {shape.robots}x{shape.targets} "
-                         f"(zones {shape.sensing_slots}+{shape.comm_slots}) into {root}"):
+                         f"(zones {shape.sensing_slots}+{shape.comm_slots}{ahead}) "
+                         f"into {root}"):
                 with tempfile.TemporaryDirectory(dir=root) as tmp:
                     with quiet_native_stdout():  # making the solver prints qpOASES' banner
                         _generate(Path(tmp), name, opts, nlp, hess, prob)

@@ -60,9 +60,9 @@ def _setup(args):
     # interval the control loop waited for it at every hop (measured: step median 9.8 →
     # 7.2 ms on `sensing`).
     sys.setswitchinterval(2e-4)
-    from tracking.scenario import with_filter
+    from tracking.scenario import with_options
 
-    scenario = with_filter(load_or_exit(args.scenario), args.filter)
+    scenario = with_options(load_or_exit(args.scenario), args.filter, args.horizon)
     faults = []
     specs = list(scenario.faults) + list(args.fault)
     for spec in specs:

@@ -54,9 +54,13 @@ def run(args: argparse.Namespace) -> int:
     from transport.gate import cannot_fire, parse_fault
 
     os.environ.setdefault("RTT_LAUNCHED_AT", repr(time.time()))  # start-up_s counts from here
-    from tracking.scenario import with_filter
+    from rtt.flags import horizon_error
+    from tracking.scenario import with_options
 
-    scenario = with_filter(load_or_exit(args.scenario), args.filter)
+    if horizon_error(args.horizon):
+        print(f"rtt run: {horizon_error(args.horizon)}", file=sys.stderr)
+        return 2
+    scenario = with_options(load_or_exit(args.scenario), args.filter, args.horizon)
     seed = scenario.seed if args.seed is None else args.seed
     if args.steps is not None and args.steps <= 0:
         print(f"rtt run: --steps: must be positive, got {args.steps}", file=sys.stderr)
@@ -109,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         spec = LaunchSpec(args.scenario, len(scenario.robots), args.method, seed, out,
                           args.clock, args.steps or scenario.steps, faults, list(args.fault),
                           extra_connect=list(args.zenoh_connect), backend=args.backend,
-                          filter=args.filter)
+                          filter=args.filter, horizon=args.horizon)
         mode = "off" if args.no_rerun else ("live" if args.viewer else "file")
         spec.env = viz.launch_env(out, mode, args.rerun_connect)
         code = launch(spec, progress)

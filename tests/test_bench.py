@@ -221,21 +221,24 @@ def test_ctrl_c_keeps_finished_runs_and_rerun_skips_them(tmp_path):
     assert (tmp_path / "sensing_trace_mse.png").stat().st_size > 0
 
 
-def test_zenoh_transport_runs_rtt_run_and_matches_memory_with_the_filter_asked(tmp_path):
-    """--filter reaches every process of `rtt run`: a robot left on the scenario's filter
-    would report other traces than the in-memory run with the filter asked."""
+@pytest.mark.parametrize("option, value", [("filter", "iplf"), ("horizon", 3)])
+def test_zenoh_transport_runs_rtt_run_and_matches_memory_with_the_option_asked(
+        tmp_path, option, value):
+    """--filter and --horizon reach every process of `rtt run`: a robot left on the
+    scenario's filter or one-step planner would report other traces than the in-memory
+    run with the option asked (lockstep equals memory with a horizon planner too)."""
     keys = [RunKey("sensing", "sensing", "resilient", 0)]
     results = {}
-    for transport, update in (("zenoh", "iplf"), ("memory", "iplf"), ("memory", None)):
-        spec = BenchSpec(("sensing",), ("resilient",), 1, tmp_path / f"{transport}-{update}",
-                         jobs=1, transport=transport, steps=15, filter=update)
+    for transport, v in (("zenoh", value), ("memory", value), ("memory", None)):
+        spec = BenchSpec(("sensing",), ("resilient",), 1, tmp_path / f"{transport}-{v}",
+                         jobs=1, transport=transport, steps=15, **{option: v})
         res = run_bench(spec)
         assert (res.ran, res.failed) == (1, []), res.failed
-        results[transport, update] = json.loads(
+        results[transport, v] = json.loads(
             (run_dir(spec.out, keys[0]) / "metrics.json").read_text())
-    assert results["zenoh", "iplf"]["trace"] == results["memory", "iplf"]["trace"]
-    assert results["memory", "iplf"]["trace"] != results["memory", None]["trace"]
-    assert results["zenoh", "iplf"]["steps_completed"] == 15
+    assert results["zenoh", value]["trace"] == results["memory", value]["trace"]
+    assert results["memory", value]["trace"] != results["memory", None]["trace"]
+    assert results["zenoh", value]["steps_completed"] == 15
 
 
 def test_bad_method_is_a_one_line_error(tmp_path):

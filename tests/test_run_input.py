@@ -51,6 +51,8 @@ def test_a_fault_that_can_fire_passes():
     (["--fault", "kill:leader@999", "--steps", "20"], ["after the run's end"]),
     (["--fault", "partition:0,1|2,3@1"], ["no robot 2, 3"]),
     (["--seed", "-1"], ["--seed"]),
+    (["--horizon", "0"], ["--horizon", "1 .. 20"]),
+    (["--horizon", "21"], ["--horizon", "1 .. 20"]),
 ])
 def test_rtt_run_refuses_before_starting(tmp_path, args, words):
     out = tmp_path / "run"
@@ -115,7 +117,8 @@ def test_a_run_whose_reports_stop_part_way_is_not_a_success():
 # ---- plan-bench ---------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("flag, value", [("--robots", "0"), ("--robots", "-1"),
-                                         ("--targets", "0"), ("--solves", "0")])
+                                         ("--targets", "0"), ("--solves", "0"),
+                                         ("--horizon", "0")])
 def test_plan_bench_refuses_empty_sizes(flag, value):
     proc = rtt("plan-bench", flag, value, timeout=60)
     _one_line_exit_2(proc, flag)

@@ -162,9 +162,11 @@ def test_round_trip_keeps_non_defaults():
     d["planner"]["weights"]["comm_slack"] = 0.0
     d["faults"] = ["kill:leader@3"]
     d["estimator"]["filter"] = "iplf"
+    d["planner"]["horizon"] = 5
     s = parse_scenario(d, "mem.yaml")
     again = parse_scenario(scenario_to_dict(s), "mem.yaml")
     assert again == s
+    assert again.planner.horizon == 5
     assert (again.targets[1].sigma, again.robots[1].u_max, again.faults) == (0.25, 0.3, ("kill:leader@3",))
     assert again.estimator.filter == "iplf"
 
@@ -282,6 +284,9 @@ BAD = [
     (_set("planner.eps_sensing", 0.5), "planner.eps_sensing", "(0, 0.5)"),
     (_set("planner.eps_comm", 0.0), "planner.eps_comm", "(0, 0.5)"),
     (_set("planner.weights.trace", -1.0), "planner.weights.trace", "non-negative"),
+    (_set("planner.horizon", 0), "planner.horizon", "[1, 20]"),
+    (_set("planner.horizon", 2.5), "planner.horizon", "integer"),
+    (_set("planner.horizon", True), "planner.horizon", "integer"),
     (_set("planner.weights.tracee", 1.0), "planner.weights.tracee", "did you mean 'trace'"),
     (_set("zones.sensing[0].cov", [0.3, -0.3]), "zones.sensing[0].cov[1]", "positive"),
     (_set("zones.sensing[0].cov", -0.3), "zones.sensing[0].cov", "positive"),

@@ -24,7 +24,7 @@ RECOVERY_CUSHION = 1.05
 def shape_for(scenario: Scenario, robots: int) -> PlanShape:
     return PlanShape(robots=robots, targets=len(scenario.targets),
                      sensing_slots=len(scenario.sensing_zones),
-                     comm_slots=len(scenario.comm_zones))
+                     comm_slots=len(scenario.comm_zones), horizon=scenario.planner.horizon)
 
 
 def _weights(scenario: Scenario, escape: bool) -> Weights:
@@ -69,6 +69,7 @@ def plan_input(scenario: Scenario, robot_ids: Sequence[int], positions: Mapping[
         eps_comm=_lone_risk(scenario, ids, knowledge) if single else pl.eps_comm,
         weights=_weights(scenario, escape),
         use_c_star=not single,
+        process_noise=scenario.estimator.Q,
     )
 
 

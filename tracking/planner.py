@@ -41,6 +41,11 @@ log = logging.getLogger(__name__)
 _PARKED_ZONE = (1e3, 1e3, 1.0, 1.0, 0.0)
 _CONVERGED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 _ITER_LIMIT = "Maximum_Iterations_Exceeded"
+# SQP found no step worth taking (its QP step below min_step_size) while its dual
+# tolerance was not met: the iterate is as good as the QP model can make it. A horizon
+# plan ended so on a quarter of the 2 × 2 plan-bench's solves (76 of 300, every one after
+# a single iteration) and fell back each time; the one-step plan on 4 of 300.
+_STALLED = "Search_Direction_Becomes_Too_Small"
 # Margin violation (m) tolerated in an iterate returned at the iteration limit.
 FEAS_TOL = 1e-4
 
@@ -78,6 +83,9 @@ class PlanInput:
     # every zone given. Under `individual` each robot knows only its own zones.
     sensing_mask: np.ndarray | None = None
     comm_mask: np.ndarray | None = None
+    # The estimator's Q (P⁻ = P + Q·I a step): how a horizon plan predicts the covariance
+    # between its stages. A one-step plan has it in target_prior_covs already.
+    process_noise: float = 0.0
 
 
 @dataclass
@@ -140,6 +148,8 @@ class Planner:
         self._lam_x, self._lam_g = np.zeros(lay.n_x), np.zeros(lay.n_g)
         self._lam_p = np.zeros(lay.n_p)
         self._last_u = np.zeros((shape.robots, 2))
+        # next step's warm start from this step's solution (identity at horizon 1)
+        self._shift_x, self._shift_g = lay.shifted()
         self.reset()
 
     @property
@@ -198,14 +208,42 @@ class Planner:
         p[lay.scalars] = (_kappa(inp.eps_sensing), _kappa(inp.eps_comm),
                           w.trace, w.control, w.sensing_slack, w.comm_slack,
                           1.0 if inp.use_c_star and sh.robots > 1 else 0.0)
+        p[lay.q] = float(inp.process_noise)
 
         lo, hi = control_bounds(pos, inp.u_max, inp.bounds, self.dt, active)
         self._lbx[lay.u] = lo.ravel()
         self._ubx[lay.u] = hi.ravel()
-        self._set_slots(lay.nu, 0, sh.sensing_slots, ns, active, inp.sensing_mask)
-        self._set_slots(lay.xi, sh.robots * sh.sensing_slots, sh.comm_slots, nc, active,
-                        inp.comm_mask)
+        for k in range(sh.horizon):
+            self._set_slots(lay.nu, lay.g_at(k), sh.sensing_slots, ns, active,
+                            inp.sensing_mask)
+            self._set_slots(lay.xi, lay.g_at(k) + sh.robots * sh.sensing_slots,
+                            sh.comm_slots, nc, active, inp.comm_mask)
+        if sh.horizon > 1:
+            self._later_stages(pos, np.asarray(inp.u_max, float).reshape(sh.robots), active,
+                               inp.bounds)
         return lo, hi
+
+    def _later_stages(self, pos: np.ndarray, u_max: np.ndarray, active: np.ndarray,
+                      bounds) -> None:
+        """Bounds of a horizon's stages 1..: the speed limit on u, and each position in the
+        box, or as close to it as full speed gets a robot that starts outside; a robot
+        held still has no stages to plan."""
+        sh, lay = self.shape, self._lay
+        um = np.repeat(np.where(active, u_max, 0.0), 2)
+        for k in range(1, sh.horizon):
+            self._lbx[lay.u_at(k)] = -um
+            self._ubx[lay.u_at(k)] = um
+        box_lo = np.array([bounds[0][0], bounds[1][0]])
+        box_hi = np.array([bounds[0][1], bounds[1][1]])
+        m2 = 2 * sh.robots
+        on = np.repeat(active, 2)
+        for k in range(1, sh.horizon):
+            reach = ((k + 1) * self.dt * u_max)[:, None]
+            lo = np.minimum(box_lo, pos + reach).ravel()
+            hi = np.maximum(box_hi, pos - reach).ravel()
+            rows = slice(lay.box.start + (k - 1) * m2, lay.box.start + k * m2)
+            self._lbg[rows] = np.where(on, lo, -np.inf)
+            self._ubg[rows] = np.where(on, hi, np.inf)
 
     def _set_slots(self, xs: slice, g0: int, slots: int, n_on: int, active: np.ndarray,
                    mask: np.ndarray | None):
@@ -263,9 +301,9 @@ class Planner:
         x = self._x
         if not good:
             return self._fallback(inp, lo, hi, t0, iters)
-        self._x0[:] = x
-        self._lam_x0[:] = self._lam_x
-        self._lam_g0[:] = self._lam_g
+        self._x0[:] = x[self._shift_x]
+        self._lam_x0[:] = self._lam_x[self._shift_x]
+        self._lam_g0[:] = self._lam_g[self._shift_g]
         lay, sh = self._lay, self.shape
         u = np.clip(x[lay.u].reshape(sh.robots, 2), lo, hi)
         self._last_u = u.copy()
@@ -281,7 +319,8 @@ class Planner:
         (slackened) margin: it has still descended from the warm start and is a better
         command than the fallback (reported as not ok, but not as a fallback)."""
         finite = bool(np.all(np.isfinite(self._x)) and np.isfinite(self._f[0]))
-        return ok or (finite and stats.get("return_status") == _ITER_LIMIT and self._feasible())
+        return ok or (finite and stats.get("return_status") in (_ITER_LIMIT, _STALLED)
+                      and self._feasible())
 
     def _attempt(self) -> tuple[bool, dict]:
         """One solve from the current warm start (raises RuntimeError as CasADi does)."""
@@ -343,16 +382,25 @@ class Planner:
 
     def _feasible(self) -> bool:
         return bool(np.all(self._g >= self._lbg - FEAS_TOL)
+                    and np.all(self._g <= self._ubg + FEAS_TOL)
                     and np.all(self._x >= self._lbx - FEAS_TOL)
                     and np.all(self._x <= self._ubx + FEAS_TOL))
 
     def _fallback(self, inp: PlanInput, lo, hi, t0: float, iters: int) -> PlanResult:
-        """Last command, clipped; a robot inside a known zone steps away from its centre."""
+        """Last command, clipped; a robot inside a known zone steps away from its centre.
+        A horizon plan's "last command" is the last plan's command for this step, and the
+        plan moves on a stage (receding-horizon MPC keeps flying its last plan)."""
         sh = self.shape
         # The warm start holds the last converged solution only, so it is kept: dropping
         # it made one hard step (a robot in the ~1 cm bearing well at a target) cascade
         # into cold starts that failed again.
-        u = fallback_command(inp, self._last_u, lo, hi, self.dt)
+        last = self._last_u
+        if sh.horizon > 1:
+            last = self._x0[self._lay.u].reshape(sh.robots, 2).copy()
+            self._x0[:] = self._x0[self._shift_x]
+            self._lam_x0[:] = self._lam_x0[self._shift_x]
+            self._lam_g0[:] = self._lam_g0[self._shift_g]
+        u = fallback_command(inp, last, lo, hi, self.dt)
         self._last_u = u.copy()
         return PlanResult(
             u=u, sensing_slack=np.zeros((sh.robots, sh.sensing_slots)),
@@ -475,7 +523,8 @@ def shared_bundle(shape: PlanShape, dt: float, sensor: SensorModel, **options) -
 
 
 def iteration_budget(shape: PlanShape, dt: float) -> int:
-    pairs = max(1, shape.robots * shape.targets)
+    # a horizon's iteration costs about `horizon` one-step ones (its QP more)
+    pairs = max(1, shape.robots * shape.targets * shape.horizon)
     return int(max(2, min(MAX_ITER, (BUDGET_PAIR_ITERS * dt / 0.1) // pairs)))
 
 

@@ -1,4 +1,5 @@
-"""Symbolic one-step look-ahead problem of the planner: layout, objective, constraints, Hessian.
+"""Symbolic problem of the planner: the layout of every horizon, and the one-step problem
+(objective, constraints, Hessian); the N-step problem is `planner_horizon`'s.
 
 Everything that changes step to step is a parameter, so one built problem serves every step
 of one shape. The trace term uses the information form so its cost is O(robots × targets):
@@ -10,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import casadi as ca
+import numpy as np
 
 from tracking.sensor import SensorModel, information_entries
 from tracking.zones import chance_residual
@@ -29,6 +31,8 @@ class PlanShape:
     targets: int
     sensing_slots: int
     comm_slots: int
+    # Control steps the plan looks ahead (1: the paper's planner; see planner_horizon).
+    horizon: int = 1
 
 
 # Zone slot parameters: mean (2), cov diagonal (2), clearance r_l or ratio δ_k (1).
@@ -84,17 +88,30 @@ class Layout:
         return slice(s, s + N_SCALARS)
 
     @property
-    def n_p(self) -> int:
-        return self.scalars.stop
+    def q(self) -> slice:  # the estimator's process noise Q, which only a horizon needs
+        s = self.scalars.stop
+        return slice(s, s + (self.shape.horizon > 1))
 
-    # decision vector -------------------------------------------------------------------
     @property
-    def u(self) -> slice:  # (M, 2)
-        return slice(0, 2 * self.shape.robots)
+    def n_p(self) -> int:
+        return self.q.stop
+
+    # decision vector: every stage's u (stage-major, so stage 0's is where the one-step
+    # problem has it), then the slack of every robot's sensing and comm margins. A slack
+    # serves its margin at every stage of a horizon: one per robot and zone, as in the
+    # one-step problem, because a slack per stage made the QP of an 8 × 8 plan of horizon
+    # 5 twice as large (240 variables against 112) and its solves too slow for a step.
+    def u_at(self, k: int) -> slice:  # (M, 2) of stage k
+        m2 = 2 * self.shape.robots
+        return slice(k * m2, (k + 1) * m2)
+
+    @property
+    def u(self) -> slice:  # the command applied now, (M, 2)
+        return self.u_at(0)
 
     @property
     def nu(self) -> slice:  # sensing slack, (M, S)
-        s = self.u.stop
+        s = self.u_at(self.shape.horizon).start
         return slice(s, s + self.shape.robots * self.shape.sensing_slots)
 
     @property
@@ -106,10 +123,36 @@ class Layout:
     def n_x(self) -> int:
         return self.xi.stop
 
-    # constraint vector: sensing (M, S) then comm (M, C), each residual + slack ≥ 0 --------
+    # constraint vector: per stage, sensing (M, S) then comm (M, C), each residual + slack
+    # ≥ 0; then the positions of stages 1.. (M, 2 each), kept in the box ------------------
+    def g_at(self, k: int) -> int:  # offset of stage k's sensing rows
+        return k * self.shape.robots * (self.shape.sensing_slots + self.shape.comm_slots)
+
+    @property
+    def box(self) -> slice:
+        s = self.g_at(self.shape.horizon)
+        return slice(s, s + 2 * self.shape.robots * (self.shape.horizon - 1))
+
     @property
     def n_g(self) -> int:
-        return self.shape.robots * (self.shape.sensing_slots + self.shape.comm_slots)
+        return self.box.stop
+
+    def shifted(self) -> tuple[np.ndarray, np.ndarray]:
+        """Index maps (x, g) that turn a solution into the next step's warm start: every
+        stage moves one earlier and the last one is repeated (identity at horizon 1)."""
+        h, m2 = self.shape.horizon, 2 * self.shape.robots
+        ax, ag = np.arange(self.n_x), np.arange(self.n_g)
+        xi, gi = ax.copy(), ag.copy()
+        rows = self.g_at(1)  # constraint rows of one stage
+        for k in range(h):
+            src = min(k + 1, h - 1)
+            xi[self.u_at(k)] = ax[self.u_at(src)]
+            gi[self.g_at(k):self.g_at(k) + rows] = ag[self.g_at(src):self.g_at(src) + rows]
+        b = self.box.start
+        for k in range(h - 1):  # box block k holds the positions after stage k + 1
+            src = min(k + 1, h - 2)
+            gi[b + k * m2:b + (k + 1) * m2] = ag[b + src * m2:b + (src + 1) * m2]
+        return xi, gi
 
 
 def info_trace(y11, y12, y22):
@@ -200,6 +243,10 @@ def _residuals(xn, par, c_star, offset_of_zone: str):
 
 
 def build_problem(shape: PlanShape, dt: float, sensor: SensorModel) -> Problem:
+    if shape.horizon > 1:
+        from tracking.planner_horizon import build_horizon_problem
+
+        return build_horizon_problem(shape, dt, sensor)
     layout = Layout(shape)
     x = ca.SX.sym("x", layout.n_x)
     p = ca.SX.sym("p", layout.n_p)

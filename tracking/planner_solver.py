@@ -30,6 +30,8 @@ class SolverBundle:
     traces: ca.Function
     layout: Layout
     compiled: bool
+    # the Hessian the solver calls: a Python callback must outlive the solver that calls it
+    hessian: ca.Function | None = None
 
 
 # SQP whose QPs qpOASES solves (dense). It was qrqp, whose active set cycles on this
@@ -40,18 +42,24 @@ class SolverBundle:
 # well on the shipped scenarios (docs/runtime.md, "Where the time goes").
 DEFAULT_KIND = "sqp-qpoases"
 
+# Eigenvalues of the QP's Hessian are raised to at least this.
+CONVEXIFY_MARGIN = 1e-3
+
 # Active-set iterations of one qrqp QP (its default is 1000), for the kind sqp-qrqp: past
 # a few dozen a QP was cycling (single SQP steps of 400 ms at 8×8).
 QP_MAX_ITER = 50
 
 
-def solver_options(kind: str, max_iter: int) -> tuple[str, dict]:
+def solver_options(kind: str, max_iter: int, horizon: int = 1) -> tuple[str, dict]:
     """CasADi's plugin name and its options for a solver kind: "sqp-<qp solver>[-eigen]"
-    or "ipopt"."""
+    or "ipopt".
+
+    A one-step plan's SQP clips the Hessian's eigenvalues itself ("-eigen"); a horizon
+    plan's Hessian arrives clipped (`ClippedHessian`), so its SQP is told not to."""
     parts = kind.split("-")
     if parts[0] == "sqp":
         qp = parts[1] if len(parts) > 1 else "qpoases"
-        convex = parts[2] if len(parts) > 2 else "eigen"
+        convex = parts[2] if len(parts) > 2 else ("eigen" if horizon == 1 else "none")
         qp_opts = {"qrqp": {"print_iter": False, "print_header": False, "print_info": False,
                             "error_on_fail": False,
                             "max_iter": QP_MAX_ITER},
@@ -63,11 +71,15 @@ def solver_options(kind: str, max_iter: int) -> tuple[str, dict]:
             "print_time": False, "error_on_fail": False,
             "tol_pr": 1e-8, "tol_du": 1e-6,
             "min_step_size": 1e-12,
-            "max_iter_ls": 3,
+            # A horizon's steps are long (a whole plan's worth of controls): with 3
+            # backtracking trials its line search failed and SQP took the step anyway,
+            # oscillating to the iteration cap on 45 of 300 plan-bench solves at 4 × 4;
+            # with 20, all 300 converged. The one-step plan keeps its 3.
+            "max_iter_ls": 3 if horizon == 1 else 20,
         }
         if convex == "eigen":
             opts.update(convexify_strategy="eigen-clip", max_iter_eig=1000,
-                        convexify_margin=1e-3)
+                        convexify_margin=CONVEXIFY_MARGIN)
         return "sqpmethod", opts
     return "ipopt", {
         "print_time": False, "error_on_fail": False,
@@ -76,6 +88,22 @@ def solver_options(kind: str, max_iter: int) -> tuple[str, dict]:
                   "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6,
                   "mu_strategy": "monotone"},
     }
+
+
+def clipped_hessian(hess: ca.Function, layout: Layout) -> ca.Function:
+    """`hess` with its control block's eigenvalues clipped (numpy's eigh) for a horizon
+    plan, whose dense control block is 2 × robots × horizon square: CasADi's own
+    eigen-clip spent 10–160 ms of each 8 × 8, horizon-5 solve (80 × 80) on it, and aborted
+    the solve at its default iteration cap; numpy takes well under a millisecond. Adding a
+    multiple of the identity instead (Gershgorin's bound, CasADi's "regularize") and
+    Gauss–Newton (dropping the curvature blocks) cost nothing per iteration but left most
+    solves at the 25-iteration cap. A one-step plan keeps CasADi's clip (`hess` as it is)."""
+    if layout.shape.horizon == 1:
+        return hess
+    from tracking.hessian_clip import ClippedHessian
+
+    return ClippedHessian(hess, 2 * layout.shape.robots * layout.shape.horizon,
+                          CONVEXIFY_MARGIN)
 
 
 def hessian_for(kind: str, prob) -> ca.Function:
@@ -123,7 +151,7 @@ def interpreted_solver(shape: PlanShape, dt: float, sensor: SensorModel, *, max_
     if compiled:
         raise ValueError("a compiled planner needs a compiling solver source "
                          "(import rtt, which installs rtt.planner_cache)")
-    name, opts = solver_options(kind, max_iter)
+    name, opts = solver_options(kind, max_iter, shape.horizon)
     return vm_bundle(name, opts, *problem(shape, dt, sensor, kind))
 
 
@@ -131,8 +159,9 @@ def vm_bundle(name: str, opts: dict, prob, hess, nlp) -> SolverBundle:
     """The solver of a built problem (`problem`'s three) in CasADi's virtual machine."""
     import casadi as ca
 
+    hess = clipped_hessian(hess, prob.layout)
     solver = ca.nlpsol("plan", name, nlp, dict(opts, hess_lag=hess))
-    return SolverBundle(solver, prob.traces, prob.layout, False)
+    return SolverBundle(solver, prob.traces, prob.layout, False, hess)
 
 
 _source: SolverSource = interpreted_solver

@@ -72,12 +72,16 @@ def load_scenario(name_or_path: str) -> Scenario:
     return parse_yaml(text, label)
 
 
-def with_filter(s: Scenario, name: str | None) -> Scenario:
-    """The scenario with its measurement update set to `name` (FILTERS); None keeps the
-    file's `estimator.filter`. The `--filter` flag of `rtt run`, its processes and `rtt bench`."""
-    if name is None or name == s.estimator.filter:
-        return s
-    return dataclasses.replace(s, estimator=dataclasses.replace(s.estimator, filter=name))
+def with_options(s: Scenario, filter: str | None = None,
+                 horizon: int | None = None) -> Scenario:
+    """The scenario with its measurement update set to `filter` (FILTERS) and its planner's
+    look-ahead to `horizon` steps; None keeps the file's. The `--filter` and `--horizon`
+    flags of `rtt run`, its processes and `rtt bench`."""
+    if filter is not None and filter != s.estimator.filter:
+        s = dataclasses.replace(s, estimator=dataclasses.replace(s.estimator, filter=filter))
+    if horizon is not None and horizon != s.planner.horizon:
+        s = dataclasses.replace(s, planner=dataclasses.replace(s.planner, horizon=horizon))
+    return s
 
 
 def shipped_scenarios() -> list[tuple[str, str]]:
@@ -113,6 +117,7 @@ def scenario_to_dict(s: Scenario) -> dict:
             "eps_comm": s.planner.eps_comm,
             "eps_comm_single": s.planner.eps_comm_single,
             **({"max_iter": s.planner.max_iter} if s.planner.max_iter is not None else {}),
+            **({"horizon": s.planner.horizon} if s.planner.horizon != 1 else {}),
         },
         "zones": {
             "sensing": [{"mean": pair(z.mean), "cov": pair(z.cov), "clearance": z.clearance}

@@ -17,9 +17,10 @@ from typing import Any
 import numpy as np
 import yaml
 
-from tracking.scenario_spec import (DEFAULT_TARGET_SIGMA, FILTERS, MOTIONS, AttackSpec,
-                                    Bounds, EstimatorSpec, PlannerSpec, PlannerWeights, RobotSpec,
-                                    Scenario, ScenarioError, TargetSpec)
+from tracking.scenario_spec import (DEFAULT_TARGET_SIGMA, FILTERS, MAX_HORIZON, MOTIONS,
+                                    AttackSpec, Bounds, EstimatorSpec, PlannerSpec,
+                                    PlannerWeights, RobotSpec, Scenario, ScenarioError,
+                                    TargetSpec)
 from tracking.sensor import Channel, SensorModel
 from tracking.zones import CommZone, SensingZone
 
@@ -350,7 +351,7 @@ def _parse_sensor(c: _Checker, v) -> SensorModel:
 
 def _parse_planner(c: _Checker, v) -> PlannerSpec:
     c.mapping(v, "planner", (), ("weights", "eps_sensing", "eps_comm", "eps_comm_single",
-                                 "max_iter", "reassign_lost"))
+                                 "max_iter", "reassign_lost", "horizon"))
     w = c.mapping(c.optional(v, "weights", {}), "planner.weights", (),
                   ("control", "trace", "sensing_slack", "comm_slack"))
     dw = PlannerWeights()
@@ -372,7 +373,11 @@ def _parse_planner(c: _Checker, v) -> PlannerSpec:
     reassign = c.optional(v, "reassign_lost", True)
     if not isinstance(reassign, bool):
         c.fail("planner.reassign_lost", f"must be true or false, got {reassign!r}")
-    return PlannerSpec(weights=weights, max_iter=max_iter, reassign_lost=reassign, **eps)
+    horizon = c.optional(v, "horizon", 1)
+    if isinstance(horizon, bool) or not isinstance(horizon, int) or not 1 <= horizon <= MAX_HORIZON:
+        c.fail("planner.horizon", f"must be an integer in [1, {MAX_HORIZON}], got {horizon!r}")
+    return PlannerSpec(weights=weights, max_iter=max_iter, reassign_lost=reassign,
+                       horizon=horizon, **eps)
 
 
 def parse_yaml(text: str, label: str) -> Scenario:

@@ -20,6 +20,9 @@ MOTIONS = ("linear", "random_walk")
 # iplf is consistent per update at close range but pessimistic over a run with the paper's
 # Q (docs/results.md, "Filters"); ekf is the paper's single linearisation.
 FILTERS = ("iekf", "iplf", "ekf")
+# The longest planner look-ahead a scenario or --horizon may ask for: the plan's QP grows
+# with it (2 × robots × horizon controls, dense), and at 20 a 4 × 4 plan is already 160.
+MAX_HORIZON = 20
 DEFAULT_TARGET_SIGMA = 0.1
 
 
@@ -79,6 +82,9 @@ class PlannerSpec:
     # A coordinator gives a dead robot's targets to its group (tracking.assignment);
     # False keeps the paper's fixed assignment.
     reassign_lost: bool = True
+    # Control steps every plan looks ahead: 1 is the paper's one-step planner;
+    # more is the receding-horizon planner (tracking.planner_horizon).
+    horizon: int = 1
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,200 @@
+"""The receding-horizon planner (PlanShape.horizon > 1): its objective is the EKF's recursion
+stage by stage, its Hessian is the Lagrangian's, every stage keeps the margins and the box,
+its warm start is the last plan shifted, and a failed solve flies the last plan."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from tests.test_planner import BOUNDS, DT, SENSOR, ekf_trace, make_input
+from tracking.planner import Planner, PlanShape, Weights
+from tracking.hessian_clip import ClippedHessian
+from tracking.planner_horizon import predicted_information
+from tracking.planner_model import build_problem
+from tracking.zones import SensingZone, chance_residual, margin_coefficient
+
+Q = 0.05
+H = 4
+
+
+@pytest.fixture(scope="module")
+def lone() -> Planner:
+    return Planner(PlanShape(1, 1, 1, 0, H), DT, SENSOR, compiled=False)
+
+
+@pytest.fixture(scope="module")
+def duo() -> Planner:
+    return Planner(PlanShape(2, 2, 1, 1, H), DT, SENSOR, compiled=False)
+
+
+def horizon_input(*args, **kw):
+    inp = make_input(*args, **kw)
+    inp.process_noise = Q
+    return inp
+
+
+def stage_positions(planner: Planner, x: np.ndarray, start: np.ndarray) -> list[np.ndarray]:
+    lay, m = planner._lay, planner.shape.robots
+    out, at = [], np.asarray(start, float).reshape(m, 2)
+    for k in range(planner.shape.horizon):
+        at = at + DT * x[lay.u_at(k)].reshape(m, 2)
+        out.append(at)
+    return out
+
+
+def test_predicted_information_is_the_ekf_predict():
+    y = np.array([[3.0, 0.7], [0.7, 2.0]])
+    a, b, c = predicted_information(3.0, 0.7, 2.0, Q)
+    np.testing.assert_allclose([[a, b], [b, c]], np.linalg.inv(np.linalg.inv(y) + Q * np.eye(2)))
+
+
+def test_the_objective_is_the_ekf_recursion_stage_by_stage(duo):
+    """With only the trace term on, f is Σ_k Σ_j trace(P⁺_jk) of an EKF that predicts
+    P + Q·I between stages and updates at each stage's positions."""
+    rng = np.random.default_rng(3)
+    start = rng.uniform(-1, 1, (2, 2))
+    targets = rng.uniform(-1, 1, (2, 2))
+    inp = horizon_input(start, targets, weights=Weights(control=0.0, trace=1.0,
+                                                        sensing_slack=0.0, comm_slack=0.0))
+    duo._pack(inp)
+    prob = build_problem(duo.shape, DT, SENSOR)
+    x = np.zeros(duo._lay.n_x)
+    x[:2 * 2 * H] = rng.uniform(-1, 1, 2 * 2 * H)
+    f = float(ca.Function("f", [prob.x, prob.p], [prob.f])(x, duo._p))
+    expected = 0.0
+    for j, target in enumerate(targets):
+        prior = 0.25 * np.eye(2)
+        for pos in stage_positions(duo, x, start):
+            post_trace = ekf_trace(pos, target, prior)
+            h = np.vstack([_jac(r, target) for r in pos])
+            r = _noise(pos, target)
+            s = h @ prior @ h.T + r
+            k = prior @ h.T @ np.linalg.inv(s)
+            post = prior - k @ s @ k.T
+            assert np.trace(post) == pytest.approx(post_trace)
+            expected += post_trace
+            prior = post + Q * np.eye(2)
+    assert f == pytest.approx(expected, rel=1e-9)
+
+
+def _jac(robot, target):
+    from tracking.sensor import jacobian
+
+    return jacobian(robot, target)
+
+
+def _noise(robots, target):
+    from tracking.sensor import noise_cov
+
+    n = len(robots)
+    out = np.zeros((2 * n, 2 * n))
+    for k, rob in enumerate(robots):
+        out[2 * k:2 * k + 2, 2 * k:2 * k + 2] = noise_cov(rob, target, SENSOR)
+    return out
+
+
+def test_the_structured_hessian_is_the_lagrangians(duo):
+    """Without the c* coupling (use_c_star off) the assembled Hessian is the exact one."""
+    rng = np.random.default_rng(5)
+    inp = horizon_input(rng.uniform(-1, 1, (2, 2)), rng.uniform(-1, 1, (2, 2)),
+                        sensing=[SensingZone((0.3, 0.2), (0.2, 0.1), 0.3)],
+                        use_c_star=False)
+    from tracking.zones import CommZone
+
+    inp.comm_zones = [CommZone((-0.4, 0.1), (0.15, 0.2), 0.2)]
+    duo._pack(inp)
+    prob = build_problem(duo.shape, DT, SENSOR)
+    lay = prob.layout
+    lf, lg = ca.SX.sym("lf"), ca.SX.sym("lg", lay.n_g)
+    exact = ca.Function("h", [prob.x, prob.p, lf, lg],
+                        [ca.hessian(lf * prob.f + ca.dot(lg, prob.g), prob.x)[0]])
+    for _ in range(3):
+        x = rng.uniform(-0.5, 0.5, lay.n_x)
+        lam = rng.uniform(-1, 1, lay.n_g)
+        a = np.array(exact(x, duo._p, 1.0, lam))
+        b = np.array(prob.hess_lag(x, duo._p, 1.0, lam))
+        np.testing.assert_allclose(b, a, atol=1e-12 * max(1.0, np.abs(a).max()))
+
+
+def test_the_clipped_hessian_is_the_nearest_positive_definite_one():
+    """What CasADi's eigen-clip would give: controls' eigenvalues raised to the margin, the
+    slack block's diagonal at the margin."""
+    rng = np.random.default_rng(0)
+    n_u, n_s = 6, 3
+    a = rng.normal(size=(n_u, n_u))
+    block = a + a.T  # indefinite
+    x = ca.MX.sym("x", n_u + n_s)
+    raw = ca.Function("raw", [x], [ca.diagcat(ca.MX(ca.DM(block)), ca.MX(n_s, n_s))])
+    clipped = np.array(ClippedHessian(raw, n_u, 1e-3)(np.zeros(n_u + n_s)))
+    w, v = np.linalg.eigh(block)
+    np.testing.assert_allclose(clipped[:n_u, :n_u], (v * np.maximum(w, 1e-3)) @ v.T,
+                               atol=1e-12)
+    np.testing.assert_allclose(np.diag(clipped)[n_u:], 1e-3)
+    assert np.linalg.eigvalsh(clipped).min() >= 1e-3 - 1e-12
+
+
+def test_every_stage_keeps_a_known_zones_margin(lone):
+    """The zone lies between the robot and its target: no stage of the plan may cut into
+    its margin (a plan checked at stage 0 only would aim straight through it later)."""
+    zone = SensingZone((0.0, 0.0), (0.05, 0.05), 0.3)
+    lone.reset()
+    inp = horizon_input([[-0.65, 0.05]], [[0.9, 0.0]], sensing=[zone])
+    kappa = margin_coefficient(inp.eps_sensing)
+    for _ in range(8):
+        res = lone.solve(inp)
+        assert not res.fallback
+        x = lone._x
+        assert np.all(x[lone._lay.nu] < 1e-6), "no slack: the margin can hold"
+        for pos in stage_positions(lone, x, inp.positions):
+            r = chance_residual(-pos[0, 0], -pos[0, 1], zone.cov, zone.clearance, kappa)
+            assert r > -1e-6
+        inp.positions = inp.positions + DT * res.u
+
+
+def test_later_stages_stay_in_the_box(lone):
+    """The target is outside the box: stage 0 is held in by u's bounds, the later stages
+    only by the box rows."""
+    lone.reset()
+    inp = horizon_input([[2.0, 0.0]], [[4.0, 0.0]], sensing=[])
+    res = lone.solve(inp)
+    assert not res.fallback
+    for pos in stage_positions(lone, lone._x, inp.positions):
+        assert BOUNDS[0][0] - 1e-6 <= pos[0, 0] <= BOUNDS[0][1] + 1e-6
+
+
+def test_the_warm_start_is_the_last_plan_shifted_one_stage(lone):
+    lone.reset()
+    inp = horizon_input([[-1.0, 0.5]], [[1.0, 0.0]])
+    res = lone.solve(inp)
+    assert not res.fallback
+    lay, x = lone._lay, lone._x.copy()
+    for k in range(H):
+        np.testing.assert_array_equal(lone._x0[lay.u_at(k)], x[lay.u_at(min(k + 1, H - 1))])
+    np.testing.assert_array_equal(res.u.ravel(), np.clip(x[lay.u], -1, 1))
+
+
+def test_a_failed_solve_flies_the_last_plans_command_for_this_step(lone, monkeypatch):
+    """A one-step planner holds its last command; a horizon planner has a plan for this
+    step already (its second stage) and flies that."""
+    lone.reset()
+    inp = horizon_input([[-1.0, 0.5]], [[1.0, -0.5]])
+    lone.solve(inp)
+    planned = lone._x[lone._lay.u_at(1)].copy()
+    assert not np.allclose(planned, lone._last_u.ravel()), "the plan turns: a real test"
+    inp.positions = inp.positions + DT * lone._last_u
+    monkeypatch.setattr(lone, "_attempt", lambda: (False, {"iter_count": 3}))
+    res = lone.solve(inp)
+    assert res.fallback
+    np.testing.assert_allclose(res.u.ravel(), planned)
+
+
+def test_a_horizon_shape_is_built_apart_from_the_one_step_shape():
+    """PlanShape's horizon is part of the shape: the bundles (and compiled libraries,
+    whose key is the shape's repr) of the two never mix."""
+    import rtt.planner_cache as cache
+
+    one, five = PlanShape(2, 2, 1, 1), PlanShape(2, 2, 1, 1, 5)
+    assert cache.cache_key(one, DT, SENSOR, "sqp") != cache.cache_key(five, DT, SENSOR, "sqp")
+    assert Planner(five, DT, SENSOR, compiled=False)._lay.n_x == 2 * 2 * 5 + 2 * 2
