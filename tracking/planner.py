@@ -44,7 +44,9 @@ _ITER_LIMIT = "Maximum_Iterations_Exceeded"
 # SQP found no step worth taking (its QP step below min_step_size) while its dual
 # tolerance was not met: the iterate is as good as the QP model can make it. A horizon
 # plan ended so on a quarter of the 2 × 2 plan-bench's solves (76 of 300, every one after
-# a single iteration) and fell back each time; the one-step plan on 4 of 300.
+# a single iteration) and fell back each time, so a horizon plan accepts it. The one-step
+# plan (4 of 300) does not: accepting it moved docs/results.md's numbers (comm2's
+# robot-steps in zones 178.5 → 178.1), which are the paper's planner's.
 _STALLED = "Search_Direction_Becomes_Too_Small"
 # Margin violation (m) tolerated in an iterate returned at the iteration limit.
 FEAS_TOL = 1e-4
@@ -319,8 +321,8 @@ class Planner:
         (slackened) margin: it has still descended from the warm start and is a better
         command than the fallback (reported as not ok, but not as a fallback)."""
         finite = bool(np.all(np.isfinite(self._x)) and np.isfinite(self._f[0]))
-        return ok or (finite and stats.get("return_status") in (_ITER_LIMIT, _STALLED)
-                      and self._feasible())
+        usable = (_ITER_LIMIT, _STALLED) if self.shape.horizon > 1 else (_ITER_LIMIT,)
+        return ok or (finite and stats.get("return_status") in usable and self._feasible())
 
     def _attempt(self) -> tuple[bool, dict]:
         """One solve from the current warm start (raises RuntimeError as CasADi does)."""
