@@ -198,3 +198,17 @@ def test_a_horizon_shape_is_built_apart_from_the_one_step_shape():
     one, five = PlanShape(2, 2, 1, 1), PlanShape(2, 2, 1, 1, 5)
     assert cache.cache_key(one, DT, SENSOR, "sqp") != cache.cache_key(five, DT, SENSOR, "sqp")
     assert Planner(five, DT, SENSOR, compiled=False)._lay.n_x == 2 * 2 * 5 + 2 * 2
+
+
+def test_the_mixed_wedge_is_gone_robot_1_goes_round_s2():
+    """On `mixed` seed 0 robot 1's target passes between C0 and S2, whose margins meet
+    across its path; one-step and horizon plans alike parked the robot there, 4.1 m behind
+    its target at the end. The horizon plan's pull along the way round brings it over S2."""
+    from rtt.memory_run import run_memory
+    from tracking.scenario import load_scenario, with_options
+
+    rec = run_memory(with_options(load_scenario("mixed"), horizon=5), "resilient", 0)
+    d = rec.to_dict()
+    end = np.array(d["per_robot"]["1"]["position"][-1])
+    target = np.array(d["targets"][-1][1])
+    assert np.hypot(*(end - target)) < 1.0

@@ -11,7 +11,11 @@ stage's trace, control effort and slack; the command applied is u_0, and the res
 solution, shifted one stage, is the next step's warm start (`Layout.shifted`).
 
 Positions after stages 1 … N−1 are kept in the box by linear constraints (stage 0 by the
-bounds on u_0, as in the one-step problem).
+bounds on u_0, as in the one-step problem). A robot whose way to its target is blocked by
+margins of zones it knows also has its last stage drawn toward a point on the way round
+them (`tracking.detour`, the parameter block `Layout.detour`: point and weight per robot,
+weight 0 where the way is straight): every plan starts from the last one, so without it no
+horizon switches a robot from one side of a zone to the other.
 
 The Hessian follows the one-step problem's structure (`planner_model._structured_hessian`),
 with a target's stage chain in place of its single trace: per target, the chain
@@ -84,7 +88,10 @@ def build_horizon_problem(shape: PlanShape, dt: float, sensor: SensorModel) -> P
 
     u_all = x[layout.u_at(0).start:layout.u_at(h - 1).stop]
     trace_sum = sum((c[0] for c in chains), ca.SX(0))
-    f = (w_trace * trace_sum + w_control * ca.sumsqr(u_all)
+    detour = ca.reshape(p[layout.detour], 3, m)  # columns: corner x, y, weight
+    pull = sum((detour[2, i] * ca.sumsqr(xs[-1][:, i] - detour[:2, i]) for i in range(m)),
+               ca.SX(0))
+    f = (w_trace * trace_sum + w_control * ca.sumsqr(u_all) + pull
          + w_ss * ca.sum1(x[layout.nu]) + w_cs * ca.sum1(x[layout.xi]))
 
     g = []
@@ -152,6 +159,9 @@ def _structured_hessian(layout, x, p, par, xs, meas, chains, sensor, dt) -> ca.F
                     lg = lam_g[base + i * nslots + slot]
                     blocks[k][i] = blocks[k][i] + lg * hr(xs[k][:, i], zones[:, slot], kappa)
             base += m * nslots
+    detour = ca.reshape(p[layout.detour], 3, m)
+    for i in range(m):  # the pull of the last stage toward its detour corner
+        blocks[h - 1][i] = blocks[h - 1][i] + 2 * lam_f * detour[2, i] * ca.SX.eye(2)
     curv = ca.diagcat(*[blocks[k][i] for k in range(h) for i in range(m)])
     bmat = ca.vertcat(*b_rows) if n else ca.SX(0, 2 * m * h)
     dmat = ca.diagcat(*d_blocks) if n else ca.SX(0, 0)

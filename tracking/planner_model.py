@@ -93,8 +93,13 @@ class Layout:
         return slice(s, s + (self.shape.horizon > 1))
 
     @property
+    def detour(self) -> slice:  # per robot: the detour's first corner (2) and its weight
+        s = self.q.stop
+        return slice(s, s + (3 * self.shape.robots if self.shape.horizon > 1 else 0))
+
+    @property
     def n_p(self) -> int:
-        return self.q.stop
+        return self.detour.stop
 
     # decision vector: every stage's u (stage-major, so stage 0's is where the one-step
     # problem has it), then the slack of every robot's sensing and comm margins. A slack

@@ -1,0 +1,118 @@
+"""Where a robot should head when known zones' margins stand between it and its target.
+
+A horizon plan improves the last plan locally, so it cannot switch from one side of a zone
+to the other: on `mixed` a robot whose target passes between two zones whose margins meet
+parks at the wall for the rest of the run, under any horizon (docs/results.md, "Horizon
+planner"). This module finds the shortest way to the target around the margins — a
+visibility graph over polygons circumscribing each margin's disc — and gives its first
+corner, which the horizon plan's last stage is drawn toward (`planner_horizon`).
+
+Each margin is taken as a disc of radius offset + κ·√(largest variance): the chance
+constraint's margin in its widest direction, so the way round is safe in every direction.
+Pure numpy, no I/O.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+
+import numpy as np
+
+# Corners of the polygon drawn round each disc; the polygon circumscribes the disc, so the
+# way along its edges never cuts the margin.
+CORNERS = 12
+# The corners stand this much further out, so a path along the polygon clears the disc
+# by a little more than the solver's tolerance.
+CUSHION = 1.05
+
+
+def _blocked(a: np.ndarray, b: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> bool:
+    """Whether segment a–b comes closer than its radius to any disc's centre."""
+    d = b - a
+    dd = float(d @ d)
+    for c, r in zip(centres, radii):
+        t = 0.0 if dd == 0.0 else min(1.0, max(0.0, float((c - a) @ d) / dd))
+        p = a + t * d - c
+        if float(p @ p) < r * r:
+            return True
+    return False
+
+
+def _nearest_free(p: np.ndarray, centres, radii, inside) -> np.ndarray | None:
+    """The point nearest `p` outside every disc: on one disc's rim, the nearest such point
+    that no other disc covers (a target inside a margin is watched from its edge)."""
+    best, best_d = None, math.inf
+    angles = 2.0 * math.pi * np.arange(4 * CORNERS) / (4 * CORNERS)
+    for c, r in zip(centres, radii):
+        rim = c + CUSHION * r * np.column_stack([np.cos(angles), np.sin(angles)])
+        for q in rim:
+            d = float(np.hypot(*(q - p)))
+            if d < best_d and not inside(q):
+                best, best_d = q, d
+    return best
+
+
+def carrot(start, goal, centres, radii, reach: float) -> np.ndarray | None:
+    """The point `reach` along the shortest way from `start` to `goal` round the discs (the
+    goal if the way is shorter), or None when the straight way is clear or no way round
+    exists. A `goal` inside a disc is moved to the nearest point outside them all; a
+    `start` inside one gets None (the chance constraint, not a detour, moves that robot).
+    The way's first corner alone is no guide: a robot parked where two margins meet has
+    one beside it."""
+    path = shortest_way(start, goal, centres, radii)
+    if path is None:
+        return None
+    left = float(reach)
+    for a, b in zip(path[:-1], path[1:]):
+        step = float(np.hypot(*(b - a)))
+        if step >= left:
+            return a + (b - a) * (left / step)
+        left -= step
+    return path[-1]
+
+
+def shortest_way(start, goal, centres, radii) -> list[np.ndarray] | None:
+    """The corners of the shortest way round the discs, start and goal included; None as
+    in `carrot`."""
+    start, goal = np.asarray(start, float), np.asarray(goal, float)
+    centres = np.asarray(centres, float).reshape(-1, 2)
+    radii = np.asarray(radii, float).reshape(-1)
+    if len(radii) == 0 or not _blocked(start, goal, centres, radii):
+        return None
+    inside = lambda p: bool(np.any(np.sum((centres - p) ** 2, axis=1) < radii ** 2))  # noqa: E731
+    if inside(start):
+        return None
+    if inside(goal):
+        goal = _nearest_free(goal, centres, radii, inside)
+        if goal is None or not _blocked(start, goal, centres, radii):
+            return None
+    angles = 2.0 * math.pi * np.arange(CORNERS) / CORNERS
+    ring = np.column_stack([np.cos(angles), np.sin(angles)]) / math.cos(math.pi / CORNERS)
+    corners = [c + CUSHION * r * ring for c, r in zip(centres, radii)]
+    nodes = [start, goal] + [p for block in corners for p in block if not inside(p)]
+    dist = {0: 0.0}
+    prev: dict[int, int] = {}
+    heap = [(0.0, 0)]
+    done = set()
+    while heap:
+        d0, i = heapq.heappop(heap)
+        if i in done:
+            continue
+        done.add(i)
+        if i == 1:
+            break
+        for j in range(1, len(nodes)):
+            if j in done or _blocked(nodes[i], nodes[j], centres, radii):
+                continue
+            nd = d0 + float(np.hypot(*(nodes[j] - nodes[i])))
+            if nd < dist.get(j, math.inf):
+                dist[j], prev[j] = nd, i
+                heapq.heappush(heap, (nd, j))
+    if 1 not in prev:
+        return None
+    way, j = [nodes[1]], 1
+    while j != 0:
+        j = prev[j]
+        way.append(nodes[j])
+    return way[::-1]
