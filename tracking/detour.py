@@ -16,8 +16,20 @@ from __future__ import annotations
 
 import heapq
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+from tracking.zones import SensingZone, margin_coefficient
+
+if TYPE_CHECKING:
+    from tracking.planner import PlanInput
+
+# Weight (per m²) of a horizon plan's pull of its last stage toward the point one plan's
+# reach along the way round known margins (`detours`). On `mixed` seed 0 (N = 5) at 0.5 and
+# 2 the wedged robot stayed parked (mean trace 0.109, as with no pull); at 8 it went round
+# S2 (0.095); at 30, 0.098.
+W_DETOUR = 8.0
 
 # Corners of the polygon drawn round each disc; the polygon circumscribes the disc, so the
 # way along its edges never cuts the margin.
@@ -116,3 +128,37 @@ def shortest_way(start, goal, centres, radii) -> list[np.ndarray] | None:
         j = prev[j]
         way.append(nodes[j])
     return way[::-1]
+
+
+def detours(inp: "PlanInput", pos: np.ndarray, mask: np.ndarray, active: np.ndarray,
+            horizon: int, dt: float) -> np.ndarray:
+    """Per robot (x, y, weight): the point one plan's reach (horizon × dt × u_max) along the
+    way round the margins of the zones it knows to its nearest target (`carrot`), weight 0
+    where the way is straight: the planner's `Layout.detour` parameters, toward which a
+    horizon plan's last stage is drawn. Outside the NLP because the way round is a graph
+    search, not a smooth function of the positions."""
+    m = len(pos)
+    out = np.zeros((m, 3))
+    kappa_s, kappa_c = margin_coefficient(inp.eps_sensing), margin_coefficient(inp.eps_comm)
+    others = [np.delete(pos, i, axis=0)[np.delete(active, i)] for i in range(m)]
+    for i in range(m):
+        if not active[i] or not np.any(mask[i] > 0):
+            continue
+        targets = np.asarray(inp.target_means, float)[mask[i] > 0]
+        goal = targets[np.argmin(np.sum((targets - pos[i]) ** 2, axis=1))]
+        c_star = (float(np.max(np.hypot(*(others[i] - pos[i]).T)))
+                  if inp.use_c_star and len(others[i]) else 0.0)
+        centres, radii = [], []
+        for zones, known, kappa in ((inp.sensing_zones, inp.sensing_mask, kappa_s),
+                                    (inp.comm_zones, inp.comm_mask, kappa_c)):
+            for k, z in enumerate(zones):
+                if known is not None and not np.asarray(known, bool)[i, k]:
+                    continue
+                offset = z.clearance if isinstance(z, SensingZone) else z.ratio * c_star
+                centres.append(z.mean)
+                radii.append(offset + kappa * math.sqrt(max(z.cov)))
+        reach = horizon * dt * float(inp.u_max[i])
+        point = carrot(pos[i], goal, centres, radii, reach)
+        if point is not None:
+            out[i] = (point[0], point[1], W_DETOUR)
+    return out

@@ -1,4 +1,4 @@
-"""One-step look-ahead chance-constrained planner (group, jammed-single and escape plans).
+"""The chance-constrained planner (group, jammed-single and escape plans), one or N steps ahead.
 
 One CasADi NLP per `PlanShape`, built once and re-solved every step with new parameters,
 warm-started from the previous primal solution. The solver is CasADi's SQP
@@ -9,9 +9,10 @@ structure (see `planner_model`) and eigenvalue clipping: a warm-started step usu
 tracking/ builds it in CasADi's virtual machine; rtt installs one that compiles the
 problem's functions to C once per shape and caches them on disk (`rtt.planner_cache`).
 
-Its size (about 490 lines) is one solve loop and its recovery rules (warm start, the
-multiplier re-solve, the cold start, the fallback), kept together because each rule answers
-another's failure; the model is `planner_model`, the solver's source `planner_solver`.
+Its size (about 550 lines) is one solve loop, its parameter packing and its recovery rules
+(warm start, the multiplier re-solve, the cold start, the fallback), kept together because
+each rule answers another's failure; the models are `planner_model` (one step) and
+`planner_horizon` (N steps, `PlanShape.horizon`), the solver's source `planner_solver`.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from typing import Sequence
 import casadi as ca
 import numpy as np
 
-from tracking.detour import carrot
+from tracking.detour import detours
 from tracking.planner_model import PlanShape, info_trace
 from tracking.planner_solver import SolverBundle, quiet_native_stdout, solver_source
 from tracking.sensor import SensorModel
@@ -65,11 +66,6 @@ FEAS_TOL = 1e-4
 MAX_ITER = 25
 BUDGET_PAIR_ITERS = MAX_ITER * 64  # at dt = 0.1 s
 
-# Weight (per m²) of a horizon plan's pull of its last stage toward the point one plan's
-# reach along the way round known margins (`detours`). On `mixed` seed 0 (N = 5) at 0.5 and
-# 2 the wedged robot stayed parked (mean trace 0.109, as with no pull); at 8 it went round
-# S2 (0.095); at 30, 0.098.
-W_DETOUR = 8.0
 
 
 @dataclass
@@ -417,39 +413,6 @@ class Planner:
             comm_slack=np.zeros((sh.robots, sh.comm_slots)), ok=False, fallback=True,
             iterations=iters, solve_ms=1e3 * (time.perf_counter() - t0),
             objective=math.nan)
-
-
-def detours(inp: PlanInput, pos: np.ndarray, mask: np.ndarray, active: np.ndarray,
-            horizon: int, dt: float) -> np.ndarray:
-    """Per robot (x, y, weight): the point one plan's reach (horizon × dt × u_max) along the
-    way round the margins of the zones it knows to its nearest target (`tracking.detour`),
-    weight 0 where the way is straight; a horizon plan's last stage is drawn toward it.
-    Computed here, not in the NLP: the way round is a graph search, not a smooth function."""
-    m = len(pos)
-    out = np.zeros((m, 3))
-    kappa_s, kappa_c = _kappa(inp.eps_sensing), _kappa(inp.eps_comm)
-    others = [np.delete(pos, i, axis=0)[np.delete(active, i)] for i in range(m)]
-    for i in range(m):
-        if not active[i] or not np.any(mask[i] > 0):
-            continue
-        targets = np.asarray(inp.target_means, float)[mask[i] > 0]
-        goal = targets[np.argmin(np.sum((targets - pos[i]) ** 2, axis=1))]
-        c_star = (float(np.max(np.hypot(*(others[i] - pos[i]).T)))
-                  if inp.use_c_star and len(others[i]) else 0.0)
-        centres, radii = [], []
-        for zones, kind, kappa in ((inp.sensing_zones, inp.sensing_mask, kappa_s),
-                                   (inp.comm_zones, inp.comm_mask, kappa_c)):
-            for k, z in enumerate(zones):
-                if kind is not None and not np.asarray(kind, bool)[i, k]:
-                    continue
-                offset = z.clearance if isinstance(z, SensingZone) else z.ratio * c_star
-                centres.append(z.mean)
-                radii.append(offset + kappa * math.sqrt(max(z.cov)))
-        reach = horizon * dt * float(inp.u_max[i])
-        point = carrot(pos[i], goal, centres, radii, reach)
-        if point is not None:
-            out[i] = (point[0], point[1], W_DETOUR)
-    return out
 
 
 def fallback_command(inp: PlanInput, last_u: np.ndarray, lo, hi, dt: float) -> np.ndarray:
