@@ -18,8 +18,8 @@ def _body(sim, axis: int) -> float:
     return float((c * sim.v[0] + s * sim.v[1], -s * sim.v[0] + c * sim.v[1], sim.v[2])[axis])
 
 
-def _pos(axis):
-    return lambda sim: float(sim.p[axis])
+def _pos(axis):  # the estimate: what external positioning corrects and dead reckoning drifts
+    return lambda sim: float(sim.estimate()[axis])
 
 
 def _vel(axis):

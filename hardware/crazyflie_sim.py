@@ -44,6 +44,7 @@ import numpy as np
 
 from transport.config import free_ports
 
+from . import cf_localization as loc
 from .cf_log import LogPort
 from .cf_memory import MemoryPort
 from .cf_params import ParamPort
@@ -70,6 +71,11 @@ YAW_TAU_S = 0.05
 PHYSICS_HZ = 50.0  # at least this often, whatever the log blocks ask
 GRAVITY = 9.81
 CRASH_SPEED = 2.0  # m/s at impact: a fall from 20 cm (a few cm, as a landing ends, is none)
+# With external positioning (extpos), the estimate between two measurements is dead
+# reckoning on the IMU, whose accelerometer bias makes it drift: a velocity error growing
+# at this rate (m/s², along x), i.e. a position error of DRIFT_ACC·t²/2 since the last
+# extpos. 2 mm in 0.2 s, 5 cm in a 1 s dropout, nothing at a 100 Hz feed (5 µm).
+DRIFT_ACC = 0.1
 RCVBUF = 1 << 21  # a burst of back-to-back packets waits here, not on the floor
 # The firmware's link paces what it sends (a radio or USB link carries a few thousand
 # packets a second, acknowledged); UDP does not, and a client whose reader thread waits on
@@ -133,6 +139,7 @@ class SimCrazyflie:
         self._txq: collections.deque = collections.deque()
         self._tokens, self._tx_t = float(TX_BURST), time.monotonic()
         self.echoes = 0
+        self.extpos: list[tuple[float, float, float, float]] = []  # (arrival, x, y, z)
         self._vbat = vbat
         self._vbat_override: float | None = None
         self._boot(self._start)
@@ -157,6 +164,11 @@ class SimCrazyflie:
         self._last_phys = time.monotonic()
         self._t0 = time.monotonic()
         self.kalman_var = 0.0
+        # The estimate is the truth until the first external position arrives (a drone
+        # with its own positioning system); from then on the last extpos plus the motion
+        # since (the IMU's, with its drift): what the drone flies by and logs.
+        self.est_off = np.zeros(3)
+        self._ext_t: float | None = None
         self._logs = LogPort()
         self.traj = TrajectoryStore()
         self.mem = MemoryPort(self.traj.memory)
@@ -195,9 +207,16 @@ class SimCrazyflie:
         with self._lock:
             self._vbat_override = volts
 
+    def estimate(self) -> np.ndarray:
+        """Where the drone believes it is (stateEstimate.x/y/z)."""
+        return self.p + self.est_off
+
     def snapshot(self) -> dict:
         with self._lock:
-            return {"position": self.p.tolist(), "yaw": self.yaw, "motors": self.motors,
+            return {"position": self.p.tolist(), "estimate": self.estimate().tolist(),
+                    "extpos_age": None if self._ext_t is None
+                    else time.monotonic() - self._ext_t,
+                    "yaw": self.yaw, "motors": self.motors,
                     "locked": self.locked, "crashed": self.crashed,
                     "ll_active": self._ll is not None, "level": self._level,
                     "vbat": self.battery()}
@@ -350,7 +369,7 @@ class SimCrazyflie:
 
     def _track(self, target: np.ndarray, dt: float, caps: np.ndarray | None) -> np.ndarray:
         """Exact first-order step towards target (a late tick cannot overshoot), capped."""
-        step = (target - self.p) * (1.0 - math.exp(-dt / self.tau))
+        step = (target - self.estimate()) * (1.0 - math.exp(-dt / self.tau))
         if caps is not None:
             step = np.clip(step, -caps * dt, caps * dt)
         return step
@@ -363,6 +382,10 @@ class SimCrazyflie:
             self._emergency("emergency-stop watchdog")
         if dt <= 0:
             return
+        if self._ext_t is not None and self.motors:
+            # Dead reckoning since the last extpos drifts (in flight: a drone at rest on
+            # the ground is not integrating an accelerating error in this model).
+            self.est_off[0] += DRIFT_ACC * (now - self._ext_t) * dt
         if self.motors:
             self._vbat = max(3.0, self._vbat - self.drain * dt)
             self.kalman_var *= math.exp(-dt / 0.05)
@@ -436,7 +459,8 @@ class SimCrazyflie:
                 vx, vy = c * vx - s * vy, s * vx + c * vy
             step[:2] = (vx * dt, vy * dt)
         if sp.z is not None:
-            step[2] = self._track(np.array([0, 0, sp.z]) + self.p * [1, 1, 0], dt, caps)[2]
+            step[2] = self._track(np.array([0, 0, sp.z]) + self.estimate() * [1, 1, 0], dt,
+                                  caps)[2]
         elif sp.vz is not None:
             step[2] = sp.vz * dt
         return step
@@ -539,7 +563,8 @@ class SimCrazyflie:
         if thrust == 0:
             self._setpoint(now, None)
         else:  # attitude flight is not simulated: hold where it is
-            self._setpoint(now, LowLevel("rpyt", pos=self.p[:2].copy(), z=float(self.p[2]),
+            est = self.estimate()
+            self._setpoint(now, LowLevel("rpyt", pos=est[:2].copy(), z=float(est[2]),
                                          yaw_rate=math.radians(-yawrate)))
 
     def _generic(self, now, channel, data):
@@ -547,12 +572,12 @@ class SimCrazyflie:
             if data[0] == 0:  # notify setpoint stop: the high-level commander may take over
                 if self._ll is not None:
                     self._ll, self._level = None, False
-                    self._hold = Hold(self.p, self.yaw)
+                    self._hold = Hold(self.estimate(), self.yaw)
                     self._plan = None
                     self._event("notify_stop", "")
             return
         # A stop setpoint decodes to None; an unknown type raises (dropped and counted).
-        self._setpoint(now, decode_setpoint(data[0], data[1:], self.p))
+        self._setpoint(now, decode_setpoint(data[0], data[1:], self.estimate()))
 
     def _high_level(self, now, channel, data):
         cmd = data[0]
@@ -567,7 +592,7 @@ class SimCrazyflie:
         if not in_group(data[1], self._group_mask) or self.locked or not self.armed:
             return
         start = (self._plan or self._hold).at(now) if self._ll is None else None
-        pos = start.pos if start is not None else self.p.copy()
+        pos = start.pos if start is not None else self.estimate()
         yaw = start.yaw if start is not None else self.yaw
         if cmd in (7, 8):  # takeoff_2 / land_2: group, height, yaw, use current yaw, duration
             _, _, height, goal_yaw, cur, duration = struct.unpack("<BBff?f", data[:15])
@@ -642,9 +667,19 @@ class SimCrazyflie:
                 self._send(P_SUPERVISOR, 1, bytes([0x82, int(not self.locked), int(not self.crashed)]))
 
     def _localization(self, now, channel, data):
-        if channel == 1 and data and data[0] == 3:
+        what = loc.decode(channel, data)  # malformed: raises, dropped and counted
+        if what is None:
+            return
+        if what[0] in ("pos", "pose"):
+            # The firmware's Kalman takes it as a 1 cm measurement; at mocap rates the
+            # estimate is then the measurement, which is what is kept here. A pose's
+            # attitude is not used: the simulation has no attitude to correct.
+            self.est_off = np.array(what[1], float) - self.p
+            self._ext_t = now
+            self.extpos.append((self._rx_stamp, *map(float, what[1])))
+        elif what[0] == "estop":
             self._emergency("localization")
-        elif channel == 1 and data and data[0] == 4:
+        else:
             self._estop_wdt = now
 
 
