@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +27,16 @@ from .safety import HOVER, LAND, BatteryMonitor, Geofence, Reference, Watchdog, 
 log = logging.getLogger("rtt.hw.drone")
 
 AIRBORNE = ("takeoff", "flying", "hover", "landing")
+
+
+@dataclass
+class MocapRule:
+    """What the gateway does when a flying drone's body leaves the mocap frames: the
+    firmware has no timeout on external position (its estimate dead-reckons on the IMU and
+    drifts), so the gateway holds the drone after `hold_s` and lands it after `land_s`."""
+    hold_s: float = 0.1
+    land_s: float = 0.5
+    pose: bool = False  # send extpose (with orientation) rather than extpos
 
 
 @dataclass
@@ -77,6 +88,15 @@ class Drone:
         self.dirty = True  # state changed: publish now
         self.setpoint = np.zeros(3)
         self.clamped = 0
+        # Motion capture (hardware.mocap), when this drone has a body: its last frame,
+        # the dropout under way and every dropout seen (for the run's report).
+        self.mocap: MocapRule | None = None
+        self.mocap_t: float | None = None
+        self.mocap_pos: np.ndarray | None = None
+        self.dropout: dict | None = None
+        self.dropouts: list[dict] = []
+        self.extpos_sent = 0
+        self.history: list[tuple[float, str, str]] = []  # (time, flight, reason)
 
     # ------------------------------------------------------------------ events
     def attach(self, cf, now: float) -> None:
@@ -109,8 +129,59 @@ class Drone:
         self.battery.update(now, vbat)
         self._check_done(now)
 
+    def on_mocap(self, now: float, pos, quat) -> None:
+        """A frame with this drone's body: forward it as external position."""
+        self.mocap_t = now
+        self.mocap_pos = np.asarray(pos, float)
+        if self.dropout is not None:
+            d, self.dropout = self.dropout, None
+            d["duration_s"] = round(now - d["t0"], 3)
+            log.warning("robot %d: motion capture back after %.2f s", self.robot,
+                        d["duration_s"])
+            self.dirty = True
+        if self.cf is None or self.flight in ("estop", "failed", "lost"):
+            return
+        x, y, z = map(float, pos)
+        if self.mocap.pose:
+            sent = self._send(lambda: self.cf.extpos.send_extpose(x, y, z, *map(float, quat)))
+        else:
+            sent = self._send(lambda: self.cf.extpos.send_extpos(x, y, z))
+        self.extpos_sent += sent
+
+    def mocap_holding(self) -> bool:
+        return self.dropout is not None
+
+    def _mocap_check(self, now: float) -> bool:
+        """In flight without frames: hold, then land. True if it landed the drone."""
+        if self.mocap is None:
+            return False
+        age = math.inf if self.mocap_t is None else now - self.mocap_t
+        if age >= self.mocap.hold_s - 1e-4 and self.dropout is None:
+            t0 = now if self.mocap_t is None else self.mocap_t
+            self.dropout = {"t0": t0, "during": self.flight, "action": "hold",
+                            "duration_s": None}
+            self.dropouts.append(self.dropout)
+            log.warning("robot %d: no motion capture for %.2f s while %s: holding",
+                        self.robot, age, self.flight)
+            if self.flight in ("flying", "hover") and self.ref is not None:
+                self.ref.hold(now)
+                self._complete_pending()
+                self._set("hover", "mocap lost")
+        if age >= self.mocap.land_s - 1e-4 and self.flight in ("takeoff", "flying", "hover"):
+            self.dropout["action"] = "land"
+            self._land(now, f"mocap lost for {self.mocap.land_s:.2f} s")
+            return True
+        return False
+
     def on_command(self, now: float, cmd: hm.DroneCommand) -> None:
         self.watchdog.feed(now)
+        if self.mocap_holding() and cmd.mode in ("fly", "hold"):
+            # Holding for want of a position: nothing is flown; a fly is done at once, so
+            # the robot plans on from where the drone holds.
+            if cmd.mode == "fly":
+                self.cmd_done = max(self.cmd_done, cmd.seq)
+                self.dirty = True
+            return
         if cmd.mode == "takeoff":
             self._takeoff(now)
         elif cmd.mode == "land":
@@ -153,6 +224,12 @@ class Drone:
             wake = self._phase_end
         elif self.flight == "estop" and now < self._estop_until:
             wake = now + period
+        if self.mocap is not None and self.flight in ("takeoff", "flying", "hover"):
+            seen = self.mocap_t if self.mocap_t is not None else now
+            for due in (seen + self.mocap.hold_s, seen + self.mocap.land_s):
+                if due > now:
+                    wake = min(wake, due)
+                    break
         return wake
 
     def tick(self, now: float) -> None:
@@ -166,6 +243,9 @@ class Drone:
         if f in ("takeoff", "flying", "hover") and self.battery.low(now):
             self._land(now, f"battery low ({self.battery.vbat:.2f} V)")
             return
+        if f in ("takeoff", "flying", "hover") and self._mocap_check(now):
+            return
+        f = self.flight
         if f == "takeoff":
             if now >= self._phase_end:
                 z = self.pos[2] if self.pos is not None else 0.0
@@ -182,7 +262,7 @@ class Drone:
             if verdict == LAND:
                 self._land(now, f"no command for {self.watchdog.land_s:.1f} s")
                 return
-            if verdict == HOVER and f == "flying":
+            if verdict == HOVER and f == "flying" and not self.mocap_holding():
                 self.ref.hold(now)
                 self._complete_pending()
                 self._set("hover", f"no command for {self.watchdog.hover_s:.1f} s")
@@ -200,6 +280,7 @@ class Drone:
         if flight != self.flight or reason != self.reason:
             if flight != self.flight:
                 log.info("robot %d: %s → %s %s", self.robot, self.flight, flight, reason)
+                self.history.append((self._clock(), flight, reason))
             self.flight, self.reason = flight, reason
             self.dirty = True
 
@@ -242,6 +323,11 @@ class Drone:
         if self.pos is None or math.isnan(self.battery.vbat):
             return  # no telemetry yet; the robot repeats its request
         ok, why = self.battery.can_take_off()
+        if ok and self.mocap is not None and (
+                self.mocap_t is None or now - self.mocap_t > self.mocap.hold_s):
+            ok, why = False, "no motion capture of its body"
+        if ok and self.dropout is not None:  # a dropout seen on the ground is over
+            self.dropout = None
         if ok and not self.fence.contains_xy(self.pos):
             ok, why = False, f"outside the geofence at {self.pos[:2].round(2).tolist()}"
         if ok and self.start_xy is not None and self.timing.start_tol is not None:
@@ -288,6 +374,17 @@ class Drone:
             if self._errors >= self.timing.max_send_errors:
                 self.lost(0.0, f"{self._errors} sends failed: {exc}")
             return False
+
+    _clock = staticmethod(time.monotonic)
+
+    def report(self, t0: float) -> dict:
+        """What the run reports about this drone (the gateway's report file)."""
+        return {"uri": self.uri, "flight": self.flight, "reason": self.reason,
+                "clamped": self.clamped, "extpos_sent": self.extpos_sent,
+                "history": [[round(t - t0, 3), f, r] for t, f, r in self.history],
+                "mocap_dropouts": [{"at_s": round(d["t0"] - t0, 3), "during": d["during"],
+                                    "action": d["action"], "duration_s": d["duration_s"]}
+                                   for d in self.dropouts]}
 
     def state(self) -> hm.DroneState:
         pos = self.pos.tolist() if self.pos is not None else [0.0, 0.0, 0.0]

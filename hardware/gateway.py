@@ -15,6 +15,7 @@ watchdog (hover, then land), low battery, and the e-stop from any `rtt estop`.
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import queue
@@ -27,12 +28,14 @@ from transport.config import SessionSettings
 from . import link as cflink
 from . import messages as hm
 from .channel import HwChannel
-from .drone import AIRBORNE, Drone, Limits, Timing
+from .drone import AIRBORNE, Drone, Limits, MocapRule, Timing
+from .mocap import MocapConfig, MocapReader, open_source
 from .safety import BatteryMonitor, Geofence, Watchdog
 
 log = logging.getLogger("rtt.hw.gateway")
 
 STATUS_PERIOD_S = 0.5
+TARGET_FEED_HZ = 20.0  # the robots need ≥ 10 Hz (hardware.crazyflie_backend FEED_FRESH_S)
 SHUTDOWN_GRACE_S = 2.0  # beyond the longest landing
 
 
@@ -59,6 +62,9 @@ class GatewayConfig:
     vbat_takeoff: float = 3.7
     connect_timeout_s: float = 10.0
     toc_cache: str | None = None
+    mocap: MocapConfig | None = None
+    mocap_source: object = None  # a ready source (tests); else opened from `mocap`
+    report: str | None = None  # write what happened to each drone here at exit (JSON)
 
 
 class Gateway:
@@ -74,6 +80,15 @@ class Gateway:
             for d in cfg.drones}
         self._connectors: list[threading.Thread] = []
         self.estopped_at: float | None = None
+        self.t0 = time.monotonic()
+        self.mocap_reader: MocapReader | None = None
+        self._feed_next = 0.0
+        self.unknown_bodies: set[str] = set()
+        if cfg.mocap is not None:
+            cfg.mocap.check_robots(self.drones)
+            rule = MocapRule(cfg.mocap.hold_after_s, cfg.mocap.land_after_s, cfg.mocap.pose)
+            for robot in cfg.mocap.drones:
+                self.drones[robot].mocap = rule
 
     # ------------------------------------------------------------------ lifecycle
     def stop(self) -> None:
@@ -94,6 +109,10 @@ class Gateway:
             for robot in self.drones:
                 ch.subscribe(hm.cmd_key(cfg.run, robot), self.events, "cmd")
             ch.subscribe(hm.ESTOP_ANY_RUN, self.events, "estop")
+            source = None
+            if cfg.mocap is not None:
+                source = cfg.mocap_source or open_source(cfg.mocap)
+                self.mocap_reader = MocapReader(source, self.events, self.stop_event).start()
             for d in self.drones.values():
                 t = threading.Thread(target=self._connect, args=(d.robot, d.uri), daemon=True,
                                      name=f"connect-{d.robot}")
@@ -116,6 +135,12 @@ class Gateway:
                     d.cf = None
                 for t in self._connectors:
                     t.join(0.1)
+                if self.mocap_reader is not None:
+                    self.mocap_reader.thread.join(0.5)
+                if source is not None and cfg.mocap_source is None:
+                    source.close()
+                if cfg.report:
+                    self.write_report(cfg.report)
         failed = [r for r, d in self.drones.items() if d.flight == "failed"]
         return 0 if len(failed) < len(self.drones) else 1
 
@@ -173,6 +198,9 @@ class Gateway:
             for d in self.drones.values():
                 d.estop(now, why)
             return
+        if kind == "mocap":
+            self._on_frame(now, b)
+            return
         if kind == "cmd":
             msg = self.ch.decode(a, b)
             if isinstance(msg, hm.DroneCommand) and msg.robot in self.drones:
@@ -195,6 +223,42 @@ class Gateway:
             drone.failed(b)
         elif kind == "lost":
             drone.lost(now, b)
+
+    def _on_frame(self, now: float, frame: dict) -> None:
+        m = self.cfg.mocap
+        for robot, body in m.drones.items():
+            b = frame.get(body)
+            if b is not None:
+                self.drones[robot].on_mocap(now, b.position, b.quat)
+        known = set(m.drones.values()).union(m.targets)
+        for name in frame.keys() - known - self.unknown_bodies:
+            self.unknown_bodies.add(name)  # other things in the room: said once, then ignored
+            log.info("mocap body %r is neither a drone nor a target here: ignored", name)
+        if m.targets and now >= self._feed_next:
+            bodies = [frame.get(t) for t in m.targets]
+            if all(b is not None for b in bodies):  # partial: the robots keep the last one
+                self._feed_next = now + 1.0 / TARGET_FEED_HZ
+                try:
+                    self.ch.publish(hm.targets_key(self.cfg.run), hm.TargetFeed(
+                        [[b.position[0], b.position[1]] for b in bodies]))
+                except Exception as exc:
+                    log.debug("target feed publish failed: %s", exc)
+
+    def report(self) -> dict:
+        r = self.mocap_reader
+        return {"radio": self.cfg.radio,
+                "drones": {str(k): d.report(self.t0) for k, d in self.drones.items()},
+                "mocap": None if r is None else {
+                    "frames": r.frames, "bad_bodies": r.bad_bodies, "read_errors": r.errors,
+                    "bad_datagrams": getattr(r.source, "bad", 0),
+                    "unknown_bodies": sorted(self.unknown_bodies)}}
+
+    def write_report(self, path: str) -> None:
+        try:
+            with open(path, "w") as f:
+                json.dump(self.report(), f, indent=1)
+        except OSError as exc:
+            log.error("could not write the report %s: %s", path, exc)
 
     def _decode_quiet(self, key, payload):
         try:

@@ -6,6 +6,7 @@ real cflib (`rtt gateway`), so the robots → gateway → cflib → drone path i
 
 from __future__ import annotations
 
+import json
 import socket
 import time
 from pathlib import Path
@@ -39,10 +40,17 @@ def start_simulated_flight(spec, run: str, common: list[str], gateway_settings: 
     """Start the drones, then the gateway; `flight` gets [gateway, drones] (the stop order).
     Returns what pids.json records about them."""
     n = spec.n_robots
-    ports = free_udp_ports(n)
+    *ports, mocap_port = free_udp_ports(n + 1)
     scenario = ["--scenario", spec.scenario_arg, "--log-level", spec.log_level]
+    # A flight has a positioning system: the simulated drones' mocap stream, sent to the
+    # gateway, which forwards each drone its own position as extpos (hardware.mocap).
+    mocap = logs_dir / "mocap.yaml"
+    mocap.write_text(mocap_yaml(n, f"127.0.0.1:{mocap_port}"))
+    dropouts = [a for d in getattr(spec, "mocap_dropouts", ()) for a in ("--mocap-dropout", d)]
     drones = spawn(["cfsim", *scenario, "--ports", *map(str, ports),
-                    "--stats", str(logs_dir / "cfsim-stats.json")], log_file("cfsim"), spec.env)
+                    "--stats", str(logs_dir / "cfsim-stats.json"),
+                    "--mocap-to", f"127.0.0.1:{mocap_port}", *dropouts],
+                   log_file("cfsim"), spec.env)
     flight.append(drones)
     # A gateway that dials before the drones listen gets "connection refused" from cflib's
     # UDP link (a traceback in its log, then a retry): start it once they are bound.
@@ -50,8 +58,29 @@ def start_simulated_flight(spec, run: str, common: list[str], gateway_settings: 
     gateway = spawn(["gateway", "--radio", "0", "--uris",
                      *[f"udp://127.0.0.1:{p}" for p in ports], *scenario, "--run", run,
                      "--takeoff-s", str(SIM_TAKEOFF_S), "--toc-cache", str(logs_dir / "cf-toc"),
+                     "--mocap", str(mocap), "--report", str(logs_dir / "gateway-report.json"),
                      *settings_to_args(gateway_settings)], log_file("gateway"), spec.env)
     flight.insert(0, gateway)
     return {"gateway": gateway.pid,
             "gateway_endpoint": (gateway_settings.listen or gateway_settings.connect)[0],
             "cfsim": drones.pid, "drone_ports": ports}
+
+
+def mocap_yaml(n: int, where: str) -> str:
+    """The gateway's mocap config for n simulated drones streaming to `where`."""
+    bodies = "".join(f"  {i}: cf{i}\n" for i in range(n))
+    return f"type: cfsim\nhostname: \"{where}\"\ndrones:\n{bodies}"
+
+
+def merge_flight_report(out: Path) -> None:
+    """The gateway's report (each drone's flight history, mocap dropouts, extpos sent) into
+    the run's metrics.json, under "hardware", so the run says what the drones went through."""
+    report, metrics = out / "logs" / "gateway-report.json", out / "metrics.json"
+    if not (report.exists() and metrics.exists()):
+        return
+    try:
+        data = json.loads(metrics.read_text())
+        data["hardware"] = json.loads(report.read_text())
+        metrics.write_text(json.dumps(data))
+    except (OSError, ValueError):
+        pass  # a run whose files are broken says so elsewhere; the report stays in logs/

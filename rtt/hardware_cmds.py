@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
@@ -79,6 +80,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--connect-timeout", type=float, default=10.0,
                    help="per drone, s: give up on a drone after this")
     g.add_argument("--toc-cache", default=DEFAULT_CACHE, help="cflib TOC cache directory")
+    g.add_argument("--mocap", metavar="YAML", default=None,
+                   help="motion capture: type, hostname, drone and target bodies (see "
+                   "hardware/mocap.py, deploy/mocap.yaml); each drone is sent its body's "
+                   "position as extpos, the targets are published as hw/targets")
+    g.add_argument("--report", metavar="JSON", default=None,
+                   help="at exit, write each drone's flight history and mocap dropouts here")
     g.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                    help=f"Zenoh endpoint to listen on (default {DEFAULT_ENDPOINT})")
     _zenoh_args(g)
@@ -108,6 +115,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--vbat", type=float, default=4.1)
     c.add_argument("--drain", type=float, default=0.0, help="battery drain in flight, V/s")
     c.add_argument("--stats", default=None, help="write setpoint statistics here at exit")
+    c.add_argument("--mocap-to", metavar="HOST:PORT", default=None,
+                   help="stream the drones' true positions as a motion-capture system would "
+                   "(bodies cf0, cf1, …) to this UDP address (the gateway's mocap type cfsim)")
+    c.add_argument("--mocap-rate", type=float, default=100.0, help="frames per second")
+    c.add_argument("--mocap-noise", type=float, default=0.0005, help="position noise σ, m")
+    c.add_argument("--mocap-dropout", action="append", default=[], metavar="R:AFTER:DUR",
+                   help="leave robot R's body out of the frames for DUR s, AFTER s into its "
+                   "streamed flight (repeatable)")
     c.add_argument("--log-level", default="WARNING")
     c.set_defaults(func=cfsim_main)
 
@@ -165,10 +180,21 @@ def gateway_main(args) -> int:
     drones = [DroneSpec(i, uri, z, starts.get(i)) for i, uri, z in zip(ids, args.uris, alts)]
     timing = Timing(rate_hz=args.rate, takeoff_s=args.takeoff_s,
                     start_tol=None if args.start_tol < 0 else args.start_tol)
+    mocap = None
+    if args.mocap:
+        from hardware.mocap import MocapConfig, MocapConfigError
+
+        try:
+            mocap = MocapConfig.load(args.mocap)
+            mocap.check_robots(ids)
+        except (OSError, MocapConfigError) as exc:
+            print(f"rtt gateway: {args.mocap}: {exc}", file=sys.stderr)
+            return 2
     cfg = GatewayConfig(args.run, _settings(args, args.listen or [DEFAULT_ENDPOINT]),
                         args.radio, drones, fence, Limits(u_max, args.max_speed), timing,
                         args.hover_after, args.land_after, args.vbat_land, args.vbat_takeoff,
-                        args.connect_timeout, args.toc_cache or None)
+                        args.connect_timeout, args.toc_cache or None, mocap=mocap,
+                        report=args.report)
     from hardware.link import raise_priority
 
     if not raise_priority():
@@ -218,14 +244,32 @@ def cfsim_main(args) -> int:
     if len(args.ports) != len(starts):
         print(f"rtt cfsim: {len(starts)} robots but {len(args.ports)} ports", file=sys.stderr)
         return 2
+    from hardware.sim_mocap import Dropout, SimMocapPublisher
+
+    try:
+        dropouts = [Dropout.parse(t) for t in args.mocap_dropout]
+        host, _, port = (args.mocap_to or ":0").rpartition(":")
+        target = (host or "127.0.0.1", int(port))
+    except ValueError as exc:
+        print(f"rtt cfsim: {exc}", file=sys.stderr)
+        return 2
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
     signal.signal(signal.SIGINT, lambda *_: done.set())
-    with SimFleet(starts, args.ports, args.silent, tau=args.tau, vbat=args.vbat,
-                  drain_v_per_s=args.drain, decks=args.deck) as fleet:
+    with contextlib.ExitStack() as stack:
+        fleet = stack.enter_context(SimFleet(starts, args.ports, args.silent, tau=args.tau,
+                                             vbat=args.vbat, drain_v_per_s=args.drain,
+                                             decks=args.deck))
+        mocap = None
+        if args.mocap_to:
+            mocap = stack.enter_context(SimMocapPublisher(
+                fleet, target, args.mocap_rate, args.mocap_noise, dropouts))
         print("cfsim: " + " ".join(fleet.uris), flush=True)
         done.wait()
         stats = fleet.stats()
+        if mocap is not None:
+            for name, m in mocap.stats().items():
+                stats[name]["mocap"] = m
     if args.stats:
         with open(args.stats, "w") as f:
             json.dump(stats, f, indent=1)

@@ -222,6 +222,10 @@ def launch(spec: LaunchSpec, progress=None) -> int:
             stop_all(children.all())
         for p in flight:
             stop_all([p])
+        if flying:
+            from hardware.launch import merge_flight_report
+
+            merge_flight_report(spec.out)
         if zygote is not None:
             zygote.close()
         for f in opened:
