@@ -46,7 +46,7 @@ def start_simulated_flight(spec, run: str, common: list[str], gateway_settings: 
     # gateway, which forwards each drone its own position as extpos (hardware.mocap).
     mocap = logs_dir / "mocap.yaml"
     mocap.write_text(mocap_yaml(n, f"127.0.0.1:{mocap_port}"))
-    dropouts = [a for d in getattr(spec, "mocap_dropouts", ()) for a in ("--mocap-dropout", d)]
+    dropouts = [a for d in spec.mocap_dropouts for a in ("--mocap-dropout", d)]
     drones = spawn(["cfsim", *scenario, "--ports", *map(str, ports),
                     "--stats", str(logs_dir / "cfsim-stats.json"),
                     "--mocap-to", f"127.0.0.1:{mocap_port}", *dropouts],
@@ -84,3 +84,19 @@ def merge_flight_report(out: Path) -> None:
         metrics.write_text(json.dumps(data))
     except (OSError, ValueError):
         pass  # a run whose files are broken says so elsewhere; the report stays in logs/
+
+
+def _dropout_text(x: dict) -> str:
+    how_long = "the rest of the run" if x["duration_s"] is None else f"{x['duration_s']:.2f} s"
+    return f"mocap lost at {x['at_s']:.1f} s for {how_long} while {x['during']} -> {x['action']}"
+
+
+def flight_line(hw: dict) -> str:
+    """The run's end line about the drones: each one's mocap dropouts and how it ended."""
+    parts = []
+    for robot, d in sorted(hw.get("drones", {}).items(), key=lambda kv: int(kv[0])):
+        drops = "; ".join(_dropout_text(x) for x in d.get("mocap_dropouts", []))
+        end = d["flight"] + (f" ({d['reason']})" if d.get("reason") else "")
+        parts.append(f"robot {robot}: {drops + ', ' if drops else ''}{end}, "
+                     f"{d.get('extpos_sent', 0)} extpos")
+    return "flight: " + " | ".join(parts)

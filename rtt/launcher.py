@@ -48,6 +48,7 @@ class LaunchSpec:
     extra_connect: list[str] = field(default_factory=list)
     backend: str = "sim"  # sim | crazyflie-sim
     filter: str | None = None  # --filter for every process; None: the scenario's
+    mocap_dropouts: list[str] = field(default_factory=list)  # crazyflie-sim: R:AFTER:DUR
     env: dict[str, str] = field(default_factory=dict)  # for every child (e.g. RTT_RERUN_*)
 
 

@@ -30,6 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--backend", choices=["sim", "crazyflie-sim"], default="sim",
                    help="sim: the simulated physics loop; crazyflie-sim: agents → gateway → "
                    "cflib → simulated Crazyflies (the code path of a flight)")
+    p.add_argument("--mocap-dropout", action="append", default=[], metavar="R:AFTER:DUR",
+                   help="crazyflie-sim: robot R's body leaves the motion-capture frames for "
+                   "DUR s, AFTER s into its streamed flight (repeatable)")
     p.add_argument("--no-report", action="store_true", help="do not draw DIR/report.png")
     p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
                    help="also connect every process to this Zenoh endpoint, e.g. "
@@ -82,6 +85,22 @@ def run(args: argparse.Namespace) -> int:
         return 2
     from rtt.plan_build_cmd import prebuild
 
+    if args.mocap_dropout:
+        from hardware.sim_mocap import Dropout
+
+        if args.backend != "crazyflie-sim":
+            print("rtt run: --mocap-dropout needs --backend crazyflie-sim", file=sys.stderr)
+            return 2
+        try:
+            bad = [d.robot for d in map(Dropout.parse, args.mocap_dropout)
+                   if not 0 <= d.robot < len(scenario.robots)]
+        except ValueError as exc:
+            print(f"rtt run: --{exc}", file=sys.stderr)
+            return 2
+        if bad:
+            print(f"rtt run: --mocap-dropout: no robot {bad[0]} in {scenario.name}",
+                  file=sys.stderr)
+            return 2
     prebuild(scenario)  # once per machine, with progress, before any process needs it
     progress = None if args.quiet else _progress_line
     t0 = time.perf_counter()
@@ -109,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         spec = LaunchSpec(args.scenario, len(scenario.robots), args.method, seed, out,
                           args.clock, args.steps or scenario.steps, faults, list(args.fault),
                           extra_connect=list(args.zenoh_connect), backend=args.backend,
-                          filter=args.filter)
+                          filter=args.filter, mocap_dropouts=list(args.mocap_dropout))
         mode = "off" if args.no_rerun else ("live" if args.viewer else "file")
         spec.env = viz.launch_env(out, mode, args.rerun_connect)
         code = launch(spec, progress)
@@ -132,6 +151,10 @@ def run(args: argparse.Namespace) -> int:
                       "faults": [f.spec for f in faults], "rtt_version": rtt.version()}
     (out / "metrics.json").write_text(json.dumps(metrics))
     print(summary_line(metrics, wall, out))
+    if "hardware" in metrics:
+        from hardware.launch import flight_line
+
+        print(flight_line(metrics["hardware"]))
     behind = behind_line(metrics, args.clock if args.transport == "zenoh" else "memory")
     if behind:
         print(behind)

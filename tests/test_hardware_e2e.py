@@ -1,5 +1,6 @@
 """`rtt run sensing --backend crazyflie-sim`: robot processes → gateway → real cflib → simulated
-Crazyflies, end to end, compared with the simulator's run of the same scenario and seed."""
+Crazyflies, end to end, compared with the simulator's run of the same scenario and seed. The
+drones fly on the simulated motion capture (their estimate is the extpos they are sent)."""
 
 from __future__ import annotations
 
@@ -80,6 +81,19 @@ def test_setpoint_stream_during_the_run(flight):
         # to: 99 % of gaps under 200 ms, none near the firmware's 500 ms levelling.
         assert s["p99_gap_s"] < 0.2
         assert s["max_gap_s"] < 0.4
+
+
+def test_the_drones_flew_on_motion_capture(flight):
+    """Every drone was sent its mocap position as extpos all along (the sim's estimate is
+    what it was sent), with no dropout, and the run's metrics.json says so."""
+    hw = json.loads((flight / "metrics.json").read_text())["hardware"]
+    stats = json.loads((flight / "logs" / "cfsim-stats.json").read_text())
+    for robot, d in hw["drones"].items():
+        m = stats[f"cf{robot}"]["mocap"]
+        print(robot, d["extpos_sent"], m)
+        assert d["mocap_dropouts"] == [] and d["flight"] == "landed"
+        assert d["extpos_sent"] > 100 * STEPS * 0.1 * 0.8  # ~100 Hz over the run
+        assert m["matched"] >= 0.99 * m["extpos"] and m["max_gap_s"] < 0.25
 
 
 def test_no_process_outlives_the_run(flight):

@@ -147,3 +147,29 @@ def test_reader_drops_non_finite_bodies():
     r._run()
     frames = [q.get_nowait()[2] for _ in range(q.qsize())]
     assert [set(f) for f in frames] == [{"b"}, {"b"}] and r.bad_bodies == 2
+
+
+def test_rtt_run_reports_a_mocap_dropout(tmp_path):
+    """`rtt run --backend crazyflie-sim --mocap-dropout 0:1.5:1`: robot 0 lands, robot 1
+    flies the run out, and both the end line and metrics.json say what happened."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "rtt.cli", "run", "sensing", "--backend",
+                           "crazyflie-sim", "--steps", "40", "--seed", "0", "--out", str(out),
+                           "--quiet", "--no-report", "--mocap-dropout", "0:1.5:1"],
+                          capture_output=True, text=True, timeout=120,
+                          env=dict(os.environ, OPENBLAS_NUM_THREADS="1"))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    line = proc.stdout.strip().splitlines()[-1]
+    print(line)
+    assert line.startswith("flight: robot 0: mocap lost at ")
+    assert "while flying -> land, landed (mocap lost for 0.50 s)" in line
+    hw = json.loads((out / "metrics.json").read_text())["hardware"]
+    (d0,) = hw["drones"]["0"]["mocap_dropouts"]
+    assert d0["action"] == "land" and d0["duration_s"] == pytest.approx(1.0, abs=0.1)
+    assert hw["drones"]["1"]["mocap_dropouts"] == []
+    assert [h[1] for h in hw["drones"]["1"]["history"]][-2:] == ["landing", "landed"]
