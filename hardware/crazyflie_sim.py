@@ -15,7 +15,7 @@ a simulated drone is a UDP socket that answers the packets the firmware would an
 | 7 generic commander | 0 setpoints, 1 meta | stop, velocity-world, z-distance, alt-hold, hover (body frame), full state, position (with yaw), manual (hardware.cf_setpoints); notify-setpoint-stop |
 | 8 high-level commander | 0 | take-off/land (duration or velocity), go_to (1, 2; linear), stop, define/start trajectory (poly4d), group mask (hardware.cf_planner) |
 | 9 supervisor | 0 info, 1 command | state bitfield, arm, crash recovery, emergency stop, emergency-stop watchdog |
-| 6 localization | 1 generic | legacy emergency stop and its watchdog |
+| 6 localization | 0 ext position, 1 generic | extpos and extpose (the estimate follows them, hardware.cf_localization), legacy emergency stop and its watchdog |
 
 Dynamics are deliberately simple: the drone tracks its setpoint to first order (time
 constant `tau`), with the firmware position controller's velocity caps (posCtlPid.xVelMax,

@@ -7,7 +7,10 @@ drones; robot processes talk to it over Zenoh (hardware.messages). Threads:
   sleeps on one event queue until the next event or the next setpoint is due;
 - one connector thread per drone (`link.connect`, with a deadline and retries), which
   hands a connected Crazyflie to the control thread through the queue;
-- cflib's link threads and zenoh's callback threads, which only enqueue.
+- cflib's link threads and zenoh's callback threads, which only enqueue;
+- with `--mocap`, one motion-capture reader thread (hardware.mocap), which only enqueues
+  frames: the control thread sends each drone its body's position as extpos, publishes
+  the targets' as a TargetFeed, and holds, then lands, a drone whose body is missing.
 
 Safety (hardware.safety) is applied here, to every setpoint: geofence, speed limit, agent
 watchdog (hover, then land), low battery, and the e-stop from any `rtt estop`.
