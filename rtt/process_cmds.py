@@ -44,6 +44,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     _common(w)
     w.add_argument("--out", required=True, help="directory for metrics.json")
     w.add_argument("--steps", type=int, default=None)
+    w.add_argument("--targets-from-mocap", action="store_true",
+                   help="hardware run: the targets' truth is the motion-capture feed the "
+                   "gateway publishes (hw/targets), not the simulated targets")
     w.set_defaults(func=world_main)
 
 
@@ -137,8 +140,14 @@ def world_main(args) -> int:
 
     scenario, settings, faults, seed = _setup(args)
     recorder = viz.Recorder.from_env("world", zones=viz.zone_table(scenario), primary=True)
+    truth = None
+    if args.targets_from_mocap:
+        from hardware.target_truth import MocapTruth
+
+        truth = MocapTruth(settings, args.run, len(scenario.targets))
     cfg = WorldConfig(scenario, args.run, settings, Path(args.out), Method(args.method), seed,
-                      args.clock, args.steps, faults, observer=recorder)
+                      args.clock, args.steps, faults, observer=recorder,
+                      truth_source=truth.latest if truth else None)
     try:
         return _profiled("world", WorldProcess(cfg).run)
     except AlreadyRunning as exc:
@@ -146,3 +155,6 @@ def world_main(args) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    finally:
+        if truth is not None:
+            truth.close()

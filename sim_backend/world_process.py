@@ -98,6 +98,9 @@ class WorldConfig:
     faults: list[Fault] = field(default_factory=list)
     # Draws the run (rtt passes a viz.Recorder); see observer.py.
     observer: object = field(default_factory=NullObserver)
+    # A hardware run's real targets: a callable giving their N×2 positions now, or None
+    # while it has none fresh (then the simulated targets move on from the last ones).
+    truth_source: object = None
 
 
 class WorldProcess:
@@ -323,6 +326,10 @@ class WorldProcess:
             alive_now = alive_now - self._killed - set(self._frozen)
         alive = np.array([i in alive_now for i in self.ids])
         self._latest_positions(k)
+        if self.cfg.truth_source is not None:
+            real = self.cfg.truth_source()
+            if real is not None:
+                self.world.targets = np.asarray(real, float)
         pos = np.array([self.positions[i] for i in self.ids])
         statuses = self.world.attack(pos, alive)
         cut = self.cut_at(t)

@@ -17,6 +17,7 @@ from hardware.channel import HwChannel
 from hardware.crazyflie_backend import CrazyflieBackend
 from hardware.mocap import Body, MocapConfig, MocapConfigError, MocapReader, MotionCaptureSource
 from hardware.sim_mocap import Dropout
+from hardware.target_truth import MocapTruth
 from hardware.testing import flight_rig, wait_until
 from tracking.scenario import load_scenario
 
@@ -96,7 +97,7 @@ def test_flight_on_mocap_then_a_1s_dropout_holds_then_lands():
 def test_motioncapture_mock_feeds_extpos_and_targets():
     """The `motioncapture` package's mock system (fixed bodies): the drone's body 4 cm from
     where the sim drone lies moves its estimate there; the target bodies reach the robots
-    as a TargetFeed; a body nobody named is ignored."""
+    as a TargetFeed and the world as its truth; a body nobody named is ignored."""
     pytest.importorskip("motioncapture")
     x, y = STARTS[0]
     cfg = MocapConfig.from_dict({
@@ -117,6 +118,16 @@ def test_motioncapture_mock_feeds_extpos_and_targets():
                     break
         finally:
             watch.close()
+        # The world's truth on a hardware run (rtt world --targets-from-mocap) is this feed;
+        # a world whose scenario has another number of targets ignores it, and counts it.
+        truth, other = (MocapTruth(rig.client_settings(), rig.run, n) for n in (2, 3))
+        try:
+            assert wait_until(lambda: truth.latest() is not None and other.wrong_size > 0, 5)
+            real = truth.latest()
+            assert other.latest() is None
+        finally:
+            truth.close(), other.close()
+        assert real.tolist() == [[1.5, 2.5], [-1.0, 0.5]]
         cf = rig.fleet.drones[0]
         assert wait_until(lambda: cf.snapshot()["extpos_age"] is not None, 5)
         assert cf.snapshot()["estimate"][0] == pytest.approx(x + 0.04, abs=1e-5)
