@@ -591,7 +591,10 @@ class SimCrazyflie:
             return
         if not in_group(data[1], self._group_mask) or self.locked or not self.armed:
             return
-        start = (self._plan or self._hold).at(now) if self._ll is None else None
+        # The planner goes on from its last setpoint while it flies; a drone at rest starts
+        # from its estimate (which an extpos may have moved since it landed or booted).
+        start = (self._plan or self._hold).at(now) if self._ll is None and self.motors \
+            else None
         pos = start.pos if start is not None else self.estimate()
         yaw = start.yaw if start is not None else self.yaw
         if cmd in (7, 8):  # takeoff_2 / land_2: group, height, yaw, use current yaw, duration

@@ -91,6 +91,7 @@ class Drone:
         # Motion capture (hardware.mocap), when this drone has a body: its last frame,
         # the dropout under way and every dropout seen (for the run's report).
         self.mocap: MocapRule | None = None
+        self.mocap_body = ""
         self.mocap_t: float | None = None
         self.mocap_pos: np.ndarray | None = None
         self.dropout: dict | None = None
@@ -325,7 +326,7 @@ class Drone:
         ok, why = self.battery.can_take_off()
         if ok and self.mocap is not None and (
                 self.mocap_t is None or now - self.mocap_t > self.mocap.hold_s):
-            ok, why = False, "no motion capture of its body"
+            ok, why = False, f"no motion capture of its body {self.mocap_body!r}"
         if ok and self.dropout is not None:  # a dropout seen on the ground is over
             self.dropout = None
         if ok and not self.fence.contains_xy(self.pos):

@@ -90,8 +90,9 @@ class Gateway:
         if cfg.mocap is not None:
             cfg.mocap.check_robots(self.drones)
             rule = MocapRule(cfg.mocap.hold_after_s, cfg.mocap.land_after_s, cfg.mocap.pose)
-            for robot in cfg.mocap.drones:
+            for robot, body in cfg.mocap.drones.items():
                 self.drones[robot].mocap = rule
+                self.drones[robot].mocap_body = body
 
     # ------------------------------------------------------------------ lifecycle
     def stop(self) -> None:

@@ -184,3 +184,17 @@ def test_rtt_run_reports_a_mocap_dropout(tmp_path):
     assert d0["action"] == "land" and d0["duration_s"] == pytest.approx(1.0, abs=0.1)
     assert hw["drones"]["1"]["mocap_dropouts"] == []
     assert [h[1] for h in hw["drones"]["1"]["history"]][-2:] == ["landing", "landed"]
+
+
+def test_no_take_off_without_the_drones_body():
+    """A body name in the config that the system never shows: the drone is refused its
+    take-off, with the name in the one line that says why."""
+    pytest.importorskip("motioncapture")
+    from hardware.crazyflie_backend import DroneUnavailable
+
+    cfg = MocapConfig.from_dict({"type": "mock", "drones": {0: "ghost"},
+                                 "options": {"rigid_bodies": "cf0(0,0,0,1,0,0,0)"}})
+    with flight_rig(STARTS[:1], bounds=BOUNDS, mocap=cfg) as rig:
+        with pytest.raises(DroneUnavailable, match="no motion capture of its body 'ghost'"):
+            CrazyflieBackend(SC, 0, 0, rig.client_settings(), rig.run, start_timeout=10)
+        assert not rig.fleet.drones[0].snapshot()["motors"]
