@@ -15,7 +15,7 @@ from cfsim_util import link, send  # noqa: F401 - the fixture
 from hardware import messages as hm
 from hardware.channel import HwChannel
 from hardware.crazyflie_backend import CrazyflieBackend
-from hardware.mocap import Body, MocapConfig, MocapConfigError, MocapReader, MotionCaptureSource
+from hardware.mocap import Body, MocapConfig, MocapConfigError, MocapReader
 from hardware.sim_mocap import Dropout
 from hardware.target_truth import MocapTruth
 from hardware.testing import flight_rig, wait_until
@@ -95,17 +95,17 @@ def test_flight_on_mocap_then_a_1s_dropout_holds_then_lands():
 
 
 def test_motioncapture_mock_feeds_extpos_and_targets():
-    """The `motioncapture` package's mock system (fixed bodies): the drone's body 4 cm from
-    where the sim drone lies moves its estimate there; the target bodies reach the robots
-    as a TargetFeed and the world as its truth; a body nobody named is ignored."""
+    """The `motioncapture` package (MotionCaptureSource) with its mock system (fixed
+    bodies): the drone's body 4 cm from where the sim drone lies moves its estimate there;
+    the target bodies reach the robots as a TargetFeed and the world as its truth; a body
+    nobody named is ignored."""
     pytest.importorskip("motioncapture")
     x, y = STARTS[0]
     cfg = MocapConfig.from_dict({
-        "type": "mock", "options": {"frequency": "100", "rigid_bodies":
-                                    f"cf0({x + 0.04},{y},0.0,1,0,0,0);t0(1.5,2.5,0,1,0,0,0);"
-                                    "t1(-1,0.5,0,1,0,0,0);wand(0,0,0,1,0,0,0)"}},
-        )
-    cfg.drones, cfg.targets = {0: "cf0"}, ["t0", "t1"]
+        "type": "mock", "drones": {0: "cf0"}, "targets": ["t0", "t1"],
+        "options": {"frequency": "100", "rigid_bodies":
+                    f"cf0({x + 0.04},{y},0.0,1,0,0,0);t0(1.5,2.5,0,1,0,0,0);"
+                    "t1(-1,0.5,0,1,0,0,0);wand(0,0,0,1,0,0,0)"}})
     with flight_rig(STARTS[:1], bounds=BOUNDS, mocap=cfg) as rig:
         watch = HwChannel(rig.client_settings(), rig.run, "watcher").open()
         try:
@@ -153,7 +153,6 @@ def test_reader_drops_non_finite_bodies():
             return {"a": Body((0.0, float("nan"), 0.0)), "b": Body((1.0, 2.0, 3.0))}
 
     stop, q = threading.Event(), queue.Queue()
-    MotionCaptureSource  # noqa: B018 - the real source is exercised in the mock test
     r = MocapReader(Src(), q, stop)
     r._run()
     frames = [q.get_nowait()[2] for _ in range(q.qsize())]
