@@ -114,8 +114,11 @@ def summarise(res: dict) -> dict:
     }
     out = {k: {"median": float(np.median(v)), "p95": pct(v, 95), "worst": float(
         max(v) if "rate" not in k else min(v))} for k, v in rows.items()}
-    drops = sum(len(d["mocap_dropouts"]) for d in res["report"]["drones"].values())
-    out["dropouts"] = drops
+    drops = [x for d in res["report"]["drones"].values() for x in d["mocap_dropouts"]]
+    out["dropouts"] = len(drops)
+    out["dropout_actions"] = sorted({x["action"] for x in drops})
+    out["dropout_max_s"] = max([x["duration_s"] or 0.0 for x in drops], default=0.0)
+    out["frames"] = {"sent": m[0]["frames_sent"], "read": res["report"]["mocap"]["frames"]}
     out["landed"] = sum(d["flight"] == "landed" for d in res["report"]["drones"].values())
     return out
 
@@ -135,13 +138,15 @@ def main() -> int:
         runs.append(s)
         print(f"repeat {k + 1}: " + ", ".join(
             f"{key} {v['median']:.2f} (p95 {v['p95']:.2f})" for key, v in s.items()
-            if isinstance(v, dict)) + f"; dropouts {s['dropouts']}, landed {s['landed']}",
+            if isinstance(v, dict) and "median" in v) + f"; mocap frames {s['frames']}, "
+            f"gateway dropouts {s['dropouts']} (longest {s['dropout_max_s']:.2f} s, "
+            f"{s['dropout_actions']}), landed {s['landed']}",
             flush=True)
     print(f"\n{args.drones} drones, one gateway, mocap {args.mocap_rate:.0f} Hz, "
           f"{args.seconds:.0f} s of flight, {args.repeats} repeats (median of repeats; "
           "per repeat the median / p95 / worst over the drones):")
     for key in runs[0]:
-        if isinstance(runs[0][key], dict):
+        if isinstance(runs[0][key], dict) and "median" in runs[0][key]:
             med = [r[key]["median"] for r in runs]
             p95 = [r[key]["p95"] for r in runs]
             worst = [r[key]["worst"] for r in runs]

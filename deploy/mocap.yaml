@@ -9,5 +9,5 @@ drones:                  # robot id → rigid body name (as the mocap software c
   1: cf1
 targets: [target0, target1, target2, target3]   # one body per scenario target, in order
 pose: false              # true: extpose with the body's orientation (its axes = the drone's)
-hold_after_s: 0.1        # a flying drone's body missing this long: it holds its setpoint
+hold_after_s: 0.2        # a flying drone's body missing this long: it holds its setpoint
 land_after_s: 0.5        # … this long: it lands (on its drifting dead-reckoned estimate)

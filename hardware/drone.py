@@ -34,7 +34,7 @@ class MocapRule:
     """What the gateway does when a flying drone's body leaves the mocap frames: the
     firmware has no timeout on external position (its estimate dead-reckons on the IMU and
     drifts), so the gateway holds the drone after `hold_s` and lands it after `land_s`."""
-    hold_s: float = 0.1
+    hold_s: float = 0.2
     land_s: float = 0.5
     pose: bool = False  # send extpose (with orientation) rather than extpos
 

@@ -87,6 +87,7 @@ class Gateway:
         self.mocap_reader: MocapReader | None = None
         self._feed_next = 0.0
         self.unknown_bodies: set[str] = set()
+        self.frames_skipped = 0  # older frames not sent: a newer one had arrived
         if cfg.mocap is not None:
             cfg.mocap.check_robots(self.drones)
             rule = MocapRule(cfg.mocap.hold_after_s, cfg.mocap.land_after_s, cfg.mocap.pose)
@@ -178,12 +179,21 @@ class Gateway:
             except queue.Empty:
                 ev = None
             now = time.monotonic()
+            frame = None
             while ev is not None:
-                self._handle(now, ev)
+                if ev[0] == "mocap":
+                    # Frames that queued up while this thread was late: only the newest is
+                    # sent. An older one reaching the Kalman now would be fused as a
+                    # measurement of now, and a burst of them crowds the radio.
+                    frame = ev if frame is None else self._coalesce(frame, ev)
+                else:
+                    self._handle(now, ev)
                 try:
                     ev = self.events.get_nowait()
                 except queue.Empty:
                     ev = None
+            if frame is not None:
+                self._on_frame(now, frame[2])
             for d in self.drones.values():
                 if now >= d.next_wake(now) - 1e-4:
                     d.tick(now)
@@ -201,9 +211,6 @@ class Gateway:
             self.estopped_at = now
             for d in self.drones.values():
                 d.estop(now, why)
-            return
-        if kind == "mocap":
-            self._on_frame(now, b)
             return
         if kind == "cmd":
             msg = self.ch.decode(a, b)
@@ -227,6 +234,12 @@ class Gateway:
             drone.failed(b)
         elif kind == "lost":
             drone.lost(now, b)
+
+    def _coalesce(self, older, newer):
+        """The newer frame, with any body it lacks taken from the older one (a body one
+        frame missed is still fresher there than nowhere)."""
+        self.frames_skipped += 1
+        return (newer[0], newer[1], {**older[2], **newer[2]})
 
     def _on_frame(self, now: float, frame: dict) -> None:
         m = self.cfg.mocap
@@ -253,7 +266,8 @@ class Gateway:
         return {"radio": self.cfg.radio,
                 "drones": {str(k): d.report(self.t0) for k, d in self.drones.items()},
                 "mocap": None if r is None else {
-                    "frames": r.frames, "bad_bodies": r.bad_bodies, "read_errors": r.errors,
+                    "frames": r.frames, "skipped": self.frames_skipped,
+                    "bad_bodies": r.bad_bodies, "read_errors": r.errors,
                     "bad_datagrams": getattr(r.source, "bad", 0),
                     "unknown_bodies": sorted(self.unknown_bodies)}}
 

@@ -19,7 +19,7 @@ options: {}          # other motioncapture settings, e.g. {interface_ip: 192.168
 drones: {0: cf0, 1: cf1}       # robot id → rigid body name
 targets: [target0, target1]    # rigid body of each scenario target, in order (optional)
 pose: false          # true: send extpose (position and orientation)
-hold_after_s: 0.1    # no frame of a flying drone's body this long: it holds
+hold_after_s: 0.2    # no frame of a flying drone's body this long: it holds
 land_after_s: 0.5    # … this long: it lands
 ```
 """
@@ -57,7 +57,7 @@ class MocapConfig:
     drones: dict[int, str] = field(default_factory=dict)
     targets: list[str] = field(default_factory=list)
     pose: bool = False
-    hold_after_s: float = 0.1
+    hold_after_s: float = 0.2
     land_after_s: float = 0.5
 
     @classmethod
@@ -74,7 +74,7 @@ class MocapConfig:
         try:
             drones = {int(k): str(v) for k, v in (d.get("drones") or {}).items()}
             targets = [str(t) for t in (d.get("targets") or [])]
-            hold, land = float(d.get("hold_after_s", 0.1)), float(d.get("land_after_s", 0.5))
+            hold, land = float(d.get("hold_after_s", 0.2)), float(d.get("land_after_s", 0.5))
         except (TypeError, ValueError, AttributeError) as exc:
             raise MocapConfigError(f"mocap: {exc}") from None
         names = list(drones.values()) + targets

@@ -128,7 +128,7 @@ class SimMocapPublisher:
             times = [g[0] for g in got]
             gaps = np.diff(times) if len(times) > 1 else np.array([0.0])
             out[d.name] = {
-                "extpos": len(got), "matched": len(lat),
+                "frames_sent": self.frames, "extpos": len(got), "matched": len(lat),
                 "rate_hz": (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else 0.0,
                 "max_gap_s": float(gaps.max()),
                 "latency_ms_median": float(np.median(lat) * 1e3) if lat else None,

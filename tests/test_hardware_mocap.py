@@ -55,7 +55,7 @@ def test_mocap_config_is_checked():
 
 def test_flight_on_mocap_then_a_1s_dropout_holds_then_lands():
     """Robot 0 flies on the sim's mocap stream; 1.5 s into its streamed flight its body
-    leaves the frames for 1 s: the gateway holds it at 0.1 s and lands it at 0.5 s."""
+    leaves the frames for 1 s: the gateway holds it at 0.2 s and lands it at 0.5 s."""
     drop = Dropout(0, 1.5, 1.0)
     with flight_rig(STARTS[:1], bounds=BOUNDS, sim_mocap={"dropouts": [drop]}) as rig:
         cf = rig.fleet.drones[0]
@@ -81,7 +81,7 @@ def test_flight_on_mocap_then_a_1s_dropout_holds_then_lands():
     print(f"setpoints stop {t_last_sp - lost:.3f} s, land {landing - lost:.3f} s after the "
           f"dropout began; extpos {stats}")
     # Hold: the setpoints go on at one place (the drone holds), then the land command.
-    held = [p for p in cf.path if lost + 0.15 <= p[0] <= landing]
+    held = [p for p in cf.path if lost + 0.25 <= p[0] <= landing]
     assert np.ptp([p[1] for p in held]) < 0.06  # held in x (dead-reckoning drift ≤ 5 cm)
     assert 0.45 <= landing - lost <= 0.7
     r = report["drones"]["0"]
