@@ -15,6 +15,8 @@ simulated drones' side (kernel arrival stamps):
   extpos latency                      mocap frame sent → its extpos at the drone (ms)
 
 Printed per repeat as the median and p95 over the drones, then the median of the repeats.
+`--mocap-rate 0` flies without motion capture (the drones' own estimate), for the setpoint
+stream's figures without it.
 Figures are measured, never asserted; tests assert behaviour.
 """
 
@@ -59,13 +61,15 @@ def one_flight(n: int, seconds: float, rate: float, work: Path) -> dict:
     zport = free_tcp_port()
     run = f"bench{os.getpid()}"
     logs = open(work / "procs.log", "w")
+    mocap_sim = ["--mocap-to", f"127.0.0.1:{mport}", "--mocap-rate", str(rate)] if rate else []
+    mocap_gw = ["--mocap", str(work / "mocap.yaml")] if rate else []
     sim = rtt("cfsim", "--scenario", str(scen), "--ports", *map(str, ports), "--stats",
-              str(work / "stats.json"), "--mocap-to", f"127.0.0.1:{mport}",
-              "--mocap-rate", str(rate), stdout=subprocess.PIPE, stderr=logs, text=True)
+              str(work / "stats.json"), *mocap_sim, stdout=subprocess.PIPE, stderr=logs,
+              text=True)
     sim.stdout.readline()  # "cfsim: udp://…": bound
     gw = rtt("gateway", "--radio", "0", "--uris", *[f"udp://127.0.0.1:{p}" for p in ports],
              "--scenario", str(scen), "--run", run, "--alt-step", "0.1", "--takeoff-s", "1",
-             "--toc-cache", str(work / "toc"), "--mocap", str(work / "mocap.yaml"),
+             "--toc-cache", str(work / "toc"), *mocap_gw,
              "--report", str(work / "report.json"), "--listen", f"tcp/127.0.0.1:{zport}",
              stdout=logs, stderr=logs)
     robots = []
@@ -102,23 +106,25 @@ def pct(xs, q):
 
 def summarise(res: dict) -> dict:
     s = list(res["stats"].values())
-    m = [d["mocap"] for d in s]
+    m = [d["mocap"] for d in s if "mocap" in d]
     rows = {
         "setpoint_rate_hz": [d["rate_hz"] for d in s],
         "setpoint_max_gap_ms": [d["max_gap_s"] * 1e3 for d in s],
         "setpoint_p99_gap_ms": [d["p99_gap_s"] * 1e3 for d in s],
-        "extpos_rate_hz": [d["rate_hz"] for d in m],
-        "extpos_max_gap_ms": [d["max_gap_s"] * 1e3 for d in m],
-        "extpos_latency_median_ms": [d["latency_ms_median"] for d in m],
-        "extpos_latency_p95_ms": [d["latency_ms_p95"] for d in m],
     }
+    if m:
+        rows["extpos_rate_hz"] = [d["rate_hz"] for d in m]
+        rows["extpos_max_gap_ms"] = [d["max_gap_s"] * 1e3 for d in m]
+        rows["extpos_latency_median_ms"] = [d["latency_ms_median"] for d in m]
+        rows["extpos_latency_p95_ms"] = [d["latency_ms_p95"] for d in m]
     out = {k: {"median": float(np.median(v)), "p95": pct(v, 95), "worst": float(
         max(v) if "rate" not in k else min(v))} for k, v in rows.items()}
     drops = [x for d in res["report"]["drones"].values() for x in d["mocap_dropouts"]]
     out["dropouts"] = len(drops)
     out["dropout_actions"] = sorted({x["action"] for x in drops})
     out["dropout_max_s"] = max([x["duration_s"] or 0.0 for x in drops], default=0.0)
-    out["frames"] = {"sent": m[0]["frames_sent"], "read": res["report"]["mocap"]["frames"]}
+    out["frames"] = {"sent": m[0]["frames_sent"], "read": res["report"]["mocap"]["frames"],
+                     "skipped": res["report"]["mocap"]["skipped"]} if m else {}
     out["landed"] = sum(d["flight"] == "landed" for d in res["report"]["drones"].values())
     return out
 
@@ -142,7 +148,8 @@ def main() -> int:
             f"gateway dropouts {s['dropouts']} (longest {s['dropout_max_s']:.2f} s, "
             f"{s['dropout_actions']}), landed {s['landed']}",
             flush=True)
-    print(f"\n{args.drones} drones, one gateway, mocap {args.mocap_rate:.0f} Hz, "
+    mocap = f"mocap {args.mocap_rate:.0f} Hz" if args.mocap_rate else "no mocap"
+    print(f"\n{args.drones} drones, one gateway, {mocap}, "
           f"{args.seconds:.0f} s of flight, {args.repeats} repeats (median of repeats; "
           "per repeat the median / p95 / worst over the drones):")
     for key in runs[0]:
