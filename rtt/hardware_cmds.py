@@ -201,6 +201,10 @@ def gateway_main(args) -> int:
         logging.getLogger("rtt.hw.gateway").warning(
             "could not raise the gateway's scheduling priority (needs CAP_SYS_NICE); a busy "
             "machine can delay setpoints")
+    # One control thread against cflib's link threads, zenoh's and the mocap reader, all
+    # taking the GIL: with the default 5 ms switch interval a woken control thread waits
+    # that long behind any of them, at every setpoint (as rtt agent, process_cmds).
+    sys.setswitchinterval(2e-4)
     gw = Gateway(cfg)
     # SIGTERM/SIGINT: land first, then leave (the loop does it; the handler only asks).
     signal.signal(signal.SIGTERM, lambda *_: gw.stop())
