@@ -43,6 +43,11 @@ def test_extpos_sets_the_estimate_and_a_malformed_one_is_dropped(link):  # noqa:
 
 
 def test_mocap_config_is_checked():
+    from pathlib import Path
+
+    example = MocapConfig.load(str(Path(__file__).parent.parent / "deploy" / "mocap.yaml"))
+    example.check_robots([0, 1])
+    assert example.drones == {0: "cf0", 1: "cf1"} and len(example.targets) == 4
     with pytest.raises(MocapConfigError, match="unknown keys"):
         MocapConfig.from_dict({"type": "vicon", "drone": {0: "cf0"}})
     with pytest.raises(MocapConfigError, match="used twice"):
