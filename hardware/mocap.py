@@ -43,6 +43,10 @@ class MocapConfigError(ValueError):
     pass
 
 
+class MocapUnavailable(RuntimeError):
+    """The motion-capture system could not be reached or opened."""
+
+
 @dataclass(frozen=True)
 class Body:
     position: tuple[float, float, float]
@@ -127,11 +131,15 @@ class MotionCaptureSource:
 
 
 def open_source(cfg: MocapConfig):
-    if cfg.type == "cfsim":
-        from .sim_mocap import SimMocapSource
+    try:
+        if cfg.type == "cfsim":
+            from .sim_mocap import SimMocapSource
 
-        return SimMocapSource(cfg.hostname)
-    return MotionCaptureSource(cfg)
+            return SimMocapSource(cfg.hostname)
+        return MotionCaptureSource(cfg)
+    except Exception as exc:  # the library raises RuntimeError; a bad address, OSError
+        raise MocapUnavailable(f"mocap: cannot open {cfg.type} at {cfg.hostname}: "
+                               f"{type(exc).__name__}: {exc}") from None
 
 
 class MocapReader:

@@ -209,11 +209,15 @@ def gateway_main(args) -> int:
     # SIGTERM/SIGINT: land first, then leave (the loop does it; the handler only asks).
     signal.signal(signal.SIGTERM, lambda *_: gw.stop())
     signal.signal(signal.SIGINT, lambda *_: gw.stop())
+    from hardware.mocap import MocapUnavailable
     from transport.session import AlreadyRunning
 
     try:
         return gw.run()
     except AlreadyRunning as exc:  # a second gateway on the same radio
+        print(f"rtt gateway: {exc}", file=sys.stderr)
+        return 2
+    except MocapUnavailable as exc:  # before any drone was dialled: nothing flies
         print(f"rtt gateway: {exc}", file=sys.stderr)
         return 2
 
