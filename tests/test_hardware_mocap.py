@@ -73,6 +73,12 @@ def test_flight_on_mocap_then_a_1s_dropout_holds_then_lands():
             began = cf.first_event("ll_start")
             # The estimate is the mocap's: the drone flew where the agent asked.
             assert moved[0] == pytest.approx(STARTS[0][0] + 12 * SC.dt * 0.3, abs=0.03)
+            # Without extpos the estimate dead-reckons: at the land command (0.5 s into the
+            # dropout) it has drifted DRIFT_ACC·0.5²/2 ≈ 1.2 cm from the truth, and the
+            # drone, holding its estimate still, has slid the other way.
+            assert wait_until(lambda: cf.first_event("land") is not None, 10)
+            snap = cf.snapshot()
+            drift = snap["estimate"][0] - snap["position"][0]
             assert wait_until(lambda: cf.first_event("landed") is not None, 10)
             while a.state is not None and a.state.flight != "landed":
                 a.pose(), a.apply(np.array([0.3, 0.0]))  # the robot goes on; nothing flies
@@ -89,6 +95,7 @@ def test_flight_on_mocap_then_a_1s_dropout_holds_then_lands():
     held = [p for p in cf.path if lost + 0.25 <= p[0] <= landing]
     assert np.ptp([p[1] for p in held]) < 0.06  # held in x (dead-reckoning drift ≤ 5 cm)
     assert 0.45 <= landing - lost <= 0.7
+    assert 0.008 < drift < 0.03, drift
     r = report["drones"]["0"]
     assert [d["action"] for d in r["mocap_dropouts"]] == ["land"]
     d = r["mocap_dropouts"][0]
