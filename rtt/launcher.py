@@ -49,6 +49,7 @@ class LaunchSpec:
     backend: str = "sim"  # sim | crazyflie-sim
     filter: str | None = None  # --filter for every process; None: the scenario's
     horizon: int | None = None  # --horizon for every process; None: the scenario's
+    mocap_dropouts: list[str] = field(default_factory=list)  # crazyflie-sim: R:AFTER:DUR
     env: dict[str, str] = field(default_factory=dict)  # for every child (e.g. RTT_RERUN_*)
 
 
@@ -225,6 +226,10 @@ def launch(spec: LaunchSpec, progress=None) -> int:
             stop_all(children.all())
         for p in flight:
             stop_all([p])
+        if flying:
+            from hardware.launch import merge_flight_report
+
+            merge_flight_report(spec.out)
         if zygote is not None:
             zygote.close()
         for f in opened:
