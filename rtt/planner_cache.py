@@ -136,7 +136,7 @@ def compiled_solver(shape: PlanShape, dt: float, sensor: SensorModel, *, max_ite
 def _load(libs: tuple[Path, Path], name: str, opts: dict, layout: Layout) -> SolverBundle | None:
     nlp_so, hess_so = libs
     try:
-        hess = clipped_hessian(ca.external("nlp_hess_l", str(hess_so)), layout)
+        hess = clipped_hessian(ca.external("nlp_hess_l", str(hess_so)), layout, name)
         solver = ca.nlpsol("plan", name, str(nlp_so), dict(opts, hess_lag=hess))
         traces = ca.external("traces", str(hess_so))
         return SolverBundle(solver, traces, layout, True, hess)

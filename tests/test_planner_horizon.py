@@ -212,3 +212,17 @@ def test_the_mixed_wedge_is_gone_robot_1_goes_round_s2():
     end = np.array(d["per_robot"]["1"]["position"][-1])
     target = np.array(d["targets"][-1][1])
     assert np.hypot(*(end - target)) < 1.0
+
+
+def test_only_an_sqp_horizon_plan_gets_the_clipped_hessian():
+    """IPOPT takes the upper triangle and corrects inertia itself; clipping its Hessian
+    (whose nonzeros are not the dense block) failed to build the solver."""
+    from tracking.hessian_clip import ClippedHessian as Clipped
+    from tracking.planner_solver import interpreted_solver
+
+    shape = PlanShape(2, 2, 1, 1, 3)
+    sqp = interpreted_solver(shape, DT, SENSOR, max_iter=5)
+    ipopt = interpreted_solver(shape, DT, SENSOR, max_iter=5, kind="ipopt")
+    one = interpreted_solver(PlanShape(2, 2, 1, 1), DT, SENSOR, max_iter=5)
+    assert isinstance(sqp.hessian, Clipped)
+    assert not isinstance(ipopt.hessian, Clipped) and not isinstance(one.hessian, Clipped)

@@ -67,7 +67,6 @@ MAX_ITER = 25
 BUDGET_PAIR_ITERS = MAX_ITER * 64  # at dt = 0.1 s
 
 
-
 @dataclass
 class PlanInput:
     positions: np.ndarray  # (M, 2)

@@ -90,15 +90,16 @@ def solver_options(kind: str, max_iter: int, horizon: int = 1) -> tuple[str, dic
     }
 
 
-def clipped_hessian(hess: ca.Function, layout: Layout) -> ca.Function:
+def clipped_hessian(hess: ca.Function, layout: Layout, plugin: str) -> ca.Function:
     """`hess` with its control block's eigenvalues clipped (numpy's eigh) for a horizon
     plan, whose dense control block is 2 × robots × horizon square: CasADi's own
     eigen-clip spent 10–160 ms of each 8 × 8, horizon-5 solve (80 × 80) on it, and aborted
     the solve at its default iteration cap; numpy takes well under a millisecond. Adding a
     multiple of the identity instead (Gershgorin's bound, CasADi's "regularize") and
     Gauss–Newton (dropping the curvature blocks) cost nothing per iteration but left most
-    solves at the 25-iteration cap. A one-step plan keeps CasADi's clip (`hess` as it is)."""
-    if layout.shape.horizon == 1:
+    solves at the 25-iteration cap. A one-step plan keeps CasADi's clip, and IPOPT
+    (`plugin` "ipopt") corrects inertia itself: both get `hess` as it is."""
+    if layout.shape.horizon == 1 or plugin != "sqpmethod":
         return hess
     from tracking.hessian_clip import ClippedHessian
 
@@ -159,7 +160,7 @@ def vm_bundle(name: str, opts: dict, prob, hess, nlp) -> SolverBundle:
     """The solver of a built problem (`problem`'s three) in CasADi's virtual machine."""
     import casadi as ca
 
-    hess = clipped_hessian(hess, prob.layout)
+    hess = clipped_hessian(hess, prob.layout, name)
     solver = ca.nlpsol("plan", name, nlp, dict(opts, hess_lag=hess))
     return SolverBundle(solver, prob.traces, prob.layout, False, hess)
 
