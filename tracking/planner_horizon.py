@@ -30,10 +30,10 @@ from __future__ import annotations
 
 import casadi as ca
 
-from tracking.planner_model import (ZONE_PARAMS, Layout, PlanShape, Problem, _c_star,
-                                    _information, _residuals, _unpack, info_trace)
-from tracking.sensor import SensorModel, information_entries
-from tracking.zones import chance_residual
+from tracking.planner_model import (Layout, PlanShape, Problem, _c_star, _information,
+                                    _residuals, _unpack, add_zone_curvature, info_trace,
+                                    local_derivatives, mx_hessian)
+from tracking.sensor import SensorModel
 
 
 def predicted_information(a, b, c, q):
@@ -121,12 +121,7 @@ def _structured_hessian(layout, x, p, par, xs, meas, chains, sensor, dt) -> ca.F
     sc = par["scalars"]
     w_trace, w_control = sc[2], sc[3]
     wf = w_trace * lam_f
-    d = ca.SX.sym("d", 2)
-    tgt = ca.SX.sym("tgt", 2)
-    wy = ca.SX.sym("wy", 3)
-    jab = ca.vertcat(*information_entries(d[0] - tgt[0], d[1] - tgt[1], sensor, xp=ca))
-    jpair = ca.Function("jpair", [d, tgt, wy],
-                        [ca.jacobian(jab, d), ca.hessian(ca.dot(wy, jab), d)[0]])
+    jpair, hr = local_derivatives(sensor)
 
     # own-position curvature of every robot at every stage, stage-major as the u blocks
     blocks = [[ca.SX.zeros(2, 2) for _ in range(m)] for _ in range(h)]
@@ -146,41 +141,18 @@ def _structured_hessian(layout, x, p, par, xs, meas, chains, sensor, dt) -> ca.F
                                    *[ca.SX(3, 2 * m)] * (h - 1 - k)))
         b_rows.append(ca.vertcat(*rows))
         d_blocks.append(wf * hess)
-    zs = ca.SX.sym("z", ZONE_PARAMS)
-    ks = ca.SX.sym("k")
-    r = chance_residual(zs[0] - d[0], zs[1] - d[1], (zs[2], zs[3]), 0, ks, xp=ca)
-    hr = ca.Function("hr", [d, zs, ks], [ca.hessian(r, d)[0]])
     for k in range(h):
-        base = layout.g_at(k)
-        for zones, kappa, nslots in ((par["sensing"], sc[0], sh.sensing_slots),
-                                     (par["comm"], sc[1], sh.comm_slots)):
-            for slot in range(nslots):
-                for i in range(m):
-                    lg = lam_g[base + i * nslots + slot]
-                    blocks[k][i] = blocks[k][i] + lg * hr(xs[k][:, i], zones[:, slot], kappa)
-            base += m * nslots
+        add_zone_curvature(blocks[k], xs[k], par, lam_g, layout.g_at(k), sh, hr)
     detour = ca.reshape(p[layout.detour], 3, m)
-    for i in range(m):  # the pull of the last stage toward its detour corner
+    for i in range(m):  # the pull of the last stage toward its detour point
         blocks[h - 1][i] = blocks[h - 1][i] + 2 * lam_f * detour[2, i] * ca.SX.eye(2)
     curv = ca.diagcat(*[blocks[k][i] for k in range(h) for i in range(m)])
     bmat = ca.vertcat(*b_rows) if n else ca.SX(0, 2 * m * h)
     dmat = ca.diagcat(*d_blocks) if n else ca.SX(0, 0)
-    parts = ca.Function("hess_parts", [x, p, lam_f, lam_g], [bmat, dmat, curv])
-
-    # As in the one-step problem, the products run as MX (dense loops), not unrolled SX.
-    xm = ca.MX.sym("x", layout.n_x)
-    pm = ca.MX.sym("p", layout.n_p)
-    lfm = ca.MX.sym("lam_f")
-    lgm = ca.MX.sym("lam_g", layout.n_g)
-    bm, dm, cm = parts(xm, pm, lfm, lgm)
-    hx = ca.mtimes(bm.T, ca.mtimes(dm, bm)) + cm
-    tri = ca.DM(ca.Sparsity.lower(h), 1.0)
-    t = dt * ca.kron(tri, ca.DM.eye(2 * m))
     ctrl = 2 * w_control * lam_f
-    ctrl_m = ca.Function("ctrl", [p, lam_f], [ctrl])(pm, lfm)
-    hu = ca.mtimes(t.T, ca.mtimes(hx, t)) + ctrl_m * ca.MX.eye(2 * m * h)
-    n_slack = layout.n_x - 2 * m * h
-    hfull = ca.diagcat(hu, ca.MX(n_slack, n_slack))
-    return ca.Function("nlp_hess_l", [xm, pm, lfm, lgm], [hfull],
-                       ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
-
+    parts = ca.Function("hess_parts", [x, p, lam_f, lam_g], [bmat, dmat, curv, ctrl])
+    # in the positions X: BᵀDB + blocks; in u: Tᵀ(…)T with T = ∂X/∂u, plus the control term
+    t = dt * ca.kron(ca.DM(ca.Sparsity.lower(h), 1.0), ca.DM.eye(2 * m))
+    return mx_hessian(layout, parts, lambda bm, dm, cm, c: (
+        ca.mtimes(t.T, ca.mtimes(ca.mtimes(bm.T, ca.mtimes(dm, bm)) + cm, t))
+        + c * ca.MX.eye(2 * m * h)))

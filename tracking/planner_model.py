@@ -294,8 +294,6 @@ def _structured_hessian(layout, x, p, par, xn, info, sensor, dt) -> ca.Function:
     lam_g = ca.SX.sym("lam_g", layout.n_g)
     sc = par["scalars"]
     w_trace, w_control = sc[2], sc[3]
-    d = ca.SX.sym("d", 2)  # a robot's next position, local variable for small derivatives
-    nu_ = layout.shape.robots * layout.shape.sensing_slots
 
     # per-target first and second derivatives of trace(inv(Y)) in (y11, y12, y22)
     ysym = ca.SX.sym("y", 3)
@@ -303,14 +301,8 @@ def _structured_hessian(layout, x, p, par, xn, info, sensor, dt) -> ca.Function:
     hy, gyv = ca.hessian(gy, ysym)
     ty = ca.Function("ty", [ysym], [gyv, ca.chol(hy).T])  # L with ∇²g = L Lᵀ
 
-    # Jacobian and weighted curvature of the information entries of one robot–target pair
-    tgt = ca.SX.sym("tgt", 2)
-    wy = ca.SX.sym("wy", 3)
-    jab = ca.vertcat(*information_entries(d[0] - tgt[0], d[1] - tgt[1], sensor, xp=ca))
-    jpair = ca.Function("jpair", [d, tgt, wy],
-                        [ca.jacobian(jab, d), ca.hessian(ca.dot(wy, jab), d)[0]])
-
-    blocks = [[ca.SX.zeros(2, 2)] for _ in range(sh.robots)]
+    jpair, hr = local_derivatives(sensor)
+    blocks = [ca.SX.zeros(2, 2) for _ in range(sh.robots)]
     rows_b = []
     for j in range(sh.targets):
         gj, lj = ty(info[:, j])
@@ -319,40 +311,61 @@ def _structured_hessian(layout, x, p, par, xn, info, sensor, dt) -> ca.Function:
             m = par["mask"][j, i]
             jac, curv = jpair(xn[:, i], par["means"][:, j], w_trace * lam_f * m * gj)
             bj.append(ca.mtimes(lj.T, m * jac))  # 3×2
-            blocks[i][0] = blocks[i][0] + curv
+            blocks[i] = blocks[i] + curv
         rows_b.append(ca.horzcat(*bj))
-    # zone residual curvature in own position (offset held constant: c* coupling dropped)
-    for kind, zones, kappa, base, nslots in (
-            ("s", par["sensing"], sc[0], 0, sh.sensing_slots),
-            ("c", par["comm"], sc[1], nu_, sh.comm_slots)):
-        zs = ca.SX.sym("z", ZONE_PARAMS)
-        ks = ca.SX.sym("k")
-        r = chance_residual(zs[0] - d[0], zs[1] - d[1], (zs[2], zs[3]), 0, ks, xp=ca)
-        hr = ca.Function("hr", [d, zs, ks], [ca.hessian(r, d)[0]])
-        for k in range(nslots):
-            z = zones[:, k]
-            for i in range(sh.robots):
-                lg = lam_g[base + i * nslots + k]
-                blocks[i][0] = blocks[i][0] + lg * hr(xn[:, i], z, kappa)
+    add_zone_curvature(blocks, xn, par, lam_g, 0, sh, hr)
 
     ctrl = 2 * w_control * lam_f / (dt * dt)
-    diag = []
-    for i in range(sh.robots):
-        blk = blocks[i][0]
-        diag.append(dt * dt * (blk + ctrl * ca.SX.eye(2)))
+    diag = [dt * dt * (blk + ctrl * ca.SX.eye(2)) for blk in blocks]
     scale = dt * ca.sqrt(ca.fmax(w_trace * lam_f, 0))
     bmat = scale * ca.vertcat(*rows_b) if sh.targets else ca.SX(0, 2 * sh.robots)
     parts = ca.Function("hess_parts", [x, p, lam_f, lam_g], [bmat, ca.diagcat(*diag)])
-    # The Gram product BᵀB is O(M²N): as an MX matrix product it runs as one dense loop in
-    # the VM and in generated C, where unrolled SX would be ~25 M²N scalar instructions
-    # (minutes of gcc at 32 robots).
+    return mx_hessian(layout, parts, lambda bm, dm: ca.mtimes(bm.T, bm) + dm)
+
+
+def local_derivatives(sensor: SensorModel) -> tuple[ca.Function, ca.Function]:
+    """The per-robot pieces of a structured Hessian, as functions of a robot's position d:
+    jpair(d, target, w) → (∂J/∂d (3 × 2), ∇²(w·J) (2 × 2)) of one robot–target pair's
+    information entries J, and hr(d, zone, κ) → ∇² of a zone's chance residual (its offset
+    held constant: the c* coupling between robots is left out)."""
+    d = ca.SX.sym("d", 2)
+    tgt = ca.SX.sym("tgt", 2)
+    wy = ca.SX.sym("wy", 3)
+    jab = ca.vertcat(*information_entries(d[0] - tgt[0], d[1] - tgt[1], sensor, xp=ca))
+    jpair = ca.Function("jpair", [d, tgt, wy],
+                        [ca.jacobian(jab, d), ca.hessian(ca.dot(wy, jab), d)[0]])
+    zs = ca.SX.sym("z", ZONE_PARAMS)
+    ks = ca.SX.sym("k")
+    r = chance_residual(zs[0] - d[0], zs[1] - d[1], (zs[2], zs[3]), 0, ks, xp=ca)
+    return jpair, ca.Function("hr", [d, zs, ks], [ca.hessian(r, d)[0]])
+
+
+def add_zone_curvature(blocks: list, xn, par, lam_g, base: int, shape: PlanShape,
+                       hr: ca.Function) -> None:
+    """blocks[i] += every zone residual's curvature in robot i's own position xn[:, i],
+    weighted by its multiplier: the sensing rows (M, S) then the comm rows (M, C) of one
+    stage, starting at constraint row `base`."""
+    m = shape.robots
+    for zones, kappa, nslots in ((par["sensing"], par["scalars"][0], shape.sensing_slots),
+                                 (par["comm"], par["scalars"][1], shape.comm_slots)):
+        for k in range(nslots):
+            for i in range(m):
+                blocks[i] = blocks[i] + lam_g[base + i * nslots + k] * hr(xn[:, i],
+                                                                          zones[:, k], kappa)
+        base += m * nslots
+
+
+def mx_hessian(layout: Layout, parts: ca.Function, assemble) -> ca.Function:
+    """The Hessian function the solver takes: `assemble`(*parts' outputs) as MX products
+    for the controls' block, zero for the slacks. The Gram products are O(M²N): as MX
+    matrix products they run as dense loops in the VM and in generated C, where unrolled
+    SX would be ~25 M²N scalar instructions (minutes of gcc at 32 robots)."""
     xm = ca.MX.sym("x", layout.n_x)
     pm = ca.MX.sym("p", layout.n_p)
     lfm = ca.MX.sym("lam_f")
     lgm = ca.MX.sym("lam_g", layout.n_g)
-    bm, dm = parts(xm, pm, lfm, lgm)
-    hu = ca.mtimes(bm.T, bm) + dm
-    n_slack = layout.n_x - 2 * sh.robots
+    hu = assemble(*parts(xm, pm, lfm, lgm))
+    n_slack = layout.n_x - hu.shape[0]
     h = ca.diagcat(hu, ca.MX(n_slack, n_slack))
     return ca.Function("nlp_hess_l", [xm, pm, lfm, lgm], [h],
                        ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
