@@ -53,16 +53,20 @@ def make_input(positions, targets, *, assignment=None, covs=None, sensing=(), co
 
 
 def ekf_trace(robots: np.ndarray, target: np.ndarray, prior: np.ndarray) -> float:
-    """trace(P⁻ − K S Kᵀ) with S = H P⁻ Hᵀ + R, the EKF's own form."""
+    return float(np.trace(ekf_posterior(robots, target, prior)))
+
+
+def ekf_posterior(robots: np.ndarray, target: np.ndarray, prior: np.ndarray) -> np.ndarray:
+    """P⁻ − K S Kᵀ with S = H P⁻ Hᵀ + R, the EKF's own form."""
     if len(robots) == 0:
-        return float(np.trace(prior))
+        return np.array(prior, float)
     h = np.vstack([jacobian(r, target) for r in robots])
     r = np.zeros((2 * len(robots), 2 * len(robots)))
     for k, rob in enumerate(robots):
         r[2 * k:2 * k + 2, 2 * k:2 * k + 2] = noise_cov(rob, target, SENSOR)
     s = h @ prior @ h.T + r
     k = prior @ h.T @ np.linalg.inv(s)
-    return float(np.trace(prior - k @ s @ k.T))
+    return prior - k @ s @ k.T
 
 
 def spd(a: float, b: float, c: float) -> np.ndarray:

@@ -8,7 +8,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from tests.test_planner import BOUNDS, DT, SENSOR, ekf_trace, make_input
+from tests.test_planner import BOUNDS, DT, SENSOR, ekf_posterior, make_input
 from tracking.planner import Planner, PlanShape, Weights
 from tracking.hessian_clip import ClippedHessian
 from tracking.planner_horizon import predicted_information
@@ -67,32 +67,10 @@ def test_the_objective_is_the_ekf_recursion_stage_by_stage(duo):
     for j, target in enumerate(targets):
         prior = 0.25 * np.eye(2)
         for pos in stage_positions(duo, x, start):
-            post_trace = ekf_trace(pos, target, prior)
-            h = np.vstack([_jac(r, target) for r in pos])
-            r = _noise(pos, target)
-            s = h @ prior @ h.T + r
-            k = prior @ h.T @ np.linalg.inv(s)
-            post = prior - k @ s @ k.T
-            assert np.trace(post) == pytest.approx(post_trace)
-            expected += post_trace
+            post = ekf_posterior(pos, target, prior)
+            expected += np.trace(post)
             prior = post + Q * np.eye(2)
     assert f == pytest.approx(expected, rel=1e-9)
-
-
-def _jac(robot, target):
-    from tracking.sensor import jacobian
-
-    return jacobian(robot, target)
-
-
-def _noise(robots, target):
-    from tracking.sensor import noise_cov
-
-    n = len(robots)
-    out = np.zeros((2 * n, 2 * n))
-    for k, rob in enumerate(robots):
-        out[2 * k:2 * k + 2, 2 * k:2 * k + 2] = noise_cov(rob, target, SENSOR)
-    return out
 
 
 def test_the_structured_hessian_is_the_lagrangians(duo):
@@ -190,14 +168,21 @@ def test_a_failed_solve_flies_the_last_plans_command_for_this_step(lone, monkeyp
     np.testing.assert_allclose(res.u.ravel(), planned)
 
 
-def test_a_horizon_shape_is_built_apart_from_the_one_step_shape():
-    """PlanShape's horizon is part of the shape: the bundles (and compiled libraries,
-    whose key is the shape's repr) of the two never mix."""
-    import rtt.planner_cache as cache
-
-    one, five = PlanShape(2, 2, 1, 1), PlanShape(2, 2, 1, 1, 5)
-    assert cache.cache_key(one, DT, SENSOR, "sqp") != cache.cache_key(five, DT, SENSOR, "sqp")
-    assert Planner(five, DT, SENSOR, compiled=False)._lay.n_x == 2 * 2 * 5 + 2 * 2
+def test_a_compiled_horizon_planner_plans_as_the_interpreted_one(tmp_path, lone):
+    """The compiled library's Hessian goes through the numpy clip too (`_load`): a compiled
+    horizon planner that skipped it, or clipped another block, would plan otherwise."""
+    compiled = Planner(lone.shape, DT, SENSOR, compiled=True, cache_dir=str(tmp_path))
+    assert compiled.compiled
+    assert compiled._lay.n_x == 2 * H + 1  # the controls of every stage, one sensing slack
+    # Close to its target, where the bearing information makes the Hessian indefinite.
+    zone = SensingZone((-1.0, -1.0), (0.05, 0.05), 0.3)
+    inp = horizon_input([[0.06, 0.03]], [[0.0, 0.0]], sensing=[zone])
+    lone.reset()
+    for _ in range(5):
+        a, b = compiled.solve(inp), lone.solve(inp)
+        assert a.ok and b.ok
+        np.testing.assert_allclose(a.u, b.u, atol=1e-6)
+        inp.positions = inp.positions + DT * a.u
 
 
 def test_the_mixed_wedge_is_gone_robot_1_goes_round_s2():
