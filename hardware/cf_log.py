@@ -10,13 +10,12 @@ values…], at most 26 bytes of values per block.
 
 from __future__ import annotations
 
-import math
 import struct
 from dataclasses import dataclass, field
 from typing import Callable
 
 from .cf_params import toc_answer
-from .cf_toc import LOG_PACK, tocs
+from .cf_toc import LOG_PACK, pack_as, tocs
 
 ENOENT, E2BIG, ENOMEM, EEXIST = 2, 7, 12, 17
 LOG_MAX_LEN, LOG_MAX_BLOCKS = 26, 16
@@ -99,16 +98,6 @@ class LogPort:
             block.next_t = max(block.next_t + block.period_s, now - block.period_s)
             body = b""
             for entry, fmt in block.items:
-                v = value(entry)
-                if not math.isfinite(v):
-                    v = 0.0
-                if fmt in ("<f", "<e"):
-                    body += struct.pack(fmt, float(v))
-                else:
-                    bits = struct.calcsize(fmt) * 8
-                    v = int(v)
-                    v = min((1 << bits) - 1, max(0, v)) if fmt[1].isupper() else \
-                        min((1 << bits - 1) - 1, max(-(1 << bits - 1), v))
-                    body += struct.pack(fmt, v)
+                body += pack_as(fmt, value(entry))
             out.append(bytes([block.ident]) + ts.to_bytes(3, "little") + body)
         return out

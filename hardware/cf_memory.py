@@ -23,7 +23,6 @@ MAX_CHUNK = 24
 class MemoryPort:
     def __init__(self, trajectory_memory: bytearray):
         self.mems = [(TYPE_TRAJ, trajectory_memory), (TYPE_MEMORY_TESTER, None)]
-        self.tester_errors = 0
         self.writes = 0  # accepted write packets, for tests
 
     def handle(self, channel: int, data: bytes):
@@ -55,10 +54,8 @@ class MemoryPort:
             chunk = data[5:]
             if addr + len(chunk) > size:
                 return 2, struct.pack("<BIB", ident, addr, E2BIG)
-            if mem is not None:
+            if mem is not None:  # the tester takes any write, as the firmware's does
                 mem[addr:addr + len(chunk)] = chunk
-            else:
-                self.tester_errors += sum(b != (addr + i) & 0xFF for i, b in enumerate(chunk))
             self.writes += 1
             return 2, struct.pack("<BIB", ident, addr, 0)
         return None

@@ -61,11 +61,10 @@ class ParamPort:
     def get(self, name: str):
         return self.values[self.toc.id(name)]
 
-    def set(self, name: str, value) -> bytes:
-        """The firmware changing its own parameter: returns the notice for the link."""
+    def set(self, name: str, value) -> None:
+        """The firmware changing its own parameter."""
         ident = self.toc.id(name)
         self.values[ident] = _typed(self.toc.entries[ident], value)
-        return struct.pack("<BH", MISC_VALUE_UPDATED, ident)
 
     def handle(self, channel: int, data: bytes) -> list[tuple[int, bytes]]:
         if channel == 0:

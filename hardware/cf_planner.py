@@ -112,8 +112,9 @@ class Trajectory(Plan):
     @staticmethod
     def evaluate(pieces, tau: float) -> tuple[np.ndarray, np.ndarray, float]:
         """Position, velocity (per unit of trajectory time) and yaw at trajectory time tau."""
-        for duration, c in pieces:
-            if tau <= duration or (duration, c) is pieces[-1]:
+        for k, (duration, c) in enumerate(pieces):
+            # the last piece also takes a tau rounded just past the trajectory's end
+            if tau <= duration or k == len(pieces) - 1:
                 t = min(max(tau, 0.0), duration)
                 powers = t ** np.arange(8)
                 dpowers = np.concatenate([[0.0], np.arange(1, 8) * t ** np.arange(7)])

@@ -10,9 +10,10 @@ its TOC: equal TOCs give equal CRCs, so cflib's TOC cache hits across connection
 
 from __future__ import annotations
 
+import math
 import struct
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
@@ -74,21 +75,18 @@ class TocEntry:
 class Toc:
     entries: tuple
     crc: int
+    # name → id, built once: as a value-compared dataclass, a cached lookup keyed on the
+    # Toc hashed all 294 entries per call (~100 µs, on every physics step and log packet)
+    index: dict[str, int] = field(init=False, compare=False, repr=False)
+
+    def __post_init__(self):
+        object.__setattr__(self, "index", {e.full: e.ident for e in self.entries})
 
     def __len__(self) -> int:
         return len(self.entries)
 
-    @property
-    def index(self) -> dict[str, int]:
-        return _index(self)
-
     def id(self, full: str) -> int:
         return self.index[full]
-
-
-@lru_cache(maxsize=None)
-def _index(toc: Toc) -> dict[str, int]:
-    return {e.full: e.ident for e in toc.entries}
 
 
 @lru_cache(maxsize=1)
@@ -110,9 +108,17 @@ def tocs() -> tuple[Toc, Toc]:
 
 
 def pack(entry: TocEntry, value) -> bytes:
-    fmt = entry.fmt
+    return pack_as(entry.fmt, value)
+
+
+def pack_as(fmt: str, value) -> bytes:
+    """`value` in struct format `fmt`, as the firmware would hold it: integers clamped to
+    the type's range, a non-finite value as 0."""
+    value = float(value)
+    if not math.isfinite(value):
+        value = 0.0
     if fmt in ("<f", "<e", "<d"):
-        return struct.pack(fmt, float(value))
+        return struct.pack(fmt, value)
     lo, hi = _int_range(fmt)
     return struct.pack(fmt, min(hi, max(lo, int(value))))
 

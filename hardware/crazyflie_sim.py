@@ -68,6 +68,8 @@ WDT_CUT_S = 2.0  # firmware COMMANDER_WDT_TIMEOUT_SHUTDOWN
 ESTOP_WDT_S = 1.0  # firmware DEFAULT_EMERGENCY_STOP_WATCHDOG_TIMEOUT
 VEL_MAX_OVERHEAD = 1.1  # firmware position_controller_pid.c velMaxOverhead
 YAW_TAU_S = 0.05
+# Observations kept per record (about 8 minutes of the path at 200 wake-ups a second).
+RECORD_MAX = 100_000
 PHYSICS_HZ = 50.0  # at least this often, whatever the log blocks ask
 GRAVITY = 9.81
 CRASH_SPEED = 2.0  # m/s at impact: a fall from 20 cm (a few cm, as a landing ends, is none)
@@ -128,20 +130,25 @@ class SimCrazyflie:
         self._thread = threading.Thread(target=self._run, name=f"cfsim-{name}", daemon=True)
         self._start = np.array(list(start) + [0.0] * (3 - len(start)), float)[:3]
         self._start_yaw = yaw
-        # Observations for tests (monotonic times): low-level setpoint arrivals, events,
-        # and the flown path (time, x, y, z, yaw) at every physics step.
-        self.setpoint_times: list[float] = []
-        self.events: list[tuple[float, str, str]] = []
-        self.path: list[tuple[float, float, float, float, float]] = []
+        # Observations for tests and benchmarks (monotonic times): low-level setpoint
+        # arrivals, events, and the flown path (time, x, y, z, yaw) at every physics step,
+        # each the last RECORD_MAX (a long `rtt cfsim` dry run must not grow without end).
+        self.setpoint_times: collections.deque = collections.deque(maxlen=RECORD_MAX)
+        self.events: collections.deque = collections.deque(maxlen=RECORD_MAX)
+        self.path: collections.deque = collections.deque(maxlen=RECORD_MAX)
         self.packets_in = 0
         self.dropped = 0  # malformed packets
         self.rx_overflow = 0  # datagrams lost to a full socket buffer (the kernel's count)
         self._txq: collections.deque = collections.deque()
         self._tokens, self._tx_t = float(TX_BURST), time.monotonic()
         self.echoes = 0
-        self.extpos: list[tuple[float, float, float, float]] = []  # (arrival, x, y, z)
+        # (arrival, x, y, z) of the last RECORD_MAX external positions
+        self.extpos: collections.deque = collections.deque(maxlen=RECORD_MAX)
         self._vbat = vbat
         self._vbat_override: float | None = None
+        self._port_handlers = {P_PLATFORM: self._platform, P_COMMANDER: self._rpyt,
+                               P_GENERIC: self._generic, P_HL: self._high_level,
+                               P_SUPERVISOR: self._super, P_LOC: self._localization}
         self._boot(self._start)
 
     def _boot(self, where: np.ndarray) -> None:
@@ -160,7 +167,6 @@ class SimCrazyflie:
         self._ll_last = -math.inf
         self._level = False
         self._estop_wdt: float | None = None  # last emergency-stop watchdog notification
-        self._group_mask = 0
         self._last_phys = time.monotonic()
         self._t0 = time.monotonic()
         self.kalman_var = 0.0
@@ -386,9 +392,9 @@ class SimCrazyflie:
             # Dead reckoning since the last extpos drifts (in flight: a drone at rest on
             # the ground is not integrating an accelerating error in this model).
             self.est_off[0] += DRIFT_ACC * (now - self._ext_t) * dt
+        self.kalman_var *= math.exp(-dt / 0.05)
         if self.motors:
             self._vbat = max(3.0, self._vbat - self.drain * dt)
-            self.kalman_var *= math.exp(-dt / 0.05)
         if not self.motors:
             if self.p[2] > 0:  # falling, integrated exactly (a long tick must not add speed)
                 self.v[:2] = 0
@@ -402,7 +408,6 @@ class SimCrazyflie:
                         self._event("crash", f"{-impact:.2f} m/s")
                     self.p[2] = 0.0
                     self.v[:] = 0
-            self.kalman_var *= math.exp(-dt / 0.05)
             return
         if self._ll is not None:
             age = now - self._ll_last
@@ -511,8 +516,6 @@ class SimCrazyflie:
             self.params.set(name, 0)  # the estimator clears the flag once it has reset
         elif name == "stabilizer.stop" and value:
             self._motors_off("stabilizer.stop")
-        elif name == "hlCommander.groupmask":
-            self._group_mask = int(value)
 
     def _log_value(self, entry) -> float:
         return log_value(self, entry)
@@ -533,9 +536,7 @@ class SimCrazyflie:
             if answer is not None:
                 self._send(P_MEM, *answer)
         else:
-            handler = {P_PLATFORM: self._platform, P_COMMANDER: self._rpyt,
-                       P_GENERIC: self._generic, P_HL: self._high_level,
-                       P_SUPERVISOR: self._super, P_LOC: self._localization}.get(port)
+            handler = self._port_handlers.get(port)
             if handler is not None:
                 handler(now, channel, data)
 
@@ -582,14 +583,14 @@ class SimCrazyflie:
     def _high_level(self, now, channel, data):
         cmd = data[0]
         if cmd == 0:  # set group mask (deprecated in the firmware: hlCommander.groupmask)
-            self._group_mask = data[1]
             self.params.set("hlCommander.groupmask", data[1])
             return
         if cmd == 6:  # define trajectory: id, location, type, offset, pieces
             ident, location, kind, offset, n = struct.unpack("<BBBIB", data[1:9])
             self.traj.define(ident, location, kind, offset, n)
             return
-        if not in_group(data[1], self._group_mask) or self.locked or not self.armed:
+        mask = int(self.params.get("hlCommander.groupmask"))
+        if not in_group(data[1], mask) or self.locked or not self.armed:
             return
         # The planner goes on from its last setpoint while it flies; a drone at rest starts
         # from its estimate (which an extpos may have moved since it landed or booted).

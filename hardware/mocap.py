@@ -95,8 +95,14 @@ class MocapConfig:
     def load(cls, path: str) -> "MocapConfig":
         import yaml
 
+        from tracking.scenario_parse import yaml_problem
+
         with open(path) as f:
-            return cls.from_dict(yaml.safe_load(f))
+            try:
+                data = yaml.safe_load(f)
+            except yaml.YAMLError as exc:
+                raise MocapConfigError(f"not valid YAML: {yaml_problem(exc)}") from None
+        return cls.from_dict(data)
 
     def check_robots(self, robots) -> None:
         """Every drone body's robot must be one this gateway flies."""

@@ -17,10 +17,10 @@ from transport.config import SessionSettings
 
 from . import messages as hm
 from .channel import HwChannel
+from .crazyflie_backend import FEED_FRESH_S
 
 log = logging.getLogger("rtt.hw.truth")
 
-FRESH_S = 0.5  # as the robots' (hardware.crazyflie_backend.FEED_FRESH_S)
 
 
 class MocapTruth:
@@ -43,7 +43,7 @@ class MocapTruth:
         """The targets' positions (N×2) from a feed under 0.5 s old, else None."""
         with self._lock:
             feed = self._feed
-        if feed is None or time.monotonic() - feed[0] > FRESH_S:
+        if feed is None or time.monotonic() - feed[0] > FEED_FRESH_S:
             return None
         return feed[1].copy()
 
@@ -51,7 +51,10 @@ class MocapTruth:
         while not self._stop.is_set():
             try:
                 item = self.ch.recv(0.2)
-            except Exception:
+            except Exception as exc:
+                # a reader gone quiet would leave the world on simulated targets unsaid
+                if not self._stop.is_set():
+                    log.warning("target feed reader stopped: %s", exc)
                 return
             if item is None or not isinstance(item[1], hm.TargetFeed):
                 continue

@@ -54,10 +54,10 @@ def flight_rig(starts, *, silent=(), bounds=((-2.0, 2.0), (-2.0, 2.0)), margin: 
     timing = timing or Timing(takeoff_s=0.5, land_min_s=0.5, land_speed=1.0)
     run = f"hw{secrets.token_hex(3)}"
     port = free_tcp_port()
-    with SimFleet(starts, silent=silent, vbat=vbat) as fleet:
+    # the stack closes the mocap source even when the gateway cannot be made
+    with SimFleet(starts, silent=silent, vbat=vbat) as fleet, contextlib.ExitStack() as stack:
         drones = [DroneSpec(i, uri, 0.5 + 0.25 * i, tuple(s[:2]))
                   for i, (uri, s) in enumerate(zip(fleet.uris, starts))]
-        stack = contextlib.ExitStack()
         pub = None
         if sim_mocap is not None:
             where = f"127.0.0.1:{free_udp_ports(1)[0]}"
@@ -84,7 +84,6 @@ def flight_rig(starts, *, silent=(), bounds=((-2.0, 2.0), (-2.0, 2.0)), margin: 
         finally:
             gw.stop()
             t.join(15.0)
-            stack.close()
             if t.is_alive():
                 raise RuntimeError("the gateway thread did not stop")
 

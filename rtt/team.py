@@ -489,6 +489,8 @@ def load_team(path: str | Path) -> Team:
     """Read and validate a team file (YAML)."""
     import yaml
 
+    from tracking.scenario_parse import yaml_problem
+
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -497,7 +499,5 @@ def load_team(path: str | Path) -> Team:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" (line {mark.line + 1})" if mark is not None else ""
-        raise TeamError(f"not valid YAML{where}: {getattr(exc, 'problem', exc)}") from None
+        raise TeamError(f"not valid YAML: {yaml_problem(exc)}") from None
     return dataclasses.replace(parse_team(data, path.resolve().parent), source=path.resolve())

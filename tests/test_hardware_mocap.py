@@ -7,6 +7,7 @@ clock."""
 from __future__ import annotations
 
 import struct
+import time
 
 import numpy as np
 import pytest
@@ -42,7 +43,7 @@ def test_extpos_sets_the_estimate_and_a_malformed_one_is_dropped(link):  # noqa:
     assert d.snapshot()["estimate"][0] == pytest.approx(0.5)
 
 
-def test_mocap_config_is_checked():
+def test_mocap_config_is_checked(tmp_path):
     from pathlib import Path
 
     example = MocapConfig.load(str(Path(__file__).parent.parent / "deploy" / "mocap.yaml"))
@@ -56,6 +57,10 @@ def test_mocap_config_is_checked():
         MocapConfig.from_dict({"type": "vicon", "drones": {5: "cf5"}}).check_robots([0, 1])
     with pytest.raises(ValueError, match="ROBOT:AFTER_S:DURATION_S"):
         Dropout.parse("0:1")
+    bad = tmp_path / "mocap.yaml"
+    bad.write_text("type: vicon\ndrones: {0: cf0\n")  # a YAML error escaped as a traceback
+    with pytest.raises(MocapConfigError, match="not valid YAML: line"):
+        MocapConfig.load(str(bad))
 
 
 def test_flight_on_mocap_then_a_1s_dropout_holds_then_lands():
@@ -80,7 +85,9 @@ def test_flight_on_mocap_then_a_1s_dropout_holds_then_lands():
             snap = cf.snapshot()
             drift = snap["estimate"][0] - snap["position"][0]
             assert wait_until(lambda: cf.first_event("landed") is not None, 10)
+            deadline = time.monotonic() + 10  # a drone that never lands fails, not hangs
             while a.state is not None and a.state.flight != "landed":
+                assert time.monotonic() < deadline, a.state
                 a.pose(), a.apply(np.array([0.3, 0.0]))  # the robot goes on; nothing flies
         finally:
             a.close()

@@ -62,7 +62,8 @@ _Loader.add_implicit_resolver(
 )
 
 
-def _yaml_problem(exc: yaml.YAMLError) -> str:
+def yaml_problem(exc: yaml.YAMLError) -> str:
+    """Where and what a YAML error is, in one line (scenario, team and mocap files)."""
     mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
     problem = getattr(exc, "problem", None) or getattr(exc, "context", None)
     if mark is not None and problem:
@@ -386,7 +387,7 @@ def parse_yaml(text: str, label: str) -> Scenario:
     try:
         data = yaml.load(text, Loader=_Loader)  # noqa: S506 — _Loader is a SafeLoader
     except yaml.YAMLError as exc:
-        raise ScenarioError(label, "yaml", _yaml_problem(exc)) from None
+        raise ScenarioError(label, "yaml", yaml_problem(exc)) from None
     if data is None:
         raise ScenarioError(label, "scenario", "empty file, expected a mapping")
     return parse_scenario(data, label)
