@@ -58,8 +58,8 @@ def run(args: argparse.Namespace) -> int:
         if value is not None and (value < 0 or (value == 0 and name != "--jobs")):
             print(f"rtt bench: {name}: must be positive, got {value}", file=sys.stderr)
             return 2
-    if horizon_error(args.horizon):
-        print(f"rtt bench: {horizon_error(args.horizon)}", file=sys.stderr)
+    if (bad := horizon_error(args.horizon)) is not None:
+        print(f"rtt bench: {bad}", file=sys.stderr)
         return 2
     for s in args.scenario:
         load_or_exit(s)  # a bad scenario is a one-line error before any worker starts

@@ -47,8 +47,8 @@ def run(args: argparse.Namespace) -> int:
     from rtt.scenarios_cmd import load_or_exit
     from tracking.scenario import with_options
 
-    if horizon_error(args.horizon):
-        print(f"rtt plan-build: {horizon_error(args.horizon)}", file=sys.stderr)
+    if (bad := horizon_error(args.horizon)) is not None:
+        print(f"rtt plan-build: {bad}", file=sys.stderr)
         return 2
     for name in args.scenario:
         sc = with_options(load_or_exit(name), horizon=args.horizon)

@@ -60,8 +60,8 @@ def run(args: argparse.Namespace) -> int:
     from rtt.flags import horizon_error
     from tracking.scenario import with_options
 
-    if horizon_error(args.horizon):
-        print(f"rtt run: {horizon_error(args.horizon)}", file=sys.stderr)
+    if (bad := horizon_error(args.horizon)) is not None:
+        print(f"rtt run: {bad}", file=sys.stderr)
         return 2
     scenario = with_options(load_or_exit(args.scenario), args.filter, args.horizon)
     seed = scenario.seed if args.seed is None else args.seed

@@ -90,7 +90,7 @@ class Layout:
     @property
     def q(self) -> slice:  # the estimator's process noise Q, which only a horizon needs
         s = self.scalars.stop
-        return slice(s, s + (self.shape.horizon > 1))
+        return slice(s, s + (1 if self.shape.horizon > 1 else 0))
 
     @property
     def detour(self) -> slice:  # per robot: the detour's first corner (2) and its weight
