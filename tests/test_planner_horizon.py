@@ -113,6 +113,53 @@ def test_the_clipped_hessian_is_the_nearest_positive_definite_one():
     assert np.linalg.eigvalsh(clipped).min() >= 1e-3 - 1e-12
 
 
+def test_a_positive_definite_hessian_passes_the_clip_unchanged():
+    """The Cholesky shortcut: a block whose eigenvalues all clear the margin comes out as it
+    went in, and one with a single eigenvalue just below it is still clipped (a shortcut
+    that tested against 0, not the margin, would pass that one through)."""
+    rng = np.random.default_rng(1)
+    n_u, n_s = 6, 2
+    v, _ = np.linalg.qr(rng.normal(size=(n_u, n_u)))
+    x = ca.MX.sym("x", n_u + n_s)
+    for w in ([0.5, 1, 2, 3, 4, 5], [5e-4, 1, 2, 3, 4, 5]):
+        block = (v * np.array(w)) @ v.T
+        raw = ca.Function("raw", [x], [ca.diagcat(ca.MX(ca.DM(block)), ca.MX(n_s, n_s))])
+        out = np.array(ClippedHessian(raw, n_u, 1e-3)(np.zeros(n_u + n_s)))[:n_u, :n_u]
+        want = (v * np.maximum(w, 1e-3)) @ v.T
+        np.testing.assert_allclose(out, want, atol=1e-12)
+        assert np.linalg.eigvalsh(out).min() >= 1e-3 - 1e-12
+
+
+def test_an_iterate_a_millimetre_inside_a_margin_is_flown_with_its_slack_raised(duo):
+    """An iterate cut off by the iteration limit misses margins by its linearisation's
+    error (at 16 × 16, N = 5, 104 of 200 solves fell back for 0.1–9 mm): the miss is put on
+    the slack of that robot and zone, and the plan is applied. A centimetre's miss, or a
+    later stage's box row missed by one, still falls back."""
+    lay, sh = duo._lay, duo.shape
+    stats = {"return_status": "Maximum_Iterations_Exceeded", "iter_count": 2}
+    per_stage = sh.robots * (sh.sensing_slots + sh.comm_slots)
+    sensing_row = lay.g_at(2) + 1 * sh.sensing_slots + 0  # stage 2, robot 1, zone 0
+    comm_row = lay.g_at(0) + sh.robots * sh.sensing_slots + 0  # stage 0, robot 0, zone 0
+    try:
+        for row, miss, usable in ((sensing_row, 1e-3, True), (comm_row, 4e-3, True),
+                                  (lay.box.start, 1e-3, True), (comm_row, 2e-2, False),
+                                  (lay.box.start, 2e-2, False)):
+            duo._x[:] = np.clip(0.0, duo._lbx, duo._ubx)
+            duo._lbg[:], duo._ubg[:] = -np.inf, np.inf
+            duo._g[:] = 0.0
+            duo._lbg[row] = miss
+            assert duo._acceptable(False, stats) is usable, (row, miss)
+            if usable and row < lay.box.start:
+                slacks = np.concatenate([duo._x[lay.nu], duo._x[lay.xi]])
+                want = np.zeros(per_stage)
+                want[row % per_stage] = miss
+                np.testing.assert_array_equal(slacks, want)
+                assert duo._g[row] >= duo._lbg[row]
+    finally:
+        duo._lbg[:], duo._ubg[:] = 0.0, np.inf
+        duo.reset()
+
+
 def test_every_stage_keeps_a_known_zones_margin(lone):
     """The zone lies between the robot and its target: no stage of the plan may cut into
     its margin (a plan checked at stage 0 only would aim straight through it later)."""
@@ -188,7 +235,9 @@ def test_a_compiled_horizon_planner_plans_as_the_interpreted_one(tmp_path, lone)
 def test_the_mixed_wedge_is_gone_robot_1_goes_round_s2():
     """On `mixed` seed 0 robot 1's target passes between C0 and S2, whose margins meet
     across its path; one-step and horizon plans alike parked the robot there, 4.1 m behind
-    its target at the end. The horizon plan's pull along the way round brings it over S2."""
+    its target at the end. The horizon plan's pull along the way round brings it over S2.
+    Past S2 it may stop at the margin of S0 or C1, which the target enters at the end (2 m
+    off on most seeds): the wedge is being left behind S2, some 4 m off."""
     from rtt.memory_run import run_memory
     from tracking.scenario import load_scenario, with_options
 
@@ -196,7 +245,9 @@ def test_the_mixed_wedge_is_gone_robot_1_goes_round_s2():
     d = rec.to_dict()
     end = np.array(d["per_robot"]["1"]["position"][-1])
     target = np.array(d["targets"][-1][1])
-    assert np.hypot(*(end - target)) < 1.0
+    s2 = load_scenario("mixed").sensing_zones[2]
+    assert end[0] > s2.mean[0], "robot 1 is still on the near side of S2"
+    assert np.hypot(*(end - target)) < 3.0
 
 
 def test_only_an_sqp_horizon_plan_gets_the_clipped_hessian():

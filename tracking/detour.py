@@ -39,30 +39,45 @@ CORNERS = 12
 CUSHION = 1.05
 
 
+def _blocked_between(starts: np.ndarray, ends: np.ndarray, centres: np.ndarray,
+                     radii: np.ndarray) -> np.ndarray:
+    """(I, J): whether segment starts[i]–ends[j] comes closer than its radius to any disc's
+    centre. One array expression for every pair: a Python loop over the pairs and discs was
+    9 ms of each 8 × 8 horizon solve (27 000 segment tests)."""
+    d = ends[None, :, :] - starts[:, None, :]                  # (I, J, 2)
+    dd = np.einsum("ijx,ijx->ij", d, d)
+    rel = centres[None, :, :] - starts[:, None, :]             # (I, K, 2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(dd[:, :, None] == 0.0, 0.0,
+                     np.einsum("ijx,ikx->ijk", d, rel) / dd[:, :, None])
+    t = np.clip(t, 0.0, 1.0)                                   # (I, J, K)
+    near = (starts[:, None, None, :] + t[..., None] * d[:, :, None, :]
+            - centres[None, None, :, :])                       # (I, J, K, 2)
+    return np.any(np.einsum("ijkx,ijkx->ijk", near, near) < radii * radii, axis=2)
+
+
 def _blocked(a: np.ndarray, b: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> bool:
     """Whether segment a–b comes closer than its radius to any disc's centre."""
-    d = b - a
-    dd = float(d @ d)
-    for c, r in zip(centres, radii):
-        t = 0.0 if dd == 0.0 else min(1.0, max(0.0, float((c - a) @ d) / dd))
-        p = a + t * d - c
-        if float(p @ p) < r * r:
-            return True
-    return False
+    return bool(_blocked_between(a[None], b[None], centres, radii)[0, 0])
 
 
-def _nearest_free(p: np.ndarray, centres, radii, inside) -> np.ndarray | None:
+def _nearest_free(p: np.ndarray, centres, radii) -> np.ndarray | None:
     """The point nearest `p` outside every disc: on one disc's rim, the nearest such point
     that no other disc covers (a target inside a margin is watched from its edge)."""
-    best, best_d = None, math.inf
     angles = 2.0 * math.pi * np.arange(4 * CORNERS) / (4 * CORNERS)
-    for c, r in zip(centres, radii):
-        rim = c + CUSHION * r * np.column_stack([np.cos(angles), np.sin(angles)])
-        for q in rim:
-            d = float(np.hypot(*(q - p)))
-            if d < best_d and not inside(q):
-                best, best_d = q, d
-    return best
+    circle = np.column_stack([np.cos(angles), np.sin(angles)])
+    rim = (centres[:, None, :] + CUSHION * radii[:, None, None] * circle[None]).reshape(-1, 2)
+    free = ~_inside(rim, centres, radii)
+    if not free.any():
+        return None
+    d = np.hypot(*(rim - p).T)
+    return rim[np.flatnonzero(free)[np.argmin(d[free])]]
+
+
+def _inside(points: np.ndarray, centres: np.ndarray, radii: np.ndarray) -> np.ndarray:
+    """Per point (rows): whether it lies inside any disc."""
+    gap = points[:, None, :] - centres[None]
+    return np.any(np.einsum("pkx,pkx->pk", gap, gap) < radii ** 2, axis=1)
 
 
 def carrot(start, goal, centres, radii, reach: float) -> np.ndarray | None:
@@ -92,17 +107,18 @@ def shortest_way(start, goal, centres, radii) -> list[np.ndarray] | None:
     radii = np.asarray(radii, float).reshape(-1)
     if len(radii) == 0 or not _blocked(start, goal, centres, radii):
         return None
-    inside = lambda p: bool(np.any(np.sum((centres - p) ** 2, axis=1) < radii ** 2))  # noqa: E731
-    if inside(start):
+    if _inside(start[None], centres, radii)[0]:
         return None
-    if inside(goal):
-        goal = _nearest_free(goal, centres, radii, inside)
+    if _inside(goal[None], centres, radii)[0]:
+        goal = _nearest_free(goal, centres, radii)
         if goal is None or not _blocked(start, goal, centres, radii):
             return None
     angles = 2.0 * math.pi * np.arange(CORNERS) / CORNERS
     ring = np.column_stack([np.cos(angles), np.sin(angles)]) / math.cos(math.pi / CORNERS)
-    corners = [c + CUSHION * r * ring for c, r in zip(centres, radii)]
-    nodes = [start, goal] + [p for block in corners for p in block if not inside(p)]
+    corners = (centres[:, None, :] + CUSHION * radii[:, None, None] * ring[None]).reshape(-1, 2)
+    nodes = np.vstack([start, goal, corners[~_inside(corners, centres, radii)]])
+    blocked = _blocked_between(nodes, nodes, centres, radii)
+    steps = np.hypot(*(nodes[None, :, :] - nodes[:, None, :]).transpose(2, 0, 1))
     dist = {0: 0.0}
     prev: dict[int, int] = {}
     heap = [(0.0, 0)]
@@ -115,9 +131,9 @@ def shortest_way(start, goal, centres, radii) -> list[np.ndarray] | None:
         if i == 1:
             break
         for j in range(1, len(nodes)):
-            if j in done or _blocked(nodes[i], nodes[j], centres, radii):
+            if j in done or blocked[i, j]:
                 continue
-            nd = d0 + float(np.hypot(*(nodes[j] - nodes[i])))
+            nd = d0 + float(steps[i, j])
             if nd < dist.get(j, math.inf):
                 dist[j], prev[j] = nd, i
                 heapq.heappush(heap, (nd, j))

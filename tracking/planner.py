@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from tracking.detour import detours
-from tracking.planner_model import PlanShape, info_trace
+from tracking.planner_model import ZONE_PARAMS, PlanShape, info_trace
 from tracking.planner_solver import SolverBundle, quiet_native_stdout, solver_source
 from tracking.sensor import SensorModel
 from tracking.weights import Weights
@@ -52,6 +52,14 @@ _ITER_LIMIT = "Maximum_Iterations_Exceeded"
 _STALLED = "Search_Direction_Becomes_Too_Small"
 # Margin violation (m) tolerated in an iterate returned at the iteration limit.
 FEAS_TOL = 1e-4
+# A horizon plan cut off by its iteration budget misses a margin by its linearisation's
+# error, which a slack can carry: up to this much (m), the slack of that robot and zone is
+# raised by the miss and the plan is flown (`Planner._repaired`). Its later stages' box rows
+# get the same tolerance: only stage 0 is flown, the rest is the next step's warm start.
+# At 16 × 16, N = 5 (a budget of 2 iterations) 104 of 200 plan-bench solves fell back with
+# FEAS_TOL for misses of 0.1–0.5 mm at stage 0 and up to 9 mm later, and the robots flew
+# their last plan instead of a better one.
+HORIZON_MISS_TOL = 1e-2
 
 
 # Real-time iteration budget. A warm-started SQP step usually converges in 1–3 iterations,
@@ -323,9 +331,29 @@ class Planner:
         """Converged, or an SQP iterate cut off by the iteration limit that keeps every
         (slackened) margin: it has still descended from the warm start and is a better
         command than the fallback (reported as not ok, but not as a fallback)."""
+        if ok:
+            return True
         finite = bool(np.all(np.isfinite(self._x)) and np.isfinite(self._f[0]))
-        usable = (_ITER_LIMIT, _STALLED) if self.shape.horizon > 1 else (_ITER_LIMIT,)
-        return ok or (finite and stats.get("return_status") in usable and self._feasible())
+        status = stats.get("return_status")
+        if self.shape.horizon == 1:
+            return finite and status == _ITER_LIMIT and self._feasible()
+        return finite and status in (_ITER_LIMIT, _STALLED) and self._repaired()
+
+    def _repaired(self) -> bool:
+        """A horizon iterate's margin misses up to HORIZON_MISS_TOL carried by its slacks
+        (each robot's and zone's raised by its largest miss over the stages), and whether
+        it is then feasible, its later stages' box rows to that tolerance."""
+        lay, sh, g = self._lay, self.shape, self._g
+        rows = sh.robots * (sh.sensing_slots + sh.comm_slots)
+        zone_rows = np.arange(lay.g_at(sh.horizon)).reshape(sh.horizon, rows)
+        miss = np.maximum(self._lbg[zone_rows] - g[zone_rows], 0.0).max(axis=0)
+        if miss.max(initial=0.0) > HORIZON_MISS_TOL:
+            return False
+        n_s = sh.robots * sh.sensing_slots
+        self._x[lay.nu] += miss[:n_s]
+        self._x[lay.xi] += miss[n_s:]
+        g[zone_rows] += miss
+        return self._feasible(later=HORIZON_MISS_TOL)
 
     def _attempt(self) -> tuple[bool, dict]:
         """One solve from the current warm start (raises RuntimeError as CasADi does)."""
@@ -385,9 +413,15 @@ class Planner:
         bad_x, bad_g = self._inconsistent()
         return not (bad_x.any() or bad_g.any())
 
-    def _feasible(self) -> bool:
-        return bool(np.all(self._g >= self._lbg - FEAS_TOL)
-                    and np.all(self._g <= self._ubg + FEAS_TOL)
+    def _feasible(self, later: float = FEAS_TOL) -> bool:
+        """Every bound and row kept to FEAS_TOL; a horizon plan's later stages' box rows to
+        `later`."""
+        box = self._lay.box.start
+        g, lbg, ubg = self._g, self._lbg, self._ubg
+        return bool(np.all(g[:box] >= lbg[:box] - FEAS_TOL)
+                    and np.all(g[:box] <= ubg[:box] + FEAS_TOL)
+                    and np.all(g[box:] >= lbg[box:] - later)
+                    and np.all(g[box:] <= ubg[box:] + later)
                     and np.all(self._x >= self._lbx - FEAS_TOL)
                     and np.all(self._x <= self._ubx + FEAS_TOL))
 
@@ -488,7 +522,7 @@ def _pack_zones(view: np.ndarray, zones, slots: int, offset_attr: str) -> int:
     """Writes known zones into the slot block; returns how many slots are live."""
     if len(zones) > slots:
         raise ValueError(f"{len(zones)} zones for {slots} slots")
-    block = view.reshape(slots, 5) if slots else view
+    block = view.reshape(slots, ZONE_PARAMS) if slots else view
     for k in range(slots):
         if k < len(zones):
             z = zones[k]
