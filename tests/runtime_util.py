@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import signal
 import socket
 import subprocess
 import sys
@@ -124,3 +125,11 @@ class Hostile:
             self.sub.undeclare()
         finally:
             self.session.close()
+
+
+def ctrl_c_as_in_a_terminal() -> None:
+    """A Popen `preexec_fn` for a child a test interrupts with SIGINT: a test runner started
+    in the background (`make test &`, nohup) passes SIGINT on ignored, Python then installs
+    no KeyboardInterrupt handler, and the interrupted run went on to its end (three Ctrl-C
+    tests failed so, only then)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

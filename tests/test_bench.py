@@ -16,6 +16,7 @@ import pytest
 
 from rtt.bench import (DOC_BEGIN, DOC_END, BenchSpec, RunKey, RunStats, is_complete, load_cells,
                        names_of, run_bench, run_dir, update_doc, write_summary)
+from runtime_util import ctrl_c_as_in_a_terminal
 
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs" / "results.md"
@@ -193,7 +194,8 @@ def _bench_cmd(out: Path) -> list[str]:
 def test_ctrl_c_keeps_finished_runs_and_rerun_skips_them(tmp_path):
     total = 12
     proc = subprocess.Popen(_bench_cmd(tmp_path), env=_env(), cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=ctrl_c_as_in_a_terminal)
     runs = tmp_path / "runs"
     deadline = time.monotonic() + 30
     while not list(runs.glob("*/*/*/metrics.json")):

@@ -17,7 +17,7 @@ import pytest
 from rtt.run_cmd import prepare_out, stopped_early
 from transport.gate import cannot_fire, parse_fault
 
-from runtime_util import ENV, rtt
+from runtime_util import ENV, ctrl_c_as_in_a_terminal, rtt
 
 
 def _one_line_exit_2(proc, *words):
@@ -162,7 +162,8 @@ def test_ctrl_c_says_where_the_partial_results_are_and_writes_them(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "rtt.cli", "run", "sensing", "--clock",
                              "wall", "--steps", "300", "--out", str(out), "--no-report",
                              "--no-rerun"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, env=ENV, start_new_session=True)
+                            text=True, env=ENV, start_new_session=True,
+                            preexec_fn=ctrl_c_as_in_a_terminal)
     hung = threading.Timer(120, proc.kill)  # a run that hangs ends the wait below
     hung.start()
     try:

@@ -22,7 +22,7 @@ from coordinator.election import TAKEOVER_STEPS
 from rtt.memory_run import run_memory
 from tracking.scenario import load_scenario, shipped_scenarios
 
-from runtime_util import ENV, logs, rtt, rtt_run
+from runtime_util import ENV, ctrl_c_as_in_a_terminal, logs, rtt, rtt_run
 
 SHIPPED = [name for name, _ in shipped_scenarios()]
 SEEDS = (0, 1, 2)
@@ -104,7 +104,7 @@ def cmdline(pid: int) -> str:
 def start_run(out: Path, *args: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "rtt.cli", "run", *args, "--out", str(out),
                              "--quiet"], env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                            text=True, preexec_fn=ctrl_c_as_in_a_terminal)
 
 
 def test_processes_are_real_and_gone_after(tmp_path):

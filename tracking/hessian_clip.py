@@ -61,7 +61,8 @@ class ClippedHessian(ca.Callback):
         out[n * n:] = self._margin
         try:
             # Every eigenvalue already above the margin: clipping leaves h as it is, and a
-            # Cholesky factor says so in 0.4 ms against eigh's 5.6 (160 × 160, 16 × 16 at N = 5).
+            # Cholesky factor says so in 0.4 ms against eigh's 5.6 (160 × 160: 16 × 16 at
+            # N = 5; about 40 % of its calls).
             np.linalg.cholesky(h - self._margin * np.eye(n))
             out[:n * n] = raw
             return 0

@@ -56,9 +56,10 @@ FEAS_TOL = 1e-4
 # error, which a slack can carry: up to this much (m), the slack of that robot and zone is
 # raised by the miss and the plan is flown (`Planner._repaired`). Its later stages' box rows
 # get the same tolerance: only stage 0 is flown, the rest is the next step's warm start.
-# At 16 × 16, N = 5 (a budget of 2 iterations) 104 of 200 plan-bench solves fell back with
+# At 16 × 16, N = 5 (a budget of 2 iterations) 240 of 300 plan-bench solves fell back with
 # FEAS_TOL for misses of 0.1–0.5 mm at stage 0 and up to 9 mm later, and the robots flew
-# their last plan instead of a better one.
+# their last plan instead of a better one; now none does. (The objective reported stays the
+# solver's, without the raised slacks' penalty.)
 HORIZON_MISS_TOL = 1e-2
 
 
