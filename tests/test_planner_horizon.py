@@ -137,7 +137,6 @@ def test_an_iterate_a_millimetre_inside_a_margin_is_flown_with_its_slack_raised(
     later stage's box row missed by one, still falls back."""
     lay, sh = duo._lay, duo.shape
     stats = {"return_status": "Maximum_Iterations_Exceeded", "iter_count": 2}
-    per_stage = sh.robots * (sh.sensing_slots + sh.comm_slots)
     sensing_row = lay.g_at(2) + 1 * sh.sensing_slots + 0  # stage 2, robot 1, zone 0
     comm_row = lay.g_at(0) + sh.robots * sh.sensing_slots + 0  # stage 0, robot 0, zone 0
     try:
@@ -150,14 +149,34 @@ def test_an_iterate_a_millimetre_inside_a_margin_is_flown_with_its_slack_raised(
             duo._lbg[row] = miss
             assert duo._acceptable(False, stats) is usable, (row, miss)
             if usable and row < lay.box.start:
-                slacks = np.concatenate([duo._x[lay.nu], duo._x[lay.xi]])
-                want = np.zeros(per_stage)
-                want[row % per_stage] = miss
-                np.testing.assert_array_equal(slacks, want)
+                # one slack per robot and kind: robot 1's sensing one, robot 0's comm one
+                want = np.zeros(lay.n_x)
+                want[lay.nu.start + 1 if row == sensing_row else lay.xi.start] = miss
+                np.testing.assert_array_equal(duo._x, want)
                 assert duo._g[row] >= duo._lbg[row]
     finally:
         duo._lbg[:], duo._ubg[:] = 0.0, np.inf
         duo.reset()
+
+
+def test_one_slack_softens_all_of_a_robots_sensing_zones_at_every_stage():
+    """A horizon's robot has one sensing slack for all its zones (a slack per zone made
+    qpOASES's dense QP of 16 × 16 twice as slow). Stuck in a margin it cannot leave, the
+    robot pays it once; both live slots report it, the unused third slot nothing, and no
+    stage cuts deeper than the slack allows."""
+    planner = Planner(PlanShape(1, 1, 3, 0, H), DT, SENSOR, compiled=False)
+    assert planner._lay.n_x == 2 * H + 1
+    near = SensingZone((0.0, 0.0), (0.1, 0.1), 0.5)
+    far = SensingZone((3.0, 3.0), (0.1, 0.1), 0.1)
+    inp = horizon_input([[0.2, 0.1]], [[-1.0, 0.0]], sensing=[near, far], u_max=0.01)
+    res = planner.solve(inp)
+    assert res.ok and not res.fallback
+    slack = res.sensing_slack[0]
+    assert slack[0] > 0.1 and slack[1] == slack[0] and slack[2] == 0.0
+    kappa = margin_coefficient(inp.eps_sensing)
+    for pos in stage_positions(planner, planner._x, inp.positions):
+        r = chance_residual(-pos[0, 0], -pos[0, 1], near.cov, near.clearance, kappa)
+        assert r + slack[0] >= -1e-6
 
 
 def test_every_stage_keeps_a_known_zones_margin(lone):

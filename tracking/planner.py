@@ -226,11 +226,10 @@ class Planner:
         lo, hi = control_bounds(pos, inp.u_max, inp.bounds, self.dt, active)
         self._lbx[lay.u] = lo.ravel()
         self._ubx[lay.u] = hi.ravel()
-        for k in range(sh.horizon):
-            self._set_slots(lay.nu, lay.g_at(k), sh.sensing_slots, ns, active,
-                            inp.sensing_mask)
-            self._set_slots(lay.xi, lay.g_at(k) + sh.robots * sh.sensing_slots,
-                            sh.comm_slots, nc, active, inp.comm_mask)
+        self._live_s = self._set_slots(lay.nu, "sensing", 0, sh.sensing_slots, ns, active,
+                                       inp.sensing_mask)
+        self._live_c = self._set_slots(lay.xi, "comm", sh.robots * sh.sensing_slots,
+                                       sh.comm_slots, nc, active, inp.comm_mask)
         if sh.horizon > 1:
             self._later_stages(pos, np.asarray(inp.u_max, float).reshape(sh.robots), active,
                                inp.bounds)
@@ -259,18 +258,26 @@ class Planner:
             self._lbg[rows] = np.where(on, lo, -np.inf)
             self._ubg[rows] = np.where(on, hi, np.inf)
 
-    def _set_slots(self, xs: slice, g0: int, slots: int, n_on: int, active: np.ndarray,
-                   mask: np.ndarray | None):
-        """A slot is live for an active robot and a known zone; otherwise its slack is fixed
-        at 0 and its constraint is dropped (lbg = −inf)."""
+    def _set_slots(self, xs: slice, kind: str, offset: int, slots: int, n_on: int,
+                   active: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+        """A slot is live for an active robot and a known zone; otherwise its constraint is
+        dropped (lbg = −inf) at every stage, and a slack whose every slot is off is fixed at
+        0. `offset`: where the kind's rows start within a stage. Returns the live slots
+        (M, slots)."""
+        sh, lay = self.shape, self._lay
+        on = np.zeros((sh.robots, slots), bool)
         if slots == 0:
-            return
-        on = np.zeros((self.shape.robots, slots), bool)
+            return on
         on[:, :n_on] = active[:, None]
         if mask is not None:
-            on[:, :n_on] &= np.asarray(mask, bool).reshape(self.shape.robots, -1)[:, :n_on]
-        self._ubx[xs] = np.where(on.ravel(), np.inf, 0.0)
-        self._lbg[g0:g0 + on.size] = np.where(on.ravel(), 0.0, -np.inf)
+            on[:, :n_on] &= np.asarray(mask, bool).reshape(sh.robots, -1)[:, :n_on]
+        used = np.zeros(xs.stop - xs.start, bool)
+        np.logical_or.at(used, lay.slack_of_rows(kind), on.ravel())
+        self._ubx[xs] = np.where(used, np.inf, 0.0)
+        for k in range(sh.horizon):
+            g0 = lay.g_at(k) + offset
+            self._lbg[g0:g0 + on.size] = np.where(on.ravel(), 0.0, -np.inf)
+        return on
 
     # solve ------------------------------------------------------------------------------
     def solve(self, inp: PlanInput) -> PlanResult:
@@ -323,10 +330,15 @@ class Planner:
         self._last_u = u.copy()
         return PlanResult(
             u=u,
-            sensing_slack=x[lay.nu].reshape(sh.robots, sh.sensing_slots).copy(),
-            comm_slack=x[lay.xi].reshape(sh.robots, sh.comm_slots).copy(),
+            sensing_slack=self._slot_slack(x[lay.nu], "sensing", self._live_s),
+            comm_slack=self._slot_slack(x[lay.xi], "comm", self._live_c),
             ok=ok, fallback=False, iterations=iters,
             solve_ms=1e3 * (time.perf_counter() - t0), objective=float(self._f[0]))
+
+    def _slot_slack(self, slack: np.ndarray, kind: str, live: np.ndarray) -> np.ndarray:
+        """(M, slots): the slack each live slot's margin got (a horizon's robots have one
+        slack per kind, `Layout.sensing_slacks`), 0 where the slot is off."""
+        return np.where(live, slack[self._lay.slack_of_rows(kind)].reshape(live.shape), 0.0)
 
     def _acceptable(self, ok: bool, stats: dict) -> bool:
         """Converged, or an SQP iterate cut off by the iteration limit that keeps every
@@ -342,8 +354,8 @@ class Planner:
 
     def _repaired(self) -> bool:
         """A horizon iterate's margin misses up to HORIZON_MISS_TOL carried by its slacks
-        (each robot's and zone's raised by its largest miss over the stages), and whether
-        it is then feasible, its later stages' box rows to that tolerance."""
+        (each raised by the largest miss of the rows it softens, over every stage), and
+        whether it is then feasible, its later stages' box rows to that tolerance."""
         lay, sh, g = self._lay, self.shape, self._g
         rows = sh.robots * (sh.sensing_slots + sh.comm_slots)
         zone_rows = np.arange(lay.g_at(sh.horizon)).reshape(sh.horizon, rows)
@@ -351,9 +363,14 @@ class Planner:
         if miss.max(initial=0.0) > HORIZON_MISS_TOL:
             return False
         n_s = sh.robots * sh.sensing_slots
-        self._x[lay.nu] += miss[:n_s]
-        self._x[lay.xi] += miss[n_s:]
-        g[zone_rows] += miss
+        raised = np.zeros(lay.n_x)
+        for block, kind, part in ((lay.nu, "sensing", miss[:n_s]),
+                                  (lay.xi, "comm", miss[n_s:])):
+            np.maximum.at(raised[block], lay.slack_of_rows(kind), part)  # a view
+        self._x += raised
+        row_slack = np.concatenate([raised[lay.nu][lay.slack_of_rows("sensing")],
+                                    raised[lay.xi][lay.slack_of_rows("comm")]])
+        g[zone_rows] += row_slack
         return self._feasible(later=HORIZON_MISS_TOL)
 
     def _attempt(self) -> tuple[bool, dict]:

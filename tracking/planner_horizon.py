@@ -2,7 +2,8 @@
 
 Stage k = 0 … N−1 moves every robot by dt·u_k, so the positions after stage k are
 X_k = x_t + dt·Σ_{l≤k} u_l. Every stage has the one-step problem's chance constraints,
-softened by the same slack (one per robot and zone, `Layout`), and its own trace term: target j's information after stage k is
+softened by the same slack (one per robot and kind of zone, `Layout`), and its own trace
+term: target j's information after stage k is
 Y_jk = Ȳ_jk + Σ_i m_ij J_ij(X_k,i), where Ȳ_j0 is the prior's (a parameter, as in the
 one-step problem) and Ȳ_j,k+1 = inv(inv(Y_jk) + Q·I) is the estimator's predict written
 in information form. The target means stay where they are (the filter has no motion model,
@@ -94,13 +95,17 @@ def build_horizon_problem(shape: PlanShape, dt: float, sensor: SensorModel) -> P
     f = (w_trace * trace_sum + w_control * ca.sumsqr(u_all) + pull
          + w_ss * ca.sum1(x[layout.nu]) + w_cs * ca.sum1(x[layout.xi]))
 
+    # each row softened by its robot's slack of the kind (`Layout.sensing_slacks`)
+    nu, xi = x[layout.nu], x[layout.xi]
+    nu_rows = ca.vertcat(*[nu[int(r)] for r in layout.slack_of_rows("sensing")])
+    xi_rows = ca.vertcat(*[xi[int(r)] for r in layout.slack_of_rows("comm")])
     g = []
     for k, xk in enumerate(xs):
         c_star = _c_star(xk, par["active"])
         g += [ca.vertcat(*_residuals(xk, par, c_star, "clearance"))
-              + x[layout.nu] if shape.sensing_slots else ca.SX(0, 1),
+              + nu_rows if shape.sensing_slots else ca.SX(0, 1),
               ca.vertcat(*_residuals(xk, par, c_star, "ratio"))
-              + x[layout.xi] if shape.comm_slots else ca.SX(0, 1)]
+              + xi_rows if shape.comm_slots else ca.SX(0, 1)]
     g += [ca.reshape(xk, 2 * m, 1) for xk in xs[1:]]
 
     first = meas[0] + par["prior"]

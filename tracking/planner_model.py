@@ -102,10 +102,24 @@ class Layout:
         return self.detour.stop
 
     # decision vector: every stage's u (stage-major, so stage 0's is where the one-step
-    # problem has it), then the slack of every robot's sensing and comm margins. A slack
-    # serves its margin at every stage of a horizon: one per robot and zone, as in the
-    # one-step problem, because a slack per stage made the QP of an 8 × 8 plan of horizon
-    # 5 twice as large (240 variables against 112) and its solves too slow for a step.
+    # problem has it), then the slack of every robot's sensing and comm margins. The
+    # one-step problem has one per robot and zone (the paper's). A horizon's slack serves
+    # its margins at every stage, because a slack per stage made the QP of an 8 × 8 plan of
+    # horizon 5 twice as large (240 variables against 112) and its solves too slow for a
+    # step; and one slack serves all of a robot's zones of a kind (its penalty is on the
+    # worst margin, not the sum), because qpOASES's dense QP costs about the cube of its
+    # variables: a 16 × 16, N = 5 QP took 41 ms with a slack per robot and zone (240
+    # variables) against 18 ms with one per robot and kind (192).
+    @property
+    def sensing_slacks(self) -> int:  # per robot
+        sh = self.shape
+        return min(sh.sensing_slots, 1) if sh.horizon > 1 else sh.sensing_slots
+
+    @property
+    def comm_slacks(self) -> int:  # per robot
+        sh = self.shape
+        return min(sh.comm_slots, 1) if sh.horizon > 1 else sh.comm_slots
+
     def u_at(self, k: int) -> slice:  # (M, 2) of stage k
         m2 = 2 * self.shape.robots
         return slice(k * m2, (k + 1) * m2)
@@ -115,14 +129,23 @@ class Layout:
         return self.u_at(0)
 
     @property
-    def nu(self) -> slice:  # sensing slack, (M, S)
+    def nu(self) -> slice:  # sensing slack, (M, sensing_slacks)
         s = self.u_at(self.shape.horizon).start
-        return slice(s, s + self.shape.robots * self.shape.sensing_slots)
+        return slice(s, s + self.shape.robots * self.sensing_slacks)
 
     @property
-    def xi(self) -> slice:  # comm slack, (M, C)
+    def xi(self) -> slice:  # comm slack, (M, comm_slacks)
         s = self.nu.stop
-        return slice(s, s + self.shape.robots * self.shape.comm_slots)
+        return slice(s, s + self.shape.robots * self.comm_slacks)
+
+    def slack_of_rows(self, kind: str) -> np.ndarray:
+        """Per row of one stage's sensing ('sensing') or comm rows, (M·slots,): the index,
+        within its slack block, of the slack the row is softened by."""
+        sh = self.shape
+        slots = sh.sensing_slots if kind == "sensing" else sh.comm_slots
+        per = self.sensing_slacks if kind == "sensing" else self.comm_slacks
+        robot, slot = np.divmod(np.arange(sh.robots * slots), max(slots, 1))
+        return robot * per + (slot if per == slots else 0)
 
     @property
     def n_x(self) -> int:
