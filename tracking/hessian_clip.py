@@ -20,6 +20,7 @@ class ClippedHessian(ca.Callback):
     def __init__(self, hess: ca.Function, n_u: int, margin: float):
         ca.Callback.__init__(self)
         self._hess, self._n_u, self._margin = hess, n_u, margin
+        self._margin_eye = margin * np.eye(n_u)
         n = hess.size1_out(0)
         self._sp = ca.diagcat(ca.Sparsity.dense(n_u, n_u), ca.Sparsity.diag(n - n_u))
         if hess.nnz_out(0) != n_u * n_u:
@@ -63,7 +64,7 @@ class ClippedHessian(ca.Callback):
             # Every eigenvalue already above the margin: clipping leaves h as it is, and a
             # Cholesky factor says so in 0.4 ms against eigh's 5.6 (160 × 160: 16 × 16 at
             # N = 5; about 40 % of its calls).
-            np.linalg.cholesky(h - self._margin * np.eye(n))
+            np.linalg.cholesky(h - self._margin_eye)
             out[:n * n] = raw
             return 0
         except np.linalg.LinAlgError:

@@ -53,7 +53,7 @@ _STALLED = "Search_Direction_Becomes_Too_Small"
 # Margin violation (m) tolerated in an iterate returned at the iteration limit.
 FEAS_TOL = 1e-4
 # A horizon plan cut off by its iteration budget misses a margin by its linearisation's
-# error, which a slack can carry: up to this much (m), the slack of that robot and zone is
+# error, which a slack can carry: up to this much (m), the slack of the missed row is
 # raised by the miss and the plan is flown (`Planner._repaired`). Its later stages' box rows
 # get the same tolerance: only stage 0 is flown, the rest is the next step's warm start.
 # At 16 × 16, N = 5 (a budget of 2 iterations) 240 of 300 plan-bench solves fell back with
@@ -163,6 +163,9 @@ class Planner:
         self._last_u = np.zeros((shape.robots, 2))
         # next step's warm start from this step's solution (identity at horizon 1)
         self._shift_x, self._shift_g = lay.shifted()
+        # per zone row of one stage (sensing rows, then comm): the x index of its slack
+        self._row_slack = np.concatenate([lay.nu.start + lay.slack_of_rows("sensing"),
+                                          lay.xi.start + lay.slack_of_rows("comm")])
         self.reset()
 
     @property
@@ -226,10 +229,7 @@ class Planner:
         lo, hi = control_bounds(pos, inp.u_max, inp.bounds, self.dt, active)
         self._lbx[lay.u] = lo.ravel()
         self._ubx[lay.u] = hi.ravel()
-        self._live_s = self._set_slots(lay.nu, "sensing", 0, sh.sensing_slots, ns, active,
-                                       inp.sensing_mask)
-        self._live_c = self._set_slots(lay.xi, "comm", sh.robots * sh.sensing_slots,
-                                       sh.comm_slots, nc, active, inp.comm_mask)
+        self._set_slots(ns, nc, active, inp.sensing_mask, inp.comm_mask)
         if sh.horizon > 1:
             self._later_stages(pos, np.asarray(inp.u_max, float).reshape(sh.robots), active,
                                inp.bounds)
@@ -243,14 +243,13 @@ class Planner:
         held still has no stages to plan."""
         sh, lay = self.shape, self._lay
         um = np.repeat(np.where(active, u_max, 0.0), 2)
-        for k in range(1, sh.horizon):
-            self._lbx[lay.u_at(k)] = -um
-            self._ubx[lay.u_at(k)] = um
         box_lo = np.array([bounds[0][0], bounds[1][0]])
         box_hi = np.array([bounds[0][1], bounds[1][1]])
         m2 = 2 * sh.robots
         on = np.repeat(active, 2)
         for k in range(1, sh.horizon):
+            self._lbx[lay.u_at(k)] = -um
+            self._ubx[lay.u_at(k)] = um
             reach = ((k + 1) * self.dt * u_max)[:, None]
             lo = np.minimum(box_lo, pos + reach).ravel()
             hi = np.maximum(box_hi, pos - reach).ravel()
@@ -258,26 +257,28 @@ class Planner:
             self._lbg[rows] = np.where(on, lo, -np.inf)
             self._ubg[rows] = np.where(on, hi, np.inf)
 
-    def _set_slots(self, xs: slice, kind: str, offset: int, slots: int, n_on: int,
-                   active: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+    def _set_slots(self, n_sensing: int, n_comm: int, active: np.ndarray,
+                   sensing_mask: np.ndarray | None, comm_mask: np.ndarray | None) -> None:
         """A slot is live for an active robot and a known zone; otherwise its constraint is
-        dropped (lbg = −inf) at every stage, and a slack whose every slot is off is fixed at
-        0. `offset`: where the kind's rows start within a stage. Returns the live slots
-        (M, slots)."""
+        dropped (lbg = −inf) at every stage, and a slack none of whose rows is live is fixed
+        at 0. Keeps the live rows of one stage (`_live`) for the plan's slack report."""
         sh, lay = self.shape, self._lay
-        on = np.zeros((sh.robots, slots), bool)
-        if slots == 0:
-            return on
-        on[:, :n_on] = active[:, None]
-        if mask is not None:
-            on[:, :n_on] &= np.asarray(mask, bool).reshape(sh.robots, -1)[:, :n_on]
-        used = np.zeros(xs.stop - xs.start, bool)
-        np.logical_or.at(used, lay.slack_of_rows(kind), on.ravel())
-        self._ubx[xs] = np.where(used, np.inf, 0.0)
+        live = []
+        for slots, n_on, mask in ((sh.sensing_slots, n_sensing, sensing_mask),
+                                  (sh.comm_slots, n_comm, comm_mask)):
+            on = np.zeros((sh.robots, slots), bool)
+            on[:, :n_on] = active[:, None]
+            if mask is not None and slots:
+                on[:, :n_on] &= np.asarray(mask, bool).reshape(sh.robots, -1)[:, :n_on]
+            live.append(on.ravel())
+        self._live = np.concatenate(live)
+        slacks = slice(lay.nu.start, lay.xi.stop)
+        used = np.zeros(lay.n_x, bool)
+        used[self._row_slack[self._live]] = True
+        self._ubx[slacks] = np.where(used[slacks], np.inf, 0.0)
+        rows = lay.g_at(1)
         for k in range(sh.horizon):
-            g0 = lay.g_at(k) + offset
-            self._lbg[g0:g0 + on.size] = np.where(on.ravel(), 0.0, -np.inf)
-        return on
+            self._lbg[k * rows:(k + 1) * rows] = np.where(self._live, 0.0, -np.inf)
 
     # solve ------------------------------------------------------------------------------
     def solve(self, inp: PlanInput) -> PlanResult:
@@ -330,15 +331,18 @@ class Planner:
         self._last_u = u.copy()
         return PlanResult(
             u=u,
-            sensing_slack=self._slot_slack(x[lay.nu], "sensing", self._live_s),
-            comm_slack=self._slot_slack(x[lay.xi], "comm", self._live_c),
+            **self._slot_slacks(x),
             ok=ok, fallback=False, iterations=iters,
             solve_ms=1e3 * (time.perf_counter() - t0), objective=float(self._f[0]))
 
-    def _slot_slack(self, slack: np.ndarray, kind: str, live: np.ndarray) -> np.ndarray:
-        """(M, slots): the slack each live slot's margin got (a horizon's robots have one
-        slack per kind, `Layout.sensing_slacks`), 0 where the slot is off."""
-        return np.where(live, slack[self._lay.slack_of_rows(kind)].reshape(live.shape), 0.0)
+    def _slot_slacks(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        """sensing_slack (M, S) and comm_slack (M, C): the slack each live slot's margin got
+        (a horizon's robot has one per kind, `Layout.sensing_slacks`), 0 where it is off."""
+        sh = self.shape
+        per_row = np.where(self._live, x[self._row_slack], 0.0)
+        n_s = sh.robots * sh.sensing_slots
+        return {"sensing_slack": per_row[:n_s].reshape(sh.robots, sh.sensing_slots),
+                "comm_slack": per_row[n_s:].reshape(sh.robots, sh.comm_slots)}
 
     def _acceptable(self, ok: bool, stats: dict) -> bool:
         """Converged, or an SQP iterate cut off by the iteration limit that keeps every
@@ -357,20 +361,14 @@ class Planner:
         (each raised by the largest miss of the rows it softens, over every stage), and
         whether it is then feasible, its later stages' box rows to that tolerance."""
         lay, sh, g = self._lay, self.shape, self._g
-        rows = sh.robots * (sh.sensing_slots + sh.comm_slots)
-        zone_rows = np.arange(lay.g_at(sh.horizon)).reshape(sh.horizon, rows)
+        zone_rows = np.arange(lay.g_at(sh.horizon)).reshape(sh.horizon, lay.g_at(1))
         miss = np.maximum(self._lbg[zone_rows] - g[zone_rows], 0.0).max(axis=0)
         if miss.max(initial=0.0) > HORIZON_MISS_TOL:
             return False
-        n_s = sh.robots * sh.sensing_slots
         raised = np.zeros(lay.n_x)
-        for block, kind, part in ((lay.nu, "sensing", miss[:n_s]),
-                                  (lay.xi, "comm", miss[n_s:])):
-            np.maximum.at(raised[block], lay.slack_of_rows(kind), part)  # a view
+        np.maximum.at(raised, self._row_slack, miss)
         self._x += raised
-        row_slack = np.concatenate([raised[lay.nu][lay.slack_of_rows("sensing")],
-                                    raised[lay.xi][lay.slack_of_rows("comm")]])
-        g[zone_rows] += row_slack
+        g[zone_rows] += raised[self._row_slack]
         return self._feasible(later=HORIZON_MISS_TOL)
 
     def _attempt(self) -> tuple[bool, dict]:
