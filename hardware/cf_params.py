@@ -9,8 +9,7 @@ Wire facts (firmware param_logic.c / param_task.c, cflib param.py), protocol ≥
 - channel 3 misc: 0 set by name [0, group\\0name\\0, type, value] → [0, group\\0name\\0,
   status]; 7 extended type [7, id] → [7, id, status, extended type]; 8 default value
   [8, id] → [8, id, status, value]; 4 persistent state [4, id] → [4, id, stored?, default
-  (, stored value)]; 3 store / 5 clear [cmd, id] → [cmd, id, status]. A value the
-  firmware changes itself is announced as [1, id u16] (MISC_VALUE_UPDATED).
+  (, stored value)]; 3 store / 5 clear [cmd, id] → [cmd, id, status].
 A non-finite value written to a float parameter is stored as given, as the firmware does.
 Persistent storage lasts as long as the simulated drone (it has no flash to survive in).
 """
@@ -25,7 +24,7 @@ from .cf_toc import EXTENDED_PERSISTENT, pack, tocs
 ENOENT, EACCES, EINVAL = 2, 13, 22
 PARAM_NOT_FOUND = 2
 CMD_GET_ITEM_V2, CMD_GET_INFO_V2 = 2, 3
-MISC_SETBYNAME, MISC_VALUE_UPDATED, MISC_PERSISTENT_STORE = 0, 1, 3
+MISC_SETBYNAME, MISC_PERSISTENT_STORE = 0, 3
 MISC_PERSISTENT_GET_STATE, MISC_PERSISTENT_CLEAR = 4, 5
 MISC_GET_EXTENDED_TYPE_V2, MISC_GET_DEFAULT_VALUE_V2 = 7, 8
 

@@ -93,7 +93,6 @@ class Drone:
         self.mocap: MocapRule | None = None
         self.mocap_body = ""
         self.mocap_t: float | None = None
-        self.mocap_pos: np.ndarray | None = None
         self.dropout: dict | None = None
         self.dropouts: list[dict] = []
         self.extpos_sent = 0
@@ -133,7 +132,6 @@ class Drone:
     def on_mocap(self, now: float, pos, quat) -> None:
         """A frame with this drone's body: forward it as external position."""
         self.mocap_t = now
-        self.mocap_pos = np.asarray(pos, float)
         if self.dropout is not None:
             d, self.dropout = self.dropout, None
             d["duration_s"] = round(now - d["t0"], 3)
@@ -281,7 +279,7 @@ class Drone:
         if flight != self.flight or reason != self.reason:
             if flight != self.flight:
                 log.info("robot %d: %s → %s %s", self.robot, self.flight, flight, reason)
-                self.history.append((self._clock(), flight, reason))
+                self.history.append((time.monotonic(), flight, reason))
             self.flight, self.reason = flight, reason
             self.dirty = True
 
@@ -376,7 +374,6 @@ class Drone:
                 self.lost(0.0, f"{self._errors} sends failed: {exc}")
             return False
 
-    _clock = staticmethod(time.monotonic)
 
     def report(self, t0: float) -> dict:
         """What the run reports about this drone (the gateway's report file)."""

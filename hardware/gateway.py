@@ -87,6 +87,8 @@ class Gateway:
         self.mocap_reader: MocapReader | None = None
         self._feed_next = 0.0
         self.unknown_bodies: set[str] = set()
+        self._known_bodies = (set() if cfg.mocap is None
+                              else set(cfg.mocap.drones.values()).union(cfg.mocap.targets))
         self.frames_skipped = 0  # older frames not sent: a newer one had arrived
         if cfg.mocap is not None:
             cfg.mocap.check_robots(self.drones)
@@ -247,8 +249,7 @@ class Gateway:
             b = frame.get(body)
             if b is not None:
                 self.drones[robot].on_mocap(now, b.position, b.quat)
-        known = set(m.drones.values()).union(m.targets)
-        for name in frame.keys() - known - self.unknown_bodies:
+        for name in frame.keys() - self._known_bodies - self.unknown_bodies:
             self.unknown_bodies.add(name)  # other things in the room: said once, then ignored
             log.info("mocap body %r is neither a drone nor a target here: ignored", name)
         if m.targets and now >= self._feed_next:

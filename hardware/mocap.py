@@ -172,7 +172,7 @@ class MocapReader:
                 self.errors += 1
                 if self.errors == 1 or self.errors % 100 == 0:
                     log.warning("mocap read failed (%d so far): %s", self.errors, exc)
-                time.sleep(0.01)  # a failing source must not spin a core
+                self.stop.wait(0.01)  # a failing source must not spin a core; stop wakes it
                 continue
             if frame is None:
                 continue

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rtt.flags import option_argv
+
 log = logging.getLogger("rtt.bench")
 
 # Workers are spawned, not forked: a fork would copy CasADi/OpenBLAS state mid-use.
@@ -157,10 +159,7 @@ def _run_zenoh(key: RunKey, spec: BenchSpec, target: Path) -> None:
                "--quiet"]
         if spec.steps is not None:
             cmd += ["--steps", str(spec.steps)]
-        if spec.filter is not None:
-            cmd += ["--filter", spec.filter]
-        if spec.horizon is not None:
-            cmd += ["--horizon", str(spec.horizon)]
+        cmd += option_argv(spec.filter, spec.horizon)
         proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.PIPE, text=True)
         try:

@@ -27,6 +27,13 @@ def horizon_error(value: int | None) -> str | None:
     return None
 
 
+def option_argv(filter: str | None, horizon: int | None) -> list[str]:
+    """The --filter and --horizon a run was given, as the flags of a process it starts
+    (nothing for an option left to the scenario)."""
+    argv = [] if filter is None else ["--filter", filter]
+    return argv if horizon is None else argv + ["--horizon", str(horizon)]
+
+
 def add_team_flags(p: argparse.ArgumentParser, *, process: bool = False) -> None:
     """--method, --filter, --seed, --clock and --fault. `process`: the help of a process that
     `rtt run` (or `rtt launch`) starts, which carries out no process fault itself."""

@@ -27,6 +27,7 @@ from transport.config import (SessionSettings, free_tcp_port, free_tcp_ports,
 from transport.gate import Fault
 from transport.messages import FaultOrder, Tick
 
+from .flags import option_argv
 from .zygote import DIE_WITH_ENV, Zygote
 
 EXIT_GRACE_S = 5.0
@@ -174,10 +175,7 @@ def launch(spec: LaunchSpec, progress=None) -> int:
               "--seed", str(spec.seed), "--clock", spec.clock, "--log-level", spec.log_level]
     for f in spec.fault_specs:
         common += ["--fault", f]
-    if spec.filter is not None:
-        common += ["--filter", spec.filter]
-    if spec.horizon is not None:
-        common += ["--horizon", str(spec.horizon)]
+    common += option_argv(spec.filter, spec.horizon)
     logs_dir = spec.out / "logs"
     logs_dir.mkdir(exist_ok=True)
     opened = []

@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rtt.flags import horizon_error
+
 SHAPES_ALL = ((2, 2), (4, 4), (8, 8), (16, 16), (32, 32))
 DT = 0.1
 Q_PROCESS = 0.05
@@ -132,13 +134,16 @@ def handler(args: argparse.Namespace) -> int:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     for flag, value, least in (("--robots", args.robots, 1), ("--targets", args.targets, 1),
                                ("--solves", args.solves, 1), ("--seed", args.seed, 0),
-                               ("--horizon", args.horizon, 1),
                                ("--sensing-zones", args.sensing_zones, 0),
                                ("--comm-zones", args.comm_zones, 0)):
         if value < least:  # --robots 0 segfaulted inside CasADi
             print(f"rtt plan-bench: {flag}: must be at least {least}, got {value}",
                   file=sys.stderr)
             return 2
+    problem = horizon_error(args.horizon)
+    if problem:
+        print(f"rtt plan-bench: {problem}", file=sys.stderr)
+        return 2
     compiled = False if args.no_compile else True
     if args.all:
         shapes = [(m, n, 3, 2) for m, n in SHAPES_ALL]

@@ -116,7 +116,7 @@ def compiled_solver(shape: PlanShape, dt: float, sensor: SensorModel, *, max_ite
     if mode != "off":
         libs = _cached_libs(shape, dt, sensor, kind, cache_dir)
         if libs is not None:
-            bundle = _load(libs, name, opts, Layout(shape))
+            bundle = _load(libs, kind, name, opts, Layout(shape))
             if bundle is not None:
                 return bundle
     prob, hess, nlp = problem(shape, dt, sensor, kind)
@@ -127,16 +127,17 @@ def compiled_solver(shape: PlanShape, dt: float, sensor: SensorModel, *, max_ite
     elif mode == "background":
         _spawn_background_compile(shape, dt, sensor, cache_dir)
     if libs is not None:
-        bundle = _load(libs, name, opts, prob.layout)
+        bundle = _load(libs, kind, name, opts, prob.layout)
         if bundle is not None:
             return bundle
-    return vm_bundle(name, opts, prob, hess, nlp)
+    return vm_bundle(kind, name, opts, prob, hess, nlp)
 
 
-def _load(libs: tuple[Path, Path], name: str, opts: dict, layout: Layout) -> SolverBundle | None:
+def _load(libs: tuple[Path, Path], kind: str, name: str, opts: dict,
+          layout: Layout) -> SolverBundle | None:
     nlp_so, hess_so = libs
     try:
-        hess = clipped_hessian(ca.external("nlp_hess_l", str(hess_so)), layout, name)
+        hess = clipped_hessian(ca.external("nlp_hess_l", str(hess_so)), layout, kind)
         solver = ca.nlpsol("plan", name, str(nlp_so), dict(opts, hess_lag=hess))
         traces = ca.external("traces", str(hess_so))
         return SolverBundle(solver, traces, layout, True, hess)

@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
             bad = [d.robot for d in map(Dropout.parse, args.mocap_dropout)
                    if not 0 <= d.robot < len(scenario.robots)]
         except ValueError as exc:
-            print(f"rtt run: --{exc}", file=sys.stderr)
+            print(f"rtt run: --mocap-dropout: {exc}", file=sys.stderr)
             return 2
         if bad:
             print(f"rtt run: --mocap-dropout: no robot {bad[0]} in {scenario.name}",

@@ -217,10 +217,6 @@ class WorldProcess:
                 if launched:
                     self.rec.startup_s = time.time() - float(launched)
                 for k in range(self.steps):
-                    # What arrived since the last wait: once the robots have left, a step's
-                    # wait ends before it pumps, and a forged stop they obeyed sat unread
-                    # while the world ran out its steps not saying why.
-                    self.box.pump(0)
                     if self._spoofed_stop:
                         self.rec.ended_early = f"step {k}: {self._spoofed_stop}"
                         log.error("ended at %s", self.rec.ended_early)

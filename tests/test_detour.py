@@ -25,7 +25,7 @@ def test_the_way_round_a_disc_never_cuts_it_and_is_nearly_the_shortest():
     for a, b in zip(way[:-1], way[1:]):
         t = np.clip(-a @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
         assert np.hypot(*(a + t * (b - a))) >= 1.0
-    # tangents and an arc: 2·√(3² − 1) + 2·asin-free arc (π − 2·acos(1/3))·1
+    # two tangents of √(3² − 1) and an arc of π − 2·acos(1/3) round the unit disc
     best = 2 * math.sqrt(8.0) + (math.pi - 2 * math.acos(1.0 / 3.0))
     assert best <= length(way) <= 1.05 * best
 
@@ -37,7 +37,9 @@ def test_a_goal_inside_a_margin_is_watched_from_its_edge():
     way = shortest_way([0.0, 3.0], [0.0, -0.2], centres, radii)
     end = way[-1]
     assert all(np.hypot(*(end - c)) >= r for c, r in zip(np.array(centres), radii))
-    assert np.hypot(*(end - [0.0, -0.2])) < 2.0
+    # the cushioned rims cross at (0, −√(1.26² − 1)) ≈ (0, −0.77), 0.57 m from the goal;
+    # the rim is sampled every 7.5°, so the point taken lies within a few cm of there
+    assert np.hypot(*(end - [0.0, -0.2])) < 0.7
 
 
 def test_the_carrot_lies_one_reach_along_the_way():

@@ -281,3 +281,20 @@ def test_only_an_sqp_horizon_plan_gets_the_clipped_hessian():
     one = interpreted_solver(PlanShape(2, 2, 1, 1), DT, SENSOR, max_iter=5)
     assert isinstance(sqp.hessian, Clipped)
     assert not isinstance(ipopt.hessian, Clipped) and not isinstance(one.hessian, Clipped)
+
+
+@pytest.mark.parametrize("kind, numpy_clip", [
+    ("sqp-qpoases", True), ("sqp-qpoases-eigen", True), ("sqp-qpoases-none", False)])
+def test_a_horizon_plans_hessian_is_clipped_once_whatever_the_kind_says(kind, numpy_clip):
+    """The kind's third part decides for both clips: "-eigen" at horizon > 1 once meant
+    numpy's clip and CasADi's eigen-clip on the clipped Hessian (the 10–160 ms a solve the
+    numpy one replaced), and "-none" got numpy's anyway."""
+    from tracking.hessian_clip import ClippedHessian as Clipped
+    from tracking.planner_solver import interpreted_solver, solver_options
+
+    bundle = interpreted_solver(PlanShape(2, 2, 1, 1, 3), DT, SENSOR, max_iter=5, kind=kind)
+    assert isinstance(bundle.hessian, Clipped) is numpy_clip
+    _, opts = solver_options(kind, 5, 3)
+    assert "convexify_strategy" not in opts
+    _, one = solver_options(kind, 5, 1)
+    assert ("convexify_strategy" in one) is (kind != "sqp-qpoases-none")

@@ -118,8 +118,10 @@ def test_a_run_whose_reports_stop_part_way_is_not_a_success():
 
 @pytest.mark.parametrize("flag, value", [("--robots", "0"), ("--robots", "-1"),
                                          ("--targets", "0"), ("--solves", "0"),
-                                         ("--horizon", "0")])
-def test_plan_bench_refuses_empty_sizes(flag, value):
+                                         ("--horizon", "0"), ("--horizon", "21")])
+def test_plan_bench_refuses_empty_sizes_and_a_horizon_past_the_limit(flag, value):
+    """--horizon 21 was accepted (plan-bench checked only its lower bound) and compiled a
+    problem `rtt run` refuses."""
     proc = rtt("plan-bench", flag, value, timeout=60)
     _one_line_exit_2(proc, flag)
 

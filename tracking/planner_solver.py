@@ -50,7 +50,17 @@ CONVEXIFY_MARGIN = 1e-3
 QP_MAX_ITER = 50
 
 
-def solver_options(kind: str, max_iter: int, horizon: int = 1) -> tuple[str, dict]:
+def convexify(kind: str, horizon: int) -> str:
+    """How a kind's QP Hessian is made positive definite: "casadi" (sqpmethod's own
+    eigen-clip, a one-step plan), "numpy" (`ClippedHessian`, a horizon plan), or "none"
+    (IPOPT corrects inertia itself; an SQP kind whose third part is not "eigen")."""
+    parts = kind.split("-")
+    if parts[0] != "sqp" or (len(parts) > 2 and parts[2] != "eigen"):
+        return "none"
+    return "casadi" if horizon == 1 else "numpy"
+
+
+def solver_options(kind: str, max_iter: int, horizon: int) -> tuple[str, dict]:
     """CasADi's plugin name and its options for a solver kind: "sqp-<qp solver>[-eigen]"
     or "ipopt".
 
@@ -59,7 +69,6 @@ def solver_options(kind: str, max_iter: int, horizon: int = 1) -> tuple[str, dic
     parts = kind.split("-")
     if parts[0] == "sqp":
         qp = parts[1] if len(parts) > 1 else "qpoases"
-        convex = parts[2] if len(parts) > 2 else ("eigen" if horizon == 1 else "none")
         qp_opts = {"qrqp": {"print_iter": False, "print_header": False, "print_info": False,
                             "error_on_fail": False,
                             "max_iter": QP_MAX_ITER},
@@ -77,7 +86,7 @@ def solver_options(kind: str, max_iter: int, horizon: int = 1) -> tuple[str, dic
             # with 20, all 300 converged. The one-step plan keeps its 3.
             "max_iter_ls": 3 if horizon == 1 else 20,
         }
-        if convex == "eigen":
+        if convexify(kind, horizon) == "casadi":
             opts.update(convexify_strategy="eigen-clip", max_iter_eig=1000,
                         convexify_margin=CONVEXIFY_MARGIN)
         return "sqpmethod", opts
@@ -90,7 +99,7 @@ def solver_options(kind: str, max_iter: int, horizon: int = 1) -> tuple[str, dic
     }
 
 
-def clipped_hessian(hess: ca.Function, layout: Layout, plugin: str) -> ca.Function:
+def clipped_hessian(hess: ca.Function, layout: Layout, kind: str) -> ca.Function:
     """`hess` with its control block's eigenvalues clipped (numpy's eigh) for a horizon
     plan, whose dense control block is 2 × robots × horizon square: CasADi's own
     eigen-clip spent 10–160 ms of each 8 × 8, horizon-5 solve (80 × 80) on it, and aborted
@@ -98,8 +107,8 @@ def clipped_hessian(hess: ca.Function, layout: Layout, plugin: str) -> ca.Functi
     multiple of the identity instead (Gershgorin's bound, CasADi's "regularize") and
     Gauss–Newton (dropping the curvature blocks) cost nothing per iteration but left most
     solves at the 25-iteration cap. A one-step plan keeps CasADi's clip, and IPOPT
-    (`plugin` "ipopt") corrects inertia itself: both get `hess` as it is."""
-    if layout.shape.horizon == 1 or plugin != "sqpmethod":
+    corrects inertia itself: both get `hess` as it is (`convexify`)."""
+    if convexify(kind, layout.shape.horizon) != "numpy":
         return hess
     from tracking.hessian_clip import ClippedHessian
 
@@ -153,14 +162,14 @@ def interpreted_solver(shape: PlanShape, dt: float, sensor: SensorModel, *, max_
         raise ValueError("a compiled planner needs a compiling solver source "
                          "(import rtt, which installs rtt.planner_cache)")
     name, opts = solver_options(kind, max_iter, shape.horizon)
-    return vm_bundle(name, opts, *problem(shape, dt, sensor, kind))
+    return vm_bundle(kind, name, opts, *problem(shape, dt, sensor, kind))
 
 
-def vm_bundle(name: str, opts: dict, prob, hess, nlp) -> SolverBundle:
+def vm_bundle(kind: str, name: str, opts: dict, prob, hess, nlp) -> SolverBundle:
     """The solver of a built problem (`problem`'s three) in CasADi's virtual machine."""
     import casadi as ca
 
-    hess = clipped_hessian(hess, prob.layout, name)
+    hess = clipped_hessian(hess, prob.layout, kind)
     solver = ca.nlpsol("plan", name, nlp, dict(opts, hess_lag=hess))
     return SolverBundle(solver, prob.traces, prob.layout, False, hess)
 

@@ -102,7 +102,9 @@ class Mailbox:
     def wait(self, ready: Callable[[], bool], deadline: float,
              give_up: Callable[[], bool] = lambda: False) -> bool:
         """Until `ready()` (True), `deadline` (monotonic s) or `give_up()` (False).
-        Raises Stopped when the world ends the run meanwhile."""
+        Raises Stopped when the world ends the run meanwhile. What has arrived is read before
+        either answer: a wait that gave up at once (the robots had left) used to return
+        with a forged stop they obeyed still unread."""
         while True:
             if self.stopped:
                 raise Stopped()
@@ -110,5 +112,8 @@ class Mailbox:
                 return True
             left = deadline - time.monotonic()
             if left <= 0 or give_up():
-                return False
+                self.pump(0)
+                if self.stopped:
+                    raise Stopped()
+                return ready()
             self.pump(min(left, 0.05))
