@@ -61,6 +61,33 @@ class BenchResult:
     interrupted: bool = False
 
 
+# What every run in an --out folder was made with beyond its key (scenario, method, seed).
+# A run counts as done by its metrics.json alone, so without this a rerun with another
+# --horizon, --filter, --steps or --transport skipped every run and tabled the old ones
+# under the new options.
+OPTIONS_FILE = "bench-options.json"
+
+
+def run_options(spec: BenchSpec) -> dict:
+    return {"transport": spec.transport, "steps": spec.steps, "filter": spec.filter,
+            "horizon": spec.horizon}
+
+
+def options_conflict(spec: BenchSpec) -> str | None:
+    """Why `spec` cannot resume the runs in its --out folder, or None."""
+    try:
+        made = json.loads((spec.out / OPTIONS_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    differ = [k for k, v in run_options(spec).items() if made.get(k) != v]
+    if not differ:
+        return None
+    was = ", ".join(f"{k} {made.get(k)}" for k in differ)
+    now = ", ".join(f"{k} {run_options(spec)[k]}" for k in differ)
+    return (f"{spec.out} holds runs made with {was}, not {now} (None: each scenario's "
+            f"own); use another --out")
+
+
 def run_dir(out: Path, key: RunKey) -> Path:
     return out / "runs" / key.name / key.method / f"seed-{key.seed}"
 
@@ -194,6 +221,7 @@ def run_bench(spec: BenchSpec, progress: Progress | None = None) -> BenchResult:
         progress(len(done), total, result)
     if not todo:
         return result
+    write_atomic(spec.out / OPTIONS_FILE, json.dumps(run_options(spec)) + "\n")
     jobs = max(1, min(spec.jobs or os.cpu_count() or 1, len(todo)))
     pool = mp.get_context(_MP_CONTEXT).Pool(jobs, initializer=_worker_init)
     try:

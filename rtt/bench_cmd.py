@@ -36,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--reports", action="store_true", help="also draw report.png for every run")
     p.add_argument("--filter", choices=FILTERS, default=None,
                    help="the measurement update of every run (default: each scenario's "
-                   "estimator.filter); use a fresh --out per filter")
+                   "estimator.filter)")
     add_horizon_flag(p)
     p.add_argument("--doc", default=None, metavar="FILE",
                    help="also put the results table into FILE (between its bench markers, "
@@ -45,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rtt.bench import BenchSpec, run_bench
+    from rtt.bench import BenchSpec, options_conflict, run_bench
     from rtt.scenarios_cmd import load_or_exit
 
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
@@ -66,6 +66,9 @@ def run(args: argparse.Namespace) -> int:
     spec = BenchSpec(tuple(dict.fromkeys(args.scenario)), methods, args.seeds, Path(args.out),
                      args.jobs, args.transport, args.steps, args.reports, args.filter,
                      args.horizon)
+    if (bad := options_conflict(spec)) is not None:
+        print(f"rtt bench: {bad}", file=sys.stderr)
+        return 2
     bar = ProgressBar()
     t0 = time.perf_counter()
     result = run_bench(spec, bar)

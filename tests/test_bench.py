@@ -249,3 +249,24 @@ def test_bad_method_is_a_one_line_error(tmp_path):
                        capture_output=True, text=True)
     assert r.returncode == 2
     assert "bogus" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_rerun_with_another_horizon_is_refused_not_resumed_from_the_old_runs(tmp_path):
+    """A run counts as done by its metrics.json, which does not say the horizon (or filter,
+    steps, transport) it was made with: `--horizon 5` into a one-step bench's folder skipped
+    every run and tabled the one-step numbers as N = 5."""
+    cmd = [sys.executable, "-m", "rtt.cli", "bench", "sensing", "--seeds", "1", "--methods",
+           "vanilla", "--steps", "20", "--jobs", "1", "--out", str(tmp_path)]
+    first = subprocess.run(cmd, env=_env(), cwd=ROOT, capture_output=True, text=True,
+                           timeout=300)
+    assert first.returncode == 0, first.stderr
+    metrics = tmp_path / "runs" / "sensing" / "vanilla" / "seed-0" / "metrics.json"
+    kept = metrics.read_bytes()
+    again = subprocess.run(cmd + ["--horizon", "2"], env=_env(), cwd=ROOT,
+                           capture_output=True, text=True, timeout=300)
+    assert again.returncode == 2
+    assert again.stderr.count("\n") == 1 and "horizon None, not horizon 2" in again.stderr
+    assert metrics.read_bytes() == kept
+    same = subprocess.run(cmd, env=_env(), cwd=ROOT, capture_output=True, text=True,
+                          timeout=300)
+    assert same.returncode == 0 and "skipped 1" in same.stdout, same.stdout + same.stderr
