@@ -62,6 +62,7 @@ PLAN_DEADLINE = 0.9
 LOCKSTEP_PATIENCE_S = 3.0
 # Generous: 16 robot processes building their planners on 2 cores take over a minute.
 BARRIER_TIMEOUT_S = 300.0
+BARRIER_WARN_S = 15.0  # a start-up still waiting this long says for whom, and its links
 # Start-up heartbeat. Every robot hears every other's: 16 robots at 10 Hz were 2 560
 # deliveries a second while the team was still starting.
 HEALTH_PERIOD_S = 0.25
@@ -162,9 +163,16 @@ class Agent:
         once every robot says ready. Re-sent, since links come up pairwise at their pace."""
         self._heard_ids = {self.id}
         deadline = time.monotonic() + BARRIER_TIMEOUT_S
+        warn_at = time.monotonic() + BARRIER_WARN_S
         world_heard = False
         while time.monotonic() < deadline:
             ready = world_heard and self._heard_ids >= set(self.ids)
+            if not ready and time.monotonic() > warn_at:
+                warn_at = deadline
+                log.warning("start-up: robot %d has waited %.0f s for %s; its session: %s",
+                            self.id, BARRIER_WARN_S,
+                            ["robot %d" % i for i in sorted(set(self.ids) - self._heard_ids)]
+                            + ([] if world_heard else ["the world"]), self.bus.links())
             self._health(ready)
             end = time.monotonic() + HEALTH_PERIOD_S
             while time.monotonic() < end:

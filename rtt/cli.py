@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import os
+import signal
 import sys
 
 import rtt
@@ -48,6 +50,9 @@ def main(argv: list[str] | None = None) -> int:
     if parent.isdigit():
         die_with_parent(int(parent))
         ignore_interrupts()
+    # `kill -USR1 PID` writes every thread's Python stack to the process's stderr (its log
+    # under a launcher): how a hung process tells where it hangs, on a flight or in CI.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

@@ -107,6 +107,9 @@ def agent_main(args) -> int:
     if not 0 <= args.id < len(scenario.robots):
         print(f"rtt agent: --id: no robot {args.id} in {scenario.name}", file=sys.stderr)
         return 2
+    from rtt.restart import restart_when_stuck
+
+    restart_when_stuck(f"agent --id {args.id}")
     if args.backend == "crazyflie":
         from hardware.crazyflie_backend import CrazyflieBackend, DroneUnavailable
 
@@ -139,6 +142,9 @@ def world_main(args) -> int:
     import viz
 
     scenario, settings, faults, seed = _setup(args)
+    from rtt.restart import restart_when_stuck
+
+    restart_when_stuck("world")
     recorder = viz.Recorder.from_env("world", zones=viz.zone_table(scenario), primary=True)
     truth = None
     if args.targets_from_mocap:

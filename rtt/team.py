@@ -8,9 +8,13 @@ Topologies:
 - `mesh` (default): every process dials every other one, as `rtt run` does on loopback.
   Zenoh peers do not forward for each other, so the links given are the links there are;
   no scouting.
-- `router`: every process dials the router(s) only, with gossip on, so the router
-  introduces the peers and they then link directly (on zenoh 1.10 a router does not
-  forward between two peers whose gossip is off; it does forward to clients).
+- `router`: a router host besides, with gossip on: it introduces the sessions the team
+  file does not list (each host's launcher monitor, the radio gateways, a tool) and is the
+  one place an ACL sees them all. The world and robots still dial each other as in mesh:
+  on zenoh 1.10 a router does not forward between peers (only to clients), and gossip dials
+  a peer once, so two peers that dialed each other at the same instant could both drop the
+  pair's link and never link again (robots 0 and 1 never heard each other in about 1 of 5
+  secured starts under load); a dialed endpoint is redialed until it links.
 
 A host may have a second network for the world's traffic (`world_address`): in
 simulation the world is physics and referee, not radio, so a team whose radio network goes
@@ -173,10 +177,12 @@ class Team:
 
     def connect(self, p: Process) -> list[str]:
         others = [q for q in self.processes() if q.name != p.name]
-        if self.topology == "router":
-            return [self.endpoint(q) for q in others if q.role == "router"]
+        routers = [self.endpoint(q) for q in others if q.role == "router"]
+        if p.role == "router":
+            return routers
         # World links run over the world's network; robot links over the team's.
-        return [self.endpoint(q, world_side="world" in (p.role, q.role)) for q in others]
+        return routers + [self.endpoint(q, world_side="world" in (p.role, q.role))
+                          for q in others if q.role != "router"]
 
     def monitor_connect(self, host: str) -> list[str]:
         """What a host's launcher dials to hear the world's Control: the router(s), or the

@@ -45,6 +45,7 @@ log = logging.getLogger("rtt.world")
 
 # Generous: 16 robot processes building their planners on 2 cores take over a minute.
 BARRIER_TIMEOUT_S = 300.0
+BARRIER_WARN_S = 15.0  # a start-up still waiting this long says for whom, and its links
 # After the last step: how long the world keeps saying stop while robots are still there.
 STOP_GRACE_S = 2.0
 # Lockstep: re-send a step's tick when no report came for this long (a message published
@@ -274,11 +275,17 @@ class WorldProcess:
 
     def _barrier(self) -> None:
         deadline = time.monotonic() + BARRIER_TIMEOUT_S
+        warn_at = time.monotonic() + BARRIER_WARN_S
         ready: set[int] = set()
         while ready != set(self.ids):
             if time.monotonic() > deadline:
                 raise TimeoutError(f"start-up barrier: robots {sorted(set(self.ids) - ready)} "
                                    "never became ready")
+            if time.monotonic() > warn_at:
+                warn_at = deadline
+                log.warning("start-up: the world has waited %.0f s for robots %s to be ready; "
+                            "its session: %s", BARRIER_WARN_S, sorted(set(self.ids) - ready),
+                            self.bus.links())
             self.bus.publish(keys.world_control(self.cfg.run), Control("hello"))
             end = time.monotonic() + 0.1
             while time.monotonic() < end:

@@ -8,6 +8,8 @@ router (`rtt router`) started by `rtt launch` like every other process.
 from __future__ import annotations
 
 import json
+import os
+import signal
 import socket
 import ssl
 import subprocess
@@ -68,11 +70,47 @@ def _launch_all(team: Path, tmp: Path, hosts=("hub", "ground", "a", "b")) -> dic
     return procs
 
 
+def _stacks(procs: dict, tmp: Path) -> str:
+    """After a hang: every launcher's output and every process's log, with the Python
+    stacks each wrote on SIGUSR1 (rtt.cli registers faulthandler for it)."""
+    pids = [p.pid for p in procs.values() if p.poll() is None]
+    for h in procs:
+        f = tmp / h / "pids.json"
+        if f.exists():
+            pids += [v for v in json.loads(f.read_text()).values() if isinstance(v, int)]
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGUSR1)
+        except ProcessLookupError:
+            pass
+    time.sleep(2)  # the dumps are written by each process's own faulthandler thread
+    outs = []
+    for h, p in procs.items():
+        if p.poll() is None:
+            p.kill()
+        outs.append(f"\n--- launcher {h} (exit {p.wait()})\n{_trimmed(p.stdout.read())}")
+    for log in sorted(tmp.glob("*/logs/*.log")):
+        outs.append(f"\n--- {log.parent.parent.name}/{log.name}\n{_trimmed(log.read_text())}")
+    return "".join(outs)
+
+
+def _trimmed(text: str) -> str:
+    """A log up to its stack dump, and of the dump the main thread's stack (the thread
+    that took the signal); the other threads are zenoh's and the timers'."""
+    dump = min((i for i in (text.find("Thread 0x"), text.find("Current thread 0x"))
+                if i >= 0), default=len(text))
+    current = text.find("Current thread 0x")
+    return text[:dump][-4000:] + (text[current:current + 1500] if current >= 0 else "")
+
+
 def _finish_all(procs: dict, tmp: Path) -> dict:
     """Every host exits 0 (else the logs of all); the world host's metrics.json."""
     try:
         for h in ("ground", "a", "b", "hub"):
-            out, _ = procs[h].communicate(timeout=120)
+            try:
+                out, _ = procs[h].communicate(timeout=120)
+            except subprocess.TimeoutExpired:
+                pytest.fail(f"{h} still running after 120 s" + _stacks(procs, tmp))
             assert procs[h].returncode == 0, f"{h}: {out}" + "".join(
                 logs(tmp / x) for x in procs)
     finally:

@@ -88,7 +88,12 @@ def test_router_topology_and_security(tmp_path):
     data = base(topology="router", security={"ca": "c/ca.pem", "certs": "c"})
     data["hosts"]["hub"] = {"address": "10.0.0.9", "router": True}
     t = parse_team(data, tmp_path)
-    assert t.connect(t.process("robot1")) == ["tls/10.0.0.9:7447"]
+    # The router first, then every teammate as in mesh: gossip's single dial can lose a
+    # race and leave two peers unlinked for good, and the router does not relay for them.
+    assert t.connect(t.process("robot1")) == ["tls/10.0.0.9:7447", "tls/10.0.0.1:7447",
+                                              "tls/10.0.0.1:7448"]
+    assert t.connect(t.process("world"))[1:] == ["tls/10.0.0.1:7448", "tls/10.1.0.2:9000"]
+    assert t.connect(t.process("router")) == []  # routers dial routers only
     cfg = t.zenoh_config(t.process("robot1"))
     assert cfg["scouting"]["gossip"]["enabled"] is True  # the router introduces the peers
     tls = cfg["transport"]["link"]["tls"]

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from typing import Any, Iterable
+from typing import Any, Callable, Iterable
 
 import zenoh
 
@@ -36,6 +36,28 @@ def init_zenoh_logging(level: str = "error") -> None:
 # soon as every route has replied (well under a millisecond on loopback); this is the bound.
 ALIVE_QUERY_S = 1.0
 
+# An open that has not returned after this long is stuck, not slow (it takes well under a
+# second, also with 17 processes starting on 2 cores): zenoh 1.10.2 can deadlock a
+# session's routing tables while a starting team's links churn (eclipse-zenoh/zenoh#2581;
+# seen here as a robot hung for minutes in its first liveliness query, about once in ten
+# secured router-topology starts). Nothing inside the process can undo that.
+OPEN_STALL_S = 20.0
+_open_stalled: list[Callable[[], None]] = []
+
+
+def on_open_stall(handler: Callable[[], None]) -> None:
+    """Call `handler` (on a timer thread) when an `open_session` of this process has not
+    returned after OPEN_STALL_S. A process entry point installs one that restarts the
+    process (rtt.restart); library users get the warning alone."""
+    _open_stalled.append(handler)
+
+
+def _stalled(run: str, alive) -> None:
+    log.warning("the zenoh session of %s in run %s has not opened after %.0f s", alive or
+                "this process", run, OPEN_STALL_S)
+    for handler in list(_open_stalled):
+        handler()
+
 
 class AlreadyRunning(RuntimeError):
     """Another live process of the run holds this identity's liveliness token: a second
@@ -54,17 +76,24 @@ def open_session(settings: SessionSettings, run: str,
     reach holds the token already. (Two processes started at the same instant can both
     miss each other; the check is for a process started into a running team.)"""
     init_zenoh_logging()
-    session = zenoh.open(settings.to_zenoh_config())
+    watchdog = threading.Timer(OPEN_STALL_S, _stalled, (run, alive))
+    watchdog.daemon = True
+    watchdog.start()
     try:
-        token = None
-        if alive is not None:
-            key = keys.alive(run, *alive)
-            if any(r.ok is not None for r in session.liveliness().get(key, timeout=ALIVE_QUERY_S)):
-                raise AlreadyRunning(run, *alive)
-            token = declare_alive(session, run, *alive)
-    except BaseException:
-        session.close()
-        raise
+        session = zenoh.open(settings.to_zenoh_config())
+        try:
+            token = None
+            if alive is not None:
+                key = keys.alive(run, *alive)
+                replies = session.liveliness().get(key, timeout=ALIVE_QUERY_S)
+                if any(r.ok is not None for r in replies):
+                    raise AlreadyRunning(run, *alive)
+                token = declare_alive(session, run, *alive)
+        except BaseException:
+            session.close()
+            raise
+    finally:
+        watchdog.cancel()
     return session, token
 
 
@@ -133,6 +162,13 @@ class SessionHolder:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+    def links(self) -> str:
+        """This session's zenoh id and the ids it has a link to: what a start-up stuck
+        waiting for a teammate says, to tell a missing link from a missing process."""
+        info = self.session.info
+        return (f"zid {info.zid()}, linked to peers {sorted(map(str, info.peers_zid()))} "
+                f"and routers {sorted(map(str, info.routers_zid()))}")
 
     @property
     def session(self) -> zenoh.Session:
