@@ -11,6 +11,7 @@ import json
 import logging
 import multiprocessing as mp
 import os
+import platform
 import re
 import signal
 import subprocess
@@ -29,6 +30,19 @@ log = logging.getLogger("rtt.bench")
 
 # Workers are spawned, not forked: a fork would copy CasADi/OpenBLAS state mid-use.
 _MP_CONTEXT = "spawn"
+
+# The same floating point on every x86-64 machine with AVX2 (2013 on). A run's numbers are
+# chaotic in a float's last bit (a rounding difference parts the robots' paths a few steps
+# later), and numpy and OpenBLAS pick their kernels by the CPU: the same commit gave another
+# docs/results.md table on an AVX-512 machine (mixed vanilla mean trace 1.810 against
+# 1.608) than on the one the table was made on; numpy's AVX-512 loops made the difference
+# (OpenBLAS chose its Haswell kernels there anyway). So every bench worker runs numpy's
+# AVX2 loops and OpenBLAS's Haswell kernels, and the table regenerated to the digit. (The
+# compiled planner is portable already: -O1, no -march.) Elsewhere (ARM) the kernels are
+# the machine's own.
+REPRODUCIBLE_FLOATS = ({"OPENBLAS_CORETYPE": "Haswell",
+                        "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR"}
+                       if platform.machine() in ("x86_64", "AMD64") else {})
 
 
 @dataclass(frozen=True)
@@ -223,7 +237,16 @@ def run_bench(spec: BenchSpec, progress: Progress | None = None) -> BenchResult:
         return result
     write_atomic(spec.out / OPTIONS_FILE, json.dumps(run_options(spec)) + "\n")
     jobs = max(1, min(spec.jobs or os.cpu_count() or 1, len(todo)))
-    pool = mp.get_context(_MP_CONTEXT).Pool(jobs, initializer=_worker_init)
+    saved = {k: os.environ.get(k) for k in REPRODUCIBLE_FLOATS}
+    os.environ.update(REPRODUCIBLE_FLOATS)  # a spawned worker starts with this environment
+    try:
+        pool = mp.get_context(_MP_CONTEXT).Pool(jobs, initializer=_worker_init)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
     try:
         for key, err in pool.imap_unordered(execute, [(k, spec) for k in todo]):
             if err is None:

@@ -270,3 +270,21 @@ def test_a_rerun_with_another_horizon_is_refused_not_resumed_from_the_old_runs(t
     same = subprocess.run(cmd, env=_env(), cwd=ROOT, capture_output=True, text=True,
                           timeout=300)
     assert same.returncode == 0 and "skipped 1" in same.stdout, same.stdout + same.stderr
+
+
+@pytest.mark.skipif(not __import__("rtt.bench", fromlist=["x"]).REPRODUCIBLE_FLOATS,
+                    reason="x86-64 only")
+def test_bench_workers_use_the_same_kernels_on_every_x86_machine():
+    """The same commit gave another docs/results.md table on an AVX-512 machine than on
+    the AVX2 one it was made on (the runs are chaotic in a float's last bit): a bench
+    worker's numpy must dispatch no further than AVX2 and OpenBLAS use its Haswell
+    kernels, whatever the CPU."""
+    from rtt.bench import REPRODUCIBLE_FLOATS
+
+    code = ("import json; from numpy._core._multiarray_umath import __cpu_features__ as f;"
+            "print(json.dumps(sorted(k for k, v in f.items() if v)))")
+    out = subprocess.run([sys.executable, "-c", code], env=dict(_env(), **REPRODUCIBLE_FLOATS),
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    on = set(json.loads(out.stdout))
+    assert not on & {"X86_V4", "AVX512_ICL", "AVX512_SPR"}, on  # numpy's dispatch targets
