@@ -168,7 +168,7 @@ class Agent:
         while time.monotonic() < deadline:
             ready = world_heard and self._heard_ids >= set(self.ids)
             if not ready and time.monotonic() > warn_at:
-                warn_at = deadline
+                warn_at = math.inf  # once
                 log.warning("start-up: robot %d has waited %.0f s for %s; its session: %s",
                             self.id, BARRIER_WARN_S,
                             ["robot %d" % i for i in sorted(set(self.ids) - self._heard_ids)]

@@ -225,6 +225,23 @@ def _run_zenoh(key: RunKey, spec: BenchSpec, target: Path) -> None:
 Progress = Callable[[int, int, BenchResult], None]  # (finished, total, result so far)
 
 
+def worker_pool(jobs: int):
+    """The bench's spawned workers, started with REPRODUCIBLE_FLOATS in their environment
+    (numpy reads it at import, before any initializer could set it). This process's own
+    environment is left as it was: a test's later `rtt run` children must compute like the
+    test process itself, or lockstep would part from memory."""
+    saved = {k: os.environ.get(k) for k in REPRODUCIBLE_FLOATS}
+    os.environ.update(REPRODUCIBLE_FLOATS)
+    try:
+        return mp.get_context(_MP_CONTEXT).Pool(jobs, initializer=_worker_init)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def run_bench(spec: BenchSpec, progress: Progress | None = None) -> BenchResult:
     """Runs what is missing. On Ctrl-C, stops the workers and returns with `interrupted`:
     finished runs are on disk, the one in flight is discarded whole."""
@@ -236,17 +253,7 @@ def run_bench(spec: BenchSpec, progress: Progress | None = None) -> BenchResult:
     if not todo:
         return result
     write_atomic(spec.out / OPTIONS_FILE, json.dumps(run_options(spec)) + "\n")
-    jobs = max(1, min(spec.jobs or os.cpu_count() or 1, len(todo)))
-    saved = {k: os.environ.get(k) for k in REPRODUCIBLE_FLOATS}
-    os.environ.update(REPRODUCIBLE_FLOATS)  # a spawned worker starts with this environment
-    try:
-        pool = mp.get_context(_MP_CONTEXT).Pool(jobs, initializer=_worker_init)
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    pool = worker_pool(max(1, min(spec.jobs or os.cpu_count() or 1, len(todo))))
     try:
         for key, err in pool.imap_unordered(execute, [(k, spec) for k in todo]):
             if err is None:

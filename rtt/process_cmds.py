@@ -50,7 +50,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     w.set_defaults(func=world_main)
 
 
-def _setup(args):
+def _setup(args, who: str):
+    """`who`: "agent --id N" or "world", for the lines the process prints about itself."""
+    from rtt.restart import restart_when_stuck
     from rtt.scenarios_cmd import load_or_exit
     from transport.config import load_settings, loopback_settings, settings_from_dict
     from transport.gate import parse_fault
@@ -63,6 +65,7 @@ def _setup(args):
     # interval the control loop waited for it at every hop (measured: step median 9.8 →
     # 7.2 ms on `sensing`).
     sys.setswitchinterval(2e-4)
+    restart_when_stuck(who)
     from tracking.scenario import with_options
 
     scenario = with_options(load_or_exit(args.scenario), args.filter, args.horizon)
@@ -103,13 +106,10 @@ def agent_main(args) -> int:
     from agents.agent import Agent, AgentConfig
     from transport.session import AlreadyRunning
 
-    scenario, settings, faults, seed = _setup(args)
+    scenario, settings, faults, seed = _setup(args, f"agent --id {args.id}")
     if not 0 <= args.id < len(scenario.robots):
         print(f"rtt agent: --id: no robot {args.id} in {scenario.name}", file=sys.stderr)
         return 2
-    from rtt.restart import restart_when_stuck
-
-    restart_when_stuck(f"agent --id {args.id}")
     if args.backend == "crazyflie":
         from hardware.crazyflie_backend import CrazyflieBackend, DroneUnavailable
 
@@ -141,10 +141,7 @@ def world_main(args) -> int:
 
     import viz
 
-    scenario, settings, faults, seed = _setup(args)
-    from rtt.restart import restart_when_stuck
-
-    restart_when_stuck("world")
+    scenario, settings, faults, seed = _setup(args, "world")
     recorder = viz.Recorder.from_env("world", zones=viz.zone_table(scenario), primary=True)
     truth = None
     if args.targets_from_mocap:

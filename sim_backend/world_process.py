@@ -13,6 +13,7 @@ and recording; the lockstep moves live in `moves.py`, the metrics in `metrics.py
 from __future__ import annotations
 
 import logging
+import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -282,7 +283,7 @@ class WorldProcess:
                 raise TimeoutError(f"start-up barrier: robots {sorted(set(self.ids) - ready)} "
                                    "never became ready")
             if time.monotonic() > warn_at:
-                warn_at = deadline
+                warn_at = math.inf  # once
                 log.warning("start-up: the world has waited %.0f s for robots %s to be ready; "
                             "its session: %s", BARRIER_WARN_S, sorted(set(self.ids) - ready),
                             self.bus.links())

@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtt.bench import (DOC_BEGIN, DOC_END, BenchSpec, RunKey, RunStats, is_complete, load_cells,
-                       names_of, run_bench, run_dir, update_doc, write_summary)
+from rtt.bench import (DOC_BEGIN, DOC_END, REPRODUCIBLE_FLOATS, BenchSpec, RunKey, RunStats,
+                       is_complete, load_cells, names_of, run_bench, run_dir, update_doc,
+                       worker_pool, write_summary)
 from runtime_util import ctrl_c_as_in_a_terminal
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -272,19 +273,22 @@ def test_a_rerun_with_another_horizon_is_refused_not_resumed_from_the_old_runs(t
     assert same.returncode == 0 and "skipped 1" in same.stdout, same.stdout + same.stderr
 
 
-@pytest.mark.skipif(not __import__("rtt.bench", fromlist=["x"]).REPRODUCIBLE_FLOATS,
-                    reason="x86-64 only")
+@pytest.mark.skipif(not REPRODUCIBLE_FLOATS, reason="x86-64 only")
 def test_bench_workers_use_the_same_kernels_on_every_x86_machine():
     """The same commit gave another docs/results.md table on an AVX-512 machine than on
     the AVX2 one it was made on (the runs are chaotic in a float's last bit): a bench
-    worker's numpy must dispatch no further than AVX2 and OpenBLAS use its Haswell
-    kernels, whatever the CPU."""
-    from rtt.bench import REPRODUCIBLE_FLOATS
-
-    code = ("import json; from numpy._core._multiarray_umath import __cpu_features__ as f;"
-            "print(json.dumps(sorted(k for k, v in f.items() if v)))")
-    out = subprocess.run([sys.executable, "-c", code], env=dict(_env(), **REPRODUCIBLE_FLOATS),
-                         capture_output=True, text=True, timeout=60)
-    assert out.returncode == 0, out.stderr
-    on = set(json.loads(out.stdout))
+    worker's numpy must dispatch no further than AVX2, whatever the CPU, while the bench
+    process itself keeps its environment."""
+    features = ("sorted(k for k, v in __import__('numpy._core._multiarray_umath',"
+                " fromlist=['_']).__cpu_features__.items() if v)")
+    before = {k: os.environ.get(k) for k in REPRODUCIBLE_FLOATS}
+    pool = worker_pool(1)
+    try:
+        on = set(pool.apply(eval, (features,)))
+        blas = pool.apply(eval, ("__import__('os').environ.get('OPENBLAS_CORETYPE')",))
+    finally:
+        pool.terminate()
+        pool.join()
     assert not on & {"X86_V4", "AVX512_ICL", "AVX512_SPR"}, on  # numpy's dispatch targets
+    assert blas == "Haswell"
+    assert {k: os.environ.get(k) for k in REPRODUCIBLE_FLOATS} == before

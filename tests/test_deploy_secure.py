@@ -83,7 +83,12 @@ def _stacks(procs: dict, tmp: Path) -> str:
             os.kill(pid, signal.SIGUSR1)
         except ProcessLookupError:
             pass
-    time.sleep(2)  # the dumps are written by each process's own faulthandler thread
+    # Each process's faulthandler writes its dump on its own: wait until every log has one,
+    # 5 s at most (a process that had already exited writes none).
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and not all(
+            "Current thread 0x" in f.read_text() for f in tmp.glob("*/logs/*.log")):
+        time.sleep(0.05)
     outs = []
     for h, p in procs.items():
         if p.poll() is None:

@@ -53,8 +53,9 @@ def on_open_stall(handler: Callable[[], None]) -> None:
 
 
 def _stalled(run: str, alive) -> None:
-    log.warning("the zenoh session of %s in run %s has not opened after %.0f s", alive or
-                "this process", run, OPEN_STALL_S)
+    who = " ".join(map(str, alive)) if alive else "this process"
+    log.warning("the zenoh session of %s in run %s has not opened after %.0f s", who, run,
+                OPEN_STALL_S)
     for handler in list(_open_stalled):
         handler()
 
