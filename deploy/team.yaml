@@ -10,8 +10,9 @@ seed: 0                  # omit for the scenario's seed
 # steps: 300             # omit for the scenario's length
 lease_ms: 500            # a peer silent this long is gone (zenoh's default is 10 s)
 topology: mesh           # mesh: every process dials every other one (no scouting);
-                         # router: everyone dials the router host(s), which introduce the
-                         # peers to each other (gossip) and relay for clients
+                         # router: a router host besides, through which sessions not
+                         # in this file (monitors, gateways, tools) find the team; the
+                         # team's processes still dial each other (deploy/README.md)
 # zenoh: configs/base.json5   # optional zenoh config every generated one is laid over
 # security: TLS with mutual authentication + per-identity access control. A team on
 # several machines (this one) gets it by default, with certs/ca.pem and certs/<member>.pem,

@@ -95,7 +95,7 @@ def test_router_topology_and_security(tmp_path):
     assert t.connect(t.process("world"))[1:] == ["tls/10.0.0.1:7448", "tls/10.1.0.2:9000"]
     assert t.connect(t.process("router")) == []  # routers dial routers only
     cfg = t.zenoh_config(t.process("robot1"))
-    assert cfg["scouting"]["gossip"]["enabled"] is True  # the router introduces the peers
+    assert cfg["scouting"]["gossip"]["enabled"] is True  # the router introduces monitors and gateways
     tls = cfg["transport"]["link"]["tls"]
     assert tls["enable_mtls"] and tls["connect_certificate"] == str(tmp_path / "c" / "robot1.pem")
     acl = cfg["access_control"]
