@@ -1,6 +1,10 @@
 """Runtime benchmarks: Zenoh lockstep vs in-memory, per-step overhead, failover, scale.
 
-    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/runtime_bench.py [--repeats 3]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/runtime_bench.py [--repeats 3] \
+        [--only lockstep|wake|lockstep16|failover|sixteen]
+
+`wake`: the same computation's CPU time back to back and after a sleep (docs/runtime.md,
+"Why a lockstep step over Zenoh stays above 2× here").
 
 Prints medians and p95s. Each figure is measured, not asserted: tests assert behaviour.
 """
@@ -44,12 +48,14 @@ def pct(values, q):
 def lockstep_vs_memory(repeats: int) -> None:
     sc = load_scenario("sensing")
     mem_wall, zen_wall, mem_loop, zen_loop, mem_steps, zen_steps = [], [], [], [], [], []
+    mem_solve, zen_solve = [], []
     for r in range(repeats):
         t0 = time.perf_counter()
         m = run_memory(sc, "resilient", 0).to_dict()
         mem_wall.append(time.perf_counter() - t0)
         mem_loop.append(sum(m["step_ms"]["series"]) / 1e3)
         mem_steps += m["step_ms"]["series"]
+        mem_solve.append(m["solve_ms"]["median"])
         with tempfile.TemporaryDirectory() as d:
             t0 = time.perf_counter()
             # run_memory records nothing for Rerun; the world's recording is ~2 ms of a
@@ -59,6 +65,7 @@ def lockstep_vs_memory(repeats: int) -> None:
             z = json.loads((Path(d) / "metrics.json").read_text())
             zen_loop.append(sum(z["step_ms"]["series"]) / 1e3)
             zen_steps += z["step_ms"]["series"]
+            zen_solve.append(z["solve_ms"]["median"])
     print("sensing, 300 steps, lockstep (median of %d runs)" % repeats)
     print(f"  in memory:   whole run {statistics.median(mem_wall):6.2f} s, step loop "
           f"{statistics.median(mem_loop):6.2f} s")
@@ -71,6 +78,60 @@ def lockstep_vs_memory(repeats: int) -> None:
     print(f"  per-step: memory median {pct(mem_steps, 50):.2f} ms p95 {pct(mem_steps, 95):.2f};"
           f" zenoh median {pct(zen_steps, 50):.2f} ms p95 {pct(zen_steps, 95):.2f};"
           f" transport overhead median {pct(over, 50):.2f} ms p95 {pct(over, 95):.2f}")
+    # Lockstep equals memory, so these are the same solves of the same inputs: what differs
+    # is only the process they run in (see `wake`).
+    print(f"  the same solves: median {statistics.median(mem_solve):.2f} ms in memory, "
+          f"{statistics.median(zen_solve):.2f} ms in the coordinator's process")
+
+
+def wake(repeats: int, pause_ms: float = 3.0) -> None:
+    """The coordinator's group step (`GroupStep.step`, the update and the solve) of a
+    `sensing` memory run, called back to back, after a sleep of `pause_ms` (as a robot
+    process sleeps between its messages in lockstep), after as long a sleep with the CPU
+    latency request held (`rtt.cpu_latency`, where this user may), and after a busy wait.
+    CPU time of the calling thread, so no other process's work is counted."""
+    from coordinator import group_step
+    from rtt import cpu_latency
+
+    sc = load_scenario("sensing")
+    real = group_step.GroupStep.step
+    cpu: dict[str, list[float]] = {}
+
+    def timed(pause, label):
+        def step(self, *args, **kw):
+            if pause == "sleep":
+                time.sleep(pause_ms / 1e3)
+            elif pause == "spin":
+                end = time.perf_counter() + pause_ms / 1e3
+                while time.perf_counter() < end:
+                    pass
+            c0 = time.thread_time()
+            out = real(self, *args, **kw)
+            cpu.setdefault(label, []).append(1e3 * (time.thread_time() - c0))
+            return out
+        return step
+
+    labels = {"none": "back to back", "sleep": f"after a {pause_ms:g} ms sleep",
+              "held": "the same, latency held", "spin": f"after a {pause_ms:g} ms busy wait"}
+    try:
+        for _ in range(repeats):
+            for label in labels:  # alternating, so the VM's drift hits all four
+                pause = "sleep" if label == "held" else label
+                group_step.GroupStep.step = timed(pause, label)
+                with cpu_latency.held("on" if label == "held" else "off"):
+                    run_memory(sc, "resilient", 0)
+    except cpu_latency.CpuLatencyError as exc:
+        print(f"  (the latency request cannot be held here: {exc})")
+    finally:
+        group_step.GroupStep.step = real
+    print(f"sensing, the coordinator's group step, CPU ms (median / p95 of {repeats} runs "
+          f"x 300 steps):")
+    for label, text in labels.items():
+        if label in cpu:
+            print(f"  {text:28s} {pct(cpu[label], 50):6.3f} / {pct(cpu[label], 95):6.3f}")
+    for label in ("sleep", "held"):
+        if label in cpu:
+            print(f"  ratio {labels[label]}: {pct(cpu[label], 50) / pct(cpu['none'], 50):.2f}x")
 
 
 def lockstep16(steps: int) -> None:
@@ -158,11 +219,13 @@ def sixteen(steps: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--only", choices=["lockstep", "lockstep16", "failover", "sixteen"])
+    ap.add_argument("--only", choices=["lockstep", "wake", "lockstep16", "failover", "sixteen"])
     ap.add_argument("--steps16", type=int, default=200)
     a = ap.parse_args()
     if a.only in (None, "lockstep"):
         lockstep_vs_memory(a.repeats)
+    if a.only in (None, "wake"):
+        wake(a.repeats)
     if a.only in (None, "lockstep16"):
         lockstep16(a.steps16)
     if a.only in (None, "failover"):

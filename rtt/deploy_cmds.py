@@ -20,6 +20,9 @@ import threading
 import time
 from pathlib import Path
 
+from rtt import cpu_latency
+from rtt.flags import add_cpu_latency_flag
+
 PROBE_TIMEOUT_S = 5.0
 WORLD_GONE_S = 10.0  # longer than a link outage a run should ride out
 
@@ -53,6 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     la.add_argument("--configs-only", action="store_true",
                     help="write OUT/zenoh/*.json5 and exit, starting nothing")
     la.add_argument("--log-level", default="WARNING")
+    add_cpu_latency_flag(la)
     la.set_defaults(func=launch_main)
 
     ro = sub.add_parser(
@@ -250,7 +254,14 @@ def launch_main(args) -> int:
             why = probe(ep, args.probe_timeout)
             if why is not None:
                 return _fail(f"router {r.host} at {ep} is unreachable: {why}")
-    return _run_host(team, host, out, configs, args.log_level)
+    try:
+        with cpu_latency.held(args.cpu_latency) as cpu:
+            if cpu.startswith("unavailable") and team.clock == "wall":
+                print(f"rtt launch: {host.name}'s CPUs are free to sleep deeply between steps "
+                      f"({cpu}); see --cpu-latency", file=sys.stderr)
+            return _run_host(team, host, out, configs, args.log_level)
+    except cpu_latency.CpuLatencyError as exc:
+        return _fail(f"--cpu-latency on: {exc}")
 
 
 def _child_args(team, host, out: Path, configs: dict[str, Path], log_level: str):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 
+from rtt.cpu_latency import MODES
 from tracking.methods import Method
 from tracking.scenario_spec import FILTERS, MAX_HORIZON
 
@@ -32,6 +33,15 @@ def option_argv(filter: str | None, horizon: int | None) -> list[str]:
     (nothing for an option left to the scenario)."""
     argv = [] if filter is None else ["--filter", filter]
     return argv if horizon is None else argv + ["--horizon", str(horizon)]
+
+
+def add_cpu_latency_flag(p: argparse.ArgumentParser) -> None:
+    """--cpu-latency, for the commands that run a team on this machine (`rtt.cpu_latency`)."""
+    p.add_argument("--cpu-latency", choices=MODES, default="auto",
+                   help="keep this machine's CPUs out of deep idle while the team runs "
+                   "(/dev/cpu_dma_latency held at 0): auto holds it when it can (root or a "
+                   "udev rule, deploy/flight-test.md), on holds it or refuses to start, off "
+                   "never (default auto)")
 
 
 def add_team_flags(p: argparse.ArgumentParser, *, process: bool = False) -> None:

@@ -10,7 +10,8 @@ import time
 from pathlib import Path
 
 import rtt
-from rtt.flags import add_team_flags
+from rtt import cpu_latency
+from rtt.flags import add_cpu_latency_flag, add_team_flags
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -46,6 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="viewer address for --viewer (default rerun+http://127.0.0.1:9876/proxy)")
     p.add_argument("--no-rerun", action="store_true",
                    help="record nothing for Rerun (also: RERUN=off)")
+    add_cpu_latency_flag(p)
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.add_argument("--force", action="store_true",
                    help="run into a directory that holds an earlier run (it is cleared first)")
@@ -136,7 +138,12 @@ def run(args: argparse.Namespace) -> int:
                           mocap_dropouts=list(args.mocap_dropout))
         mode = "off" if args.no_rerun else ("live" if args.viewer else "file")
         spec.env = viz.launch_env(out, mode, args.rerun_connect)
-        code = launch(spec, progress)
+        try:
+            with cpu_latency.held(args.cpu_latency) as cpu:
+                code = launch(spec, progress)
+        except cpu_latency.CpuLatencyError as exc:
+            print(f"rtt run: --cpu-latency on: {exc}", file=sys.stderr)
+            return 2
         try:
             viz.finish(out, args.rrd)  # a failed run's recording is the one most worth seeing
         except viz.MergeError as exc:
@@ -153,7 +160,8 @@ def run(args: argparse.Namespace) -> int:
     metrics = json.loads((out / "metrics.json").read_text())
     metrics["run"] = {"transport": args.transport, "clock": args.clock if args.transport ==
                       "zenoh" else "memory", "backend": args.backend,
-                      "faults": [f.spec for f in faults], "rtt_version": rtt.version()}
+                      "faults": [f.spec for f in faults], "rtt_version": rtt.version(),
+                      "cpu_latency": cpu_latency.OFF if args.transport == "memory" else cpu}
     (out / "metrics.json").write_text(json.dumps(metrics))
     print(summary_line(metrics, wall, out))
     if "hardware" in metrics:
@@ -246,8 +254,11 @@ def behind_line(m: dict, clock: str) -> str | None:
                                                             key=lambda x: -x[1])[:4])
     slip = m.get("clock_slip_s", {}).get("max", 0.0)
     slipped = f"; the world's clock slipped up to {slip:.1f} s" if slip >= 0.05 else ""
+    cpu = m.get("run", {}).get("cpu_latency", cpu_latency.HELD)
+    idle = (f"; the CPUs were free to sleep deeply between steps ({cpu}; --cpu-latency, "
+            "deploy/flight-test.md)" if cpu != cpu_latency.HELD else "")
     return (f"rtt run: fell behind real time: {total} of {steps} robot-steps missed their "
-            f"deadline ({worst}){slipped}; see deadlines_missed in metrics.json")
+            f"deadline ({worst}){slipped}{idle}; see deadlines_missed in metrics.json")
 
 
 def _write_report(out: Path) -> None:
