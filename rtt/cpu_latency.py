@@ -15,7 +15,8 @@ releases it too. The price: idle cores spin, so a laptop draws more power while 
 
 Both clocks hold it: a lockstep step waits for each message in turn, and a sleeping CPU
 slows every hop (lockstep `sensing`, 8 alternating pairs of runs: median step 2.72 ms with
-it against 3.16 ms without). Writing to the device needs root or a udev rule
+it against 3.16 ms without; on this VM the gain is smaller than its swing from run to run,
+docs/runtime.md). Writing to the device needs root or a udev rule
 (deploy/flight-test.md). Modes:
 - `auto`: hold it when it can be opened, else run without (the outcome says why);
 - `on`: hold it, or refuse to start the run;
