@@ -4,8 +4,8 @@ A robot process sleeps between its messages. An idle CPU is put to sleep too (a 
 a laptop; on a VM a halt that hands the core back to the host), and waking it costs more
 than the latency of the wake-up: the next computation runs on cold caches and a slower
 clock. Measured on the 2-core VM this was built on (`benchmarks/runtime_bench.py --only
-wake`, four runs): the coordinator's group step took 1.7–2.7× the CPU time after a 3 ms
-sleep that it took back to back, but also 1.2–1.8× after a 3 ms busy wait, so part of it
+wake`, five runs): the coordinator's group step took 1.7–2.7× the CPU time after a 3 ms
+sleep that it took back to back, but also 1.2–1.9× after a 3 ms busy wait, so part of it
 is the VM's host, which no setting here reaches (docs/runtime.md).
 
 While a process holds /dev/cpu_dma_latency open with 0 written to it, the kernel keeps
