@@ -39,6 +39,25 @@ def logs(out: Path) -> str:
     return "".join(f"\n--- {p.name}\n{p.read_text()[-3000:]}" for p in sorted(d.glob("*.log")))
 
 
+def holders(path: str) -> list[int]:
+    """Pids that have `path` open (of those this user may look at): e.g. who holds the CPU
+    latency request (`rtt.cpu_latency`)."""
+    out = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            fds = os.listdir(f"/proc/{pid}/fd")
+        except OSError:
+            continue
+        for fd in fds:
+            try:
+                if os.readlink(f"/proc/{pid}/fd/{fd}") == path:
+                    out.append(int(pid))
+                    break
+            except OSError:
+                continue
+    return out
+
+
 def free_port_pair() -> int:
     """A port p such that p and p + 1 are both free just now (a team-file host listens on
     consecutive ports)."""

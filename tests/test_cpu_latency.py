@@ -16,7 +16,7 @@ import pytest
 from rtt import cpu_latency
 from rtt.cpu_latency import CpuLatencyError, held
 
-from runtime_util import ENV
+from runtime_util import ENV, holders
 
 DEVICE = cpu_latency.DEVICE
 writable = os.path.exists(DEVICE) and os.access(DEVICE, os.W_OK)
@@ -29,31 +29,13 @@ def _requested_us() -> int:
         return struct.unpack("=i", f.read(4))[0]
 
 
-def _holders(device: str) -> list[int]:
-    """Pids with `device` open (of those this user may look at)."""
-    out = []
-    for pid in filter(str.isdigit, os.listdir("/proc")):
-        try:
-            fds = os.listdir(f"/proc/{pid}/fd")
-        except OSError:
-            continue
-        for fd in fds:
-            try:
-                if os.readlink(f"/proc/{pid}/fd/{fd}") == device:
-                    out.append(int(pid))
-                    break
-            except OSError:
-                continue
-    return out
-
-
 def test_a_held_request_writes_zero_and_is_released_when_the_block_ends(tmp_path):
     dev = tmp_path / "cpu_dma_latency"
     with held("auto", str(dev)) as outcome:
         assert outcome == cpu_latency.HELD
-        assert os.getpid() in _holders(str(dev))  # open for the whole block
+        assert os.getpid() in holders(str(dev))  # open for the whole block
         assert dev.read_bytes() == struct.pack("=i", 0)
-    assert os.getpid() not in _holders(str(dev))
+    assert os.getpid() not in holders(str(dev))
 
 
 def test_off_never_opens_the_device(tmp_path):
@@ -100,13 +82,13 @@ def test_a_run_holds_it_while_it_runs_and_says_so_in_metrics(tmp_path):
         for line in proc.stderr:  # progress lines ("step 8/40"): the team is stepping
             if line.startswith("step ") and int(line.split()[1].split("/")[0]) >= 8:
                 break
-        assert proc.pid in _holders(DEVICE)
+        assert proc.pid in holders(DEVICE)
         assert _requested_us() == 0
         rest = proc.communicate()
     finally:
         hung.cancel()
     assert proc.returncode == 0, rest
-    assert proc.pid not in _holders(DEVICE)
+    assert proc.pid not in holders(DEVICE)
     assert json.loads((out / "metrics.json").read_text())["run"]["cpu_latency"] == "held"
 
     lock = tmp_path / "off"

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -16,7 +17,8 @@ import yaml
 import zenoh
 
 from rtt.team import TeamError, check_robots, load_team, parse_team
-from runtime_util import ENV, free_port_pair, rtt, two_host_ports
+from rtt import cpu_latency
+from runtime_util import ENV, free_port_pair, holders, rtt, two_host_ports
 from transport.config import free_tcp_ports
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
@@ -195,6 +197,15 @@ def test_the_one_machine_team_file_runs_a_team_of_two_hosts(tmp_path):
                                   h, "--out", str(tmp_path / h)], env=ENV, text=True,
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE)
              for h in ("laptop-a", "laptop-b")}
+    if os.access(cpu_latency.DEVICE, os.W_OK):
+        # Each launcher holds the CPU latency request while its processes run: it writes
+        # pids.json once they are started, and they take a second to start up.
+        for h, p in procs.items():
+            pids = tmp_path / h / "pids.json"
+            deadline = time.monotonic() + 60
+            while not pids.exists() and p.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.02)  # a file's creation has no event to wait on
+            assert p.pid in holders(cpu_latency.DEVICE), h
     for h, p in procs.items():
         out, err = p.communicate(timeout=120)
         assert p.returncode == 0, (h, err)
