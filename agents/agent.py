@@ -45,7 +45,7 @@ from transport.messages import GroupEstimate, Health, Plan, RobotStatus
 
 from . import wire
 from .backend import Backend
-from .runtime import quiet_gc
+from .runtime import BARRIER_WARN_S, StartupWait, quiet_gc
 from .team_inbox import TeamInbox
 from .robot_core import LOCAL, Condition, RobotCore
 
@@ -60,9 +60,6 @@ PLAN_DEADLINE = 0.9
 # Lockstep waits are for messages that will come; this bounds a wait on a live but silent
 # peer (e.g. under an injected drop) so the run degrades instead of hanging.
 LOCKSTEP_PATIENCE_S = 3.0
-# Generous: 16 robot processes building their planners on 2 cores take over a minute.
-BARRIER_TIMEOUT_S = 300.0
-BARRIER_WARN_S = 15.0  # a start-up still waiting this long says for whom, and its links
 # Start-up heartbeat. Every robot hears every other's: 16 robots at 10 Hz were 2 560
 # deliveries a second while the team was still starting.
 HEALTH_PERIOD_S = 0.25
@@ -162,13 +159,11 @@ class Agent:
         """Heartbeat until it hears the world and every teammate; the world starts the run
         once every robot says ready. Re-sent, since links come up pairwise at their pace."""
         self._heard_ids = {self.id}
-        deadline = time.monotonic() + BARRIER_TIMEOUT_S
-        warn_at = time.monotonic() + BARRIER_WARN_S
+        wait = StartupWait()
         world_heard = False
-        while time.monotonic() < deadline:
+        while not wait.expired():
             ready = world_heard and self._heard_ids >= set(self.ids)
-            if not ready and time.monotonic() > warn_at:
-                warn_at = math.inf  # once
+            if not ready and wait.warn_now():
                 log.warning("start-up: robot %d has waited %.0f s for %s; its session: %s",
                             self.id, BARRIER_WARN_S,
                             ["robot %d" % i for i in sorted(set(self.ids) - self._heard_ids)]

@@ -13,7 +13,6 @@ and recording; the lockstep moves live in `moves.py`, the metrics in `metrics.py
 from __future__ import annotations
 
 import logging
-import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -22,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from agents import wire
-from agents.runtime import quiet_gc
+from agents.runtime import BARRIER_WARN_S, StartupWait, quiet_gc
 from coordinator.terms import displaces
 from tracking.events import Event, zone_names
 from tracking.methods import Method, ZoneKnowledge
@@ -44,9 +43,6 @@ from .world import World, recovery_events
 
 log = logging.getLogger("rtt.world")
 
-# Generous: 16 robot processes building their planners on 2 cores take over a minute.
-BARRIER_TIMEOUT_S = 300.0
-BARRIER_WARN_S = 15.0  # a start-up still waiting this long says for whom, and its links
 # After the last step: how long the world keeps saying stop while robots are still there.
 STOP_GRACE_S = 2.0
 # Lockstep: re-send a step's tick when no report came for this long (a message published
@@ -275,15 +271,13 @@ class WorldProcess:
         return SPOOFED, "a Control under this world's incarnation that it did not send"
 
     def _barrier(self) -> None:
-        deadline = time.monotonic() + BARRIER_TIMEOUT_S
-        warn_at = time.monotonic() + BARRIER_WARN_S
+        wait = StartupWait()
         ready: set[int] = set()
         while ready != set(self.ids):
-            if time.monotonic() > deadline:
+            if wait.expired():
                 raise TimeoutError(f"start-up barrier: robots {sorted(set(self.ids) - ready)} "
                                    "never became ready")
-            if time.monotonic() > warn_at:
-                warn_at = math.inf  # once
+            if wait.warn_now():
                 log.warning("start-up: the world has waited %.0f s for robots %s to be ready; "
                             "its session: %s", BARRIER_WARN_S, sorted(set(self.ids) - ready),
                             self.bus.links())

@@ -50,7 +50,12 @@ def test_an_open_that_returns_does_not_fire_the_handler_later(stall_handlers):
     s, token = session_mod.open_session(loopback_settings(None), "r1", ("robot", 0))
     try:
         assert token is not None
-        assert not stall_handlers.wait(0.6), "the watchdog outlived a finished open"
+        # The open's watchdog, if its thread is still there: a cancelled one ends at once,
+        # one left running fires after OPEN_STALL_S; either way it is over after the join.
+        for t in threading.enumerate():
+            if isinstance(t, threading.Timer) and t.function is session_mod._stalled:
+                t.join(5)
+        assert not stall_handlers.is_set(), "the watchdog outlived a finished open"
     finally:
         session_mod.release([token], s)
 
