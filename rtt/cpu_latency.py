@@ -48,22 +48,25 @@ def held(mode: str, device: str = DEVICE) -> Iterator[str]:
     if mode == OFF:
         yield OFF
         return
-    try:
-        f = open(device, "wb", buffering=0)
-    except OSError as exc:
-        f, why = None, f"cannot open {device}: {exc.strerror or exc}"
-    else:
-        try:
-            f.write(struct.pack("=i", 0))  # µs of wake-up latency the run tolerates
-        except OSError as exc:
-            f.close()
-            f, why = None, f"cannot write {device}: {exc.strerror or exc}"
+    f, why = _request(device)
     if f is None:
         if mode == "on":
             raise CpuLatencyError(why)
         yield f"unavailable: {why}"
         return
-    try:
+    with f:
         yield HELD
-    finally:
+
+
+def _request(device: str):
+    """(the open device with the request written, "") or (None, why not)."""
+    try:
+        f = open(device, "wb", buffering=0)
+    except OSError as exc:
+        return None, f"cannot open {device}: {exc.strerror or exc}"
+    try:
+        f.write(struct.pack("=i", 0))  # µs of wake-up latency the run tolerates
+    except OSError as exc:
         f.close()
+        return None, f"cannot write {device}: {exc.strerror or exc}"
+    return f, ""

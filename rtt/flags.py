@@ -38,7 +38,8 @@ def option_argv(filter: str | None, horizon: int | None) -> list[str]:
 def add_cpu_latency_flag(p: argparse.ArgumentParser) -> None:
     """--cpu-latency, for the commands that run a team on this machine (`rtt.cpu_latency`)."""
     p.add_argument("--cpu-latency", choices=MODES, default="auto",
-                   help="keep this machine's CPUs out of deep idle while the team runs "
+                   help="keep this machine's CPUs out of deep idle while a team of processes "
+                   "runs (not a memory run) "
                    "(/dev/cpu_dma_latency held at 0): auto holds it when it can (root or a "
                    "udev rule, deploy/flight-test.md), on holds it or refuses to start, off "
                    "never (default auto)")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -84,13 +85,6 @@ def run(args: argparse.Namespace) -> int:
         if problem:
             print(f"rtt run: --fault {problem}", file=sys.stderr)
             return 2
-    out = Path(args.out) if args.out else default_out(scenario.name, args, seed, faults)
-    problem = prepare_out(out, args.force)
-    if problem:
-        print(f"rtt run: --out {out}: {problem}", file=sys.stderr)
-        return 2
-    from rtt.plan_build_cmd import prebuild
-
     if args.mocap_dropout:
         from hardware.sim_mocap import Dropout
 
@@ -107,17 +101,40 @@ def run(args: argparse.Namespace) -> int:
             print(f"rtt run: --mocap-dropout: no robot {bad[0]} in {scenario.name}",
                   file=sys.stderr)
             return 2
+    if args.transport == "memory" and args.backend != "sim":
+        print("rtt run: --backend needs --transport zenoh", file=sys.stderr)
+        return 2
+    if args.transport == "memory" and faults:
+        print("rtt run: --fault needs --transport zenoh (faults act on processes and links)",
+              file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else default_out(scenario.name, args, seed, faults)
+    # Held from here to the run's end, so that `on` is refused before an --out is cleared or
+    # a planner compiled; a memory run never sleeps between steps and does not take it.
+    with contextlib.ExitStack() as stack:
+        try:
+            cpu = stack.enter_context(cpu_latency.held(
+                args.cpu_latency if args.transport == "zenoh" else cpu_latency.OFF))
+        except cpu_latency.CpuLatencyError as exc:
+            print(f"rtt run: --cpu-latency on: {exc}", file=sys.stderr)
+            return 2
+        return _execute(args, scenario, seed, faults, out, cpu)
+
+
+def _execute(args: argparse.Namespace, scenario, seed: int, faults, out: Path,
+             cpu: str) -> int:
+    """The run itself, its arguments checked: into `out`, with the CPU latency outcome
+    `cpu` (`rtt.cpu_latency`)."""
+    from rtt.plan_build_cmd import prebuild
+
+    problem = prepare_out(out, args.force)
+    if problem:
+        print(f"rtt run: --out {out}: {problem}", file=sys.stderr)
+        return 2
     prebuild(scenario)  # once per machine, with progress, before any process needs it
     progress = None if args.quiet else _progress_line
     t0 = time.perf_counter()
     if args.transport == "memory":
-        if args.backend != "sim":
-            print("rtt run: --backend needs --transport zenoh", file=sys.stderr)
-            return 2
-        if faults:
-            print("rtt run: --fault needs --transport zenoh (faults act on processes and "
-                  "links)", file=sys.stderr)
-            return 2
         from rtt.memory_run import run_memory
 
         try:
@@ -138,12 +155,7 @@ def run(args: argparse.Namespace) -> int:
                           mocap_dropouts=list(args.mocap_dropout))
         mode = "off" if args.no_rerun else ("live" if args.viewer else "file")
         spec.env = viz.launch_env(out, mode, args.rerun_connect)
-        try:
-            with cpu_latency.held(args.cpu_latency) as cpu:
-                code = launch(spec, progress)
-        except cpu_latency.CpuLatencyError as exc:
-            print(f"rtt run: --cpu-latency on: {exc}", file=sys.stderr)
-            return 2
+        code = launch(spec, progress)
         try:
             viz.finish(out, args.rrd)  # a failed run's recording is the one most worth seeing
         except viz.MergeError as exc:
@@ -161,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
     metrics["run"] = {"transport": args.transport, "clock": args.clock if args.transport ==
                       "zenoh" else "memory", "backend": args.backend,
                       "faults": [f.spec for f in faults], "rtt_version": rtt.version(),
-                      "cpu_latency": cpu_latency.OFF if args.transport == "memory" else cpu}
+                      "cpu_latency": cpu}
     (out / "metrics.json").write_text(json.dumps(metrics))
     print(summary_line(metrics, wall, out))
     if "hardware" in metrics:

@@ -110,3 +110,22 @@ def test_a_run_that_fell_behind_without_the_request_names_it():
     assert "Permission denied" in line and "--cpu-latency" in line
     m["run"]["cpu_latency"] = "held"
     assert "--cpu-latency" not in behind_line(m, "wall")
+
+
+def test_on_that_cannot_be_held_refuses_before_an_earlier_run_is_cleared(tmp_path, monkeypatch,
+                                                                        capfd):
+    """`--cpu-latency on --force` on a machine that cannot hold the request: one line, exit 2,
+    and the earlier run in --out still there (the refusal used to come after --force had
+    cleared it and the planner was built)."""
+    from rtt.cli import main
+
+    monkeypatch.setattr(cpu_latency, "_request",
+                        lambda device: (None, f"cannot open {device}: Permission denied"))
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "metrics.json").write_text('{"earlier": true}')
+    code = main(["run", "sensing", "--out", str(out), "--force", "--cpu-latency", "on",
+                 "--quiet", "--no-report"])
+    err = capfd.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "Permission denied" in err[0], err
+    assert (out / "metrics.json").read_text() == '{"earlier": true}'
