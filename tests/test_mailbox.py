@@ -1,12 +1,17 @@
 """Mailbox: what it keeps of the messages a process has received, and for how long.
-(Its `wait` and `pump` over a real bus are exercised by every multi-process test.)"""
+(Its `wait` and `pump` over a real bus are exercised by every multi-process test, and by
+the last test here.)"""
 
 from __future__ import annotations
+
+import time
+import uuid
 
 import pytest
 
 from coordinator.terms import displaces
-from transport import keys
+from transport import Bus, keys
+from transport.config import free_tcp_ports, loopback_settings
 from transport.mailbox import AHEAD_STEPS, Mailbox, Stopped
 from transport.messages import Control, Measurement, Plan, RobotStatus
 
@@ -106,3 +111,24 @@ def test_stop_ends_every_wait_at_once():
     assert b.stopped and b.controls[0].command == "stop"
     with pytest.raises(Stopped):
         b.wait(lambda: True, deadline=0.0)
+
+
+def test_a_wait_that_is_ready_at_once_still_reads_a_stop_that_has_arrived():
+    """Over a real bus: a stop already queued when `wait` is called raises Stopped even if
+    the wait's condition holds at once. Before, the world's lockstep wait for robots that had
+    left (they had obeyed a forged stop) returned at once each step, never read the stop,
+    and the run ended as if complete (CI, test_trust, on a busy machine)."""
+    run = f"t{uuid.uuid4().hex[:10]}"
+    pa, pb = free_tcp_ports(2)
+    with Bus(loopback_settings(pa, [], 500), run, "robot/0") as robot, \
+            Bus(loopback_settings(pb, [pa], 500), run, "world") as world:
+        robot.subscribe([keys.world_expr(run)])
+        assert world.wait_matching(keys.world_control(run), 10.0)
+        world.publish(keys.world_control(run), Control("stop", "run complete"))
+        deadline = time.monotonic() + 10.0  # its arrival in the queue has no event to await
+        while robot._raw.empty() and time.monotonic() < deadline:
+            time.sleep(0.001)
+        assert not robot._raw.empty()
+        b = Mailbox(robot)
+        with pytest.raises(Stopped):
+            b.wait(lambda: True, time.monotonic() + 1.0)

@@ -88,6 +88,8 @@ class Mailbox:
             self.arrived.setdefault(step, time.monotonic())
 
     def pump(self, timeout: float) -> None:
+        if self.bus is None:  # a box filled by hand (unit tests) has nothing to read
+            return
         item = self.bus.recv_keyed(timeout)
         while item is not None:
             self.store(*item)
@@ -103,8 +105,10 @@ class Mailbox:
              give_up: Callable[[], bool] = lambda: False) -> bool:
         """Until `ready()` (True), `deadline` (monotonic s) or `give_up()` (False).
         Raises Stopped when the world ends the run meanwhile. What has arrived is read before
-        either answer: a wait that gave up at once (the robots had left) used to return
-        with a forged stop they obeyed still unread."""
+        any answer: a wait that gave up at once (the robots had left) used to return with a
+        forged stop they obeyed still unread, and so did one that was ready at once (the
+        world's lockstep wait for robots that had already left, on a busy machine)."""
+        self.pump(0)
         while True:
             if self.stopped:
                 raise Stopped()
