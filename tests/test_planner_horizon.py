@@ -73,6 +73,36 @@ def test_the_objective_is_the_ekf_recursion_stage_by_stage(duo):
     assert f == pytest.approx(expected, rel=1e-9)
 
 
+@pytest.mark.parametrize("horizon", [2, 4, 5, 10])
+def test_moves_cover_every_stage_and_the_first_two_stages_fly_their_own(horizon):
+    """Move blocking: stage 0 (flown now) and stage 1 (what a failed solve flies next step)
+    have their own command; the rest share, and every stage flies exactly one move."""
+    lay = Planner(PlanShape(1, 1, 0, 0, horizon), DT, SENSOR, compiled=False)._lay
+    assert sum(lay.blocks) == horizon and lay.blocks[:2] == (1, 1)
+    assert [lay.move_of(k) for k in range(horizon)] == sorted(
+        lay.move_of(k) for k in range(horizon))
+    assert lay.move_of(0) == 0 and lay.move_of(1) == 1
+    assert lay.move_of(horizon - 1) == lay.moves - 1
+    assert lay.nu.start == 2 * lay.moves  # one robot: 2 controls a move, then the slacks
+
+
+def test_a_held_moves_effort_counts_once_per_stage_it_holds(duo):
+    """With only the control term on, f is Σ over stages of |u|², a move counted once for
+    each stage it holds: a held move that counted once would make a long hold look cheap."""
+    rng = np.random.default_rng(4)
+    inp = horizon_input(rng.uniform(-1, 1, (2, 2)), rng.uniform(-1, 1, (2, 2)),
+                        weights=Weights(control=1.0, trace=0.0, sensing_slack=0.0,
+                                        comm_slack=0.0))
+    duo._pack(inp)
+    prob = build_problem(duo.shape, DT, SENSOR)
+    lay = duo._lay
+    assert lay.moves < H, "the test needs a move held for more than one stage"
+    x = np.zeros(lay.n_x)
+    x[:lay.nu.start] = rng.uniform(-1, 1, lay.nu.start)
+    f = float(ca.Function("f", [prob.x, prob.p], [prob.f])(x, duo._p))
+    assert f == pytest.approx(sum(np.sum(x[lay.u_at(k)] ** 2) for k in range(H)), rel=1e-12)
+
+
 def test_the_structured_hessian_is_the_lagrangians(duo):
     """Without the c* coupling (use_c_star off) the assembled Hessian is the exact one."""
     rng = np.random.default_rng(5)
@@ -165,7 +195,7 @@ def test_one_slack_softens_all_of_a_robots_sensing_zones_at_every_stage():
     robot pays it once; both live slots report it, the unused third slot nothing, and no
     stage cuts deeper than the slack allows."""
     planner = Planner(PlanShape(1, 1, 3, 0, H), DT, SENSOR, compiled=False)
-    assert planner._lay.n_x == 2 * H + 1
+    assert planner._lay.n_x == 2 * planner._lay.moves + 1
     near = SensingZone((0.0, 0.0), (0.1, 0.1), 0.5)
     far = SensingZone((3.0, 3.0), (0.1, 0.1), 0.1)
     inp = horizon_input([[0.2, 0.1]], [[-1.0, 0.0]], sensing=[near, far], u_max=0.01)
@@ -214,8 +244,11 @@ def test_the_warm_start_is_the_last_plan_shifted_one_stage(lone):
     res = lone.solve(inp)
     assert not res.fallback
     lay, x = lone._lay, lone._x.copy()
-    for k in range(H):
-        np.testing.assert_array_equal(lone._x0[lay.u_at(k)], x[lay.u_at(min(k + 1, H - 1))])
+    first = 0
+    for b, held in enumerate(lay.blocks):  # each move takes what its first stage flies next
+        np.testing.assert_array_equal(lone._x0[lay.move_at(b)],
+                                      x[lay.u_at(min(first + 1, H - 1))])
+        first += held
     np.testing.assert_array_equal(res.u.ravel(), np.clip(x[lay.u], -1, 1))
 
 
@@ -239,7 +272,7 @@ def test_a_compiled_horizon_planner_plans_as_the_interpreted_one(tmp_path, lone)
     horizon planner that skipped it, or clipped another block, would plan otherwise."""
     compiled = Planner(lone.shape, DT, SENSOR, compiled=True, cache_dir=str(tmp_path))
     assert compiled.compiled
-    assert compiled._lay.n_x == 2 * H + 1  # the controls of every stage, one sensing slack
+    assert compiled._lay.n_x == 2 * compiled._lay.moves + 1  # every move, one sensing slack
     # Close to its target, where the bearing information makes the Hessian indefinite.
     zone = SensingZone((-1.0, -1.0), (0.05, 0.05), 0.3)
     inp = horizon_input([[0.06, 0.03]], [[0.0, 0.0]], sensing=[zone])

@@ -1,15 +1,18 @@
 """The receding-horizon problem: the planner looking N control steps ahead (horizon > 1).
 
 Stage k = 0 … N−1 moves every robot by dt·u_k, so the positions after stage k are
-X_k = x_t + dt·Σ_{l≤k} u_l. Every stage has the one-step problem's chance constraints,
+X_k = x_t + dt·Σ_{l≤k} u_l, where u_k is the command of the move stage k flies: stages 0
+and 1 have their own, later ones share one per three stages (`planner_model.move_blocks`),
+which keeps the dense QP small enough for 16 robots. Every stage has the one-step problem's chance constraints,
 softened by the same slack (one per robot and kind of zone, `Layout`), and its own trace
 term: target j's information after stage k is
 Y_jk = Ȳ_jk + Σ_i m_ij J_ij(X_k,i), where Ȳ_j0 is the prior's (a parameter, as in the
 one-step problem) and Ȳ_j,k+1 = inv(inv(Y_jk) + Q·I) is the estimator's predict written
 in information form. The target means stay where they are (the filter has no motion model,
 `tracking.ekf.predict`); who senses which target is as now. The objective sums every
-stage's trace, control effort and slack; the command applied is u_0, and the rest of the
-solution, shifted one stage, is the next step's warm start (`Layout.shifted`).
+stage's trace, control effort (a move's once for each stage it holds) and slack; the
+command applied is u_0, and the rest of the solution, shifted one stage, is the next step's
+warm start (`Layout.shifted`).
 
 Positions after stages 1 … N−1 are kept in the box by linear constraints (stage 0 by the
 bounds on u_0, as in the one-step problem). A robot whose way to its target is blocked by
@@ -23,13 +26,14 @@ with a target's stage chain in place of its single trace: per target, the chain
 Φ_j(s_j0 … s_j,N−1) of the stages' measurement information s_jk = Σ_i m_ij J_ij is a
 function of 3N numbers, so ∇²Φ_j is 3N × 3N, and the Hessian in the positions X is
 Σ_j B_jᵀ ∇²Φ_j B_j (B_j = ∂s_j/∂X, one 3 × 2 block per robot and stage) plus each
-robot's and stage's own 2 × 2 curvature; in u it is Tᵀ (…) T with T = ∂X/∂u = dt·(lower
-triangle of ones ⊗ I).
+robot's and stage's own 2 × 2 curvature; in the moves u it is Tᵀ (…) T with
+T = ∂X/∂u = dt·((lower triangle of ones)·E ⊗ I), E the stages × moves incidence.
 """
 
 from __future__ import annotations
 
 import casadi as ca
+import numpy as np
 
 from tracking.planner_model import (Layout, PlanShape, Problem, _c_star, _information,
                                     _residuals, _unpack, add_zone_curvature, info_trace,
@@ -87,12 +91,14 @@ def build_horizon_problem(shape: PlanShape, dt: float, sensor: SensorModel) -> P
     chains = [chain(ca.vertcat(*[meas[k][:, j] for k in range(h)]), par["prior"][:, j], q)
               for j in range(n)]
 
-    u_all = x[layout.u_at(0).start:layout.u_at(h - 1).stop]
+    # a move's effort counts once per stage it holds for, as the stages' commands would
+    effort = sum((n * ca.sumsqr(x[layout.move_at(b)]) for b, n in enumerate(layout.blocks)),
+                 ca.SX(0))
     trace_sum = sum((c[0] for c in chains), ca.SX(0))
     detour = ca.reshape(p[layout.detour], 3, m)  # columns: corner x, y, weight
     pull = sum((detour[2, i] * ca.sumsqr(xs[-1][:, i] - detour[:2, i]) for i in range(m)),
                ca.SX(0))
-    f = (w_trace * trace_sum + w_control * ca.sumsqr(u_all) + pull
+    f = (w_trace * trace_sum + w_control * effort + pull
          + w_ss * ca.sum1(x[layout.nu]) + w_cs * ca.sum1(x[layout.xi]))
 
     # each row softened by its robot's slack of the kind (`Layout.sensing_slacks`)
@@ -156,8 +162,12 @@ def _structured_hessian(layout, x, p, par, xs, meas, chains, sensor, dt) -> ca.F
     dmat = ca.diagcat(*d_blocks) if n else ca.SX(0, 0)
     ctrl = 2 * w_control * lam_f
     parts = ca.Function("hess_parts", [x, p, lam_f, lam_g], [bmat, dmat, curv, ctrl])
-    # in the positions X: BᵀDB + blocks; in u: Tᵀ(…)T with T = ∂X/∂u, plus the control term
-    t = dt * ca.kron(ca.DM(ca.Sparsity.lower(h), 1.0), ca.DM.eye(2 * m))
+    # in the positions X: BᵀDB + blocks; in the moves u: Tᵀ(…)T with T = ∂X/∂u (stage k's
+    # position sums dt × every earlier stage's move), plus the control term
+    held = np.zeros((h, layout.moves))
+    held[np.arange(h), [layout.move_of(k) for k in range(h)]] = 1.0
+    t = dt * ca.kron(ca.DM(np.tril(np.ones((h, h))) @ held), ca.DM.eye(2 * m))
+    effort = ca.DM(np.repeat(np.asarray(layout.blocks, float), 2 * m))
     return mx_hessian(layout, parts, lambda bm, dm, cm, c: (
         ca.mtimes(t.T, ca.mtimes(ca.mtimes(bm.T, ca.mtimes(dm, bm)) + cm, t))
-        + c * ca.MX.eye(2 * m * h)))
+        + c * ca.diag(effort)))

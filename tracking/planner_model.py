@@ -101,8 +101,8 @@ class Layout:
     def n_p(self) -> int:
         return self.detour.stop
 
-    # decision vector: every stage's u (stage-major, so stage 0's is where the one-step
-    # problem has it), then the slack of every robot's sensing and comm margins. The
+    # decision vector: every control move's u (move-major, so stage 0's is where the
+    # one-step problem has it; `move_blocks`), then the slack of every robot's sensing and comm margins. The
     # one-step problem has one per robot and zone (the paper's). A horizon's slack serves
     # its margins at every stage, because a slack per stage made the QP of an 8 × 8 plan of
     # horizon 5 twice as large (240 variables against 112) and its solves too slow for a
@@ -120,9 +120,24 @@ class Layout:
         sh = self.shape
         return min(sh.comm_slots, 1) if sh.horizon > 1 else sh.comm_slots
 
-    def u_at(self, k: int) -> slice:  # (M, 2) of stage k
+    @property
+    def blocks(self) -> tuple[int, ...]:  # stages each control move holds for
+        return move_blocks(self.shape.horizon)
+
+    @property
+    def moves(self) -> int:
+        return len(self.blocks)
+
+    def move_of(self, k: int) -> int:
+        """The control move stage k flies."""
+        return int(np.searchsorted(np.cumsum(self.blocks), k, side="right"))
+
+    def move_at(self, b: int) -> slice:  # (M, 2) of move b
         m2 = 2 * self.shape.robots
-        return slice(k * m2, (k + 1) * m2)
+        return slice(b * m2, (b + 1) * m2)
+
+    def u_at(self, k: int) -> slice:  # (M, 2) of stage k: its move's
+        return self.move_at(self.move_of(k))
 
     @property
     def u(self) -> slice:  # the command applied now, (M, 2)
@@ -130,7 +145,7 @@ class Layout:
 
     @property
     def nu(self) -> slice:  # sensing slack, (M, sensing_slacks)
-        s = self.u_at(self.shape.horizon).start
+        s = self.move_at(self.moves).start
         return slice(s, s + self.shape.robots * self.sensing_slacks)
 
     @property
@@ -167,20 +182,42 @@ class Layout:
 
     def shifted(self) -> tuple[np.ndarray, np.ndarray]:
         """Index maps (x, g) that turn a solution into the next step's warm start: every
-        stage moves one earlier and the last one is repeated (identity at horizon 1)."""
+        stage moves one earlier and the last one is repeated (identity at horizon 1); a
+        move takes the control its first stage will fly, the one of the stage after it."""
         h, m2 = self.shape.horizon, 2 * self.shape.robots
         ax, ag = np.arange(self.n_x), np.arange(self.n_g)
         xi, gi = ax.copy(), ag.copy()
         rows = self.g_at(1)  # constraint rows of one stage
+        first = np.concatenate([[0], np.cumsum(self.blocks)[:-1]])
+        for b in range(self.moves):
+            xi[self.move_at(b)] = ax[self.u_at(min(int(first[b]) + 1, h - 1))]
         for k in range(h):
             src = min(k + 1, h - 1)
-            xi[self.u_at(k)] = ax[self.u_at(src)]
             gi[self.g_at(k):self.g_at(k) + rows] = ag[self.g_at(src):self.g_at(src) + rows]
         b = self.box.start
         for k in range(h - 1):  # box block k holds the positions after stage k + 1
             src = min(k + 1, h - 2)
             gi[b + k * m2:b + (k + 1) * m2] = ag[b + src * m2:b + (src + 1) * m2]
         return xi, gi
+
+
+# Control moves of a horizon plan (move blocking): stages 0 and 1 have their own command
+# (the one flown now, and the one a failed solve flies next step); later stages share one
+# per MOVE_HOLD stages. qpOASES's dense QP costs about the cube of its variables, 2 × robots
+# a move: a 16 × 16 plan of N = 5 has 3 moves (128 variables with the slacks, against 192
+# with a command per stage), and its plan-bench p95 fell from 109–127 to 61–66 ms in one
+# run of each, alternating, while the shipped scenarios tracked the same within noise
+# (docs/results.md, "Horizon planner"). A hold of 2 (4 moves at N = 5) measured no faster
+# than none at 8 × 8.
+MOVE_HOLD = 3
+
+
+def move_blocks(horizon: int) -> tuple[int, ...]:
+    """Stages each control move holds for, in order (sum: horizon)."""
+    head = min(horizon, 2)
+    rest = horizon - head
+    return (1,) * head + (MOVE_HOLD,) * (rest // MOVE_HOLD) + ((rest % MOVE_HOLD,)
+                                                               if rest % MOVE_HOLD else ())
 
 
 def info_trace(y11, y12, y22):

@@ -112,7 +112,7 @@ def clipped_hessian(hess: ca.Function, layout: Layout, kind: str) -> ca.Function
         return hess
     from tracking.hessian_clip import ClippedHessian
 
-    return ClippedHessian(hess, 2 * layout.shape.robots * layout.shape.horizon,
+    return ClippedHessian(hess, 2 * layout.shape.robots * layout.moves,
                           CONVEXIFY_MARGIN)
 
 
