@@ -1,7 +1,8 @@
-"""What knowing zones early costs on a scenario: how far the targets are from the robots
+r"""What knowing zones early costs on a scenario: how far the targets are from the robots
 watching them, beside the sensing attacks taken, per method, from a finished `rtt bench`.
 
-    .venv/bin/python benchmarks/watch_distance.py runs/bench-h5 mixed docs/figures/mixed_horizon5_distance.png
+    .venv/bin/python benchmarks/watch_distance.py runs/bench-h5 mixed \
+        docs/figures/mixed_horizon5_distance.png
 
 Left: each target's distance to its nearest robot, averaged over targets, mean ± 1 std over
 seeds. Right: sensing attacks so far, mean over seeds. Prints each method's run mean of the

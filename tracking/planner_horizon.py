@@ -3,9 +3,9 @@
 Stage k = 0 … N−1 moves every robot by dt·u_k, so the positions after stage k are
 X_k = x_t + dt·Σ_{l≤k} u_l, where u_k is the command of the move stage k flies: stages 0
 and 1 have their own, later ones share one per three stages (`planner_model.move_blocks`),
-which keeps the dense QP small enough for 16 robots. Every stage has the one-step problem's chance constraints,
-softened by the same slack (one per robot and kind of zone, `Layout`), and its own trace
-term: target j's information after stage k is
+which keeps the dense QP small enough for 16 robots. Every stage has the one-step
+problem's chance constraints, softened by the same slack (one per robot and kind of zone,
+`Layout`), and its own trace term: target j's information after stage k is
 Y_jk = Ȳ_jk + Σ_i m_ij J_ij(X_k,i), where Ȳ_j0 is the prior's (a parameter, as in the
 one-step problem) and Ȳ_j,k+1 = inv(inv(Y_jk) + Q·I) is the estimator's predict written
 in information form. The target means stay where they are (the filter has no motion model,
@@ -92,8 +92,8 @@ def build_horizon_problem(shape: PlanShape, dt: float, sensor: SensorModel) -> P
               for j in range(n)]
 
     # a move's effort counts once per stage it holds for, as the stages' commands would
-    effort = sum((n * ca.sumsqr(x[layout.move_at(b)]) for b, n in enumerate(layout.blocks)),
-                 ca.SX(0))
+    effort = sum((held * ca.sumsqr(x[layout.move_at(b)])
+                  for b, held in enumerate(layout.blocks)), ca.SX(0))
     trace_sum = sum((c[0] for c in chains), ca.SX(0))
     detour = ca.reshape(p[layout.detour], 3, m)  # columns: corner x, y, weight
     pull = sum((detour[2, i] * ca.sumsqr(xs[-1][:, i] - detour[:2, i]) for i in range(m)),

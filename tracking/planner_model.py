@@ -102,14 +102,15 @@ class Layout:
         return self.detour.stop
 
     # decision vector: every control move's u (move-major, so stage 0's is where the
-    # one-step problem has it; `move_blocks`), then the slack of every robot's sensing and comm margins. The
-    # one-step problem has one per robot and zone (the paper's). A horizon's slack serves
-    # its margins at every stage, because a slack per stage made the QP of an 8 × 8 plan of
-    # horizon 5 twice as large (240 variables against 112) and its solves too slow for a
-    # step; and one slack serves all of a robot's zones of a kind (its penalty is on the
-    # worst margin, not the sum), because qpOASES's dense QP costs about the cube of its
-    # variables: a 16 × 16, N = 5 QP took 41 ms with a slack per robot and zone (240
-    # variables) against 18 ms with one per robot and kind (192).
+    # one-step problem has it; `move_blocks`), then the slack of every robot's sensing
+    # and comm margins. The one-step problem has one per robot and zone (the paper's).
+    # A horizon's slack serves its margins at every stage, because a slack per stage
+    # made the QP of an 8 × 8 plan of horizon 5 twice as large (240 variables against
+    # 112) and its solves too slow for a step; and one slack serves all of a robot's
+    # zones of a kind (its penalty is on the worst margin, not the sum), because
+    # qpOASES's dense QP costs about the cube of its variables: a 16 × 16, N = 5 QP
+    # took 41 ms with a slack per robot and zone (240 variables) against 18 ms with one
+    # per robot and kind (192).
     @property
     def sensing_slacks(self) -> int:  # per robot
         sh = self.shape
@@ -205,8 +206,8 @@ class Layout:
 # (the one flown now, and the one a failed solve flies next step); later stages share one
 # per MOVE_HOLD stages. qpOASES's dense QP costs about the cube of its variables, 2 × robots
 # a move: a 16 × 16 plan of N = 5 has 3 moves (128 variables with the slacks, against 192
-# with a command per stage), and its plan-bench p95 fell from 109–127 to 61–66 ms in one
-# run of each, alternating, while the shipped scenarios tracked the same within noise
+# with a command per stage), and its plan-bench p95 fell from 110–124 to 62–73 ms (three
+# alternating rounds) while the shipped scenarios tracked the same within noise
 # (docs/results.md, "Horizon planner"). A hold of 2 (4 moves at N = 5) measured no faster
 # than none at 8 × 8.
 MOVE_HOLD = 3
