@@ -451,6 +451,10 @@ class WorldProcess:
         else:
             group_of = {i: g for g in groups for i in g}
             start = last_send = time.monotonic()
+            # What has arrived is read before deciding: with the robots gone (they obeyed a
+            # forged stop) nothing is waited for, and the loop below used to break before
+            # its first pump, every step to the last, leaving that stop unread (CI, twice).
+            box.pump(0)
             while True:
                 alive = self.watcher.alive_ids("robot")
                 unreported = [i for i in live if not box.get("report", i, k)]
