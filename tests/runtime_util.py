@@ -58,6 +58,18 @@ def holders(path: str) -> list[int]:
     return out
 
 
+def wait_for_pids(out: Path, proc: subprocess.Popen, timeout: float = 60.0) -> dict:
+    """pids.json of the launcher `proc` writing into `out`, once it has started the team
+    (the launcher must still be running). A file's creation has no event to await."""
+    pids = out / "pids.json"
+    deadline = time.monotonic() + timeout
+    while not pids.exists():
+        assert proc.poll() is None, proc.stderr.read() if proc.stderr else "launcher ended"
+        assert time.monotonic() < deadline, f"no {pids} after {timeout:.0f} s"
+        time.sleep(0.02)
+    return json.loads(pids.read_text())
+
+
 def free_port_pair() -> int:
     """A port p such that p and p + 1 are both free just now (a team-file host listens on
     consecutive ports)."""
@@ -96,10 +108,7 @@ class Hostile:
                 [sys.executable, "-m", "rtt.cli", "run", *self.args, "--out", str(self.out),
                  "--quiet", "--zenoh-connect", f"tcp/127.0.0.1:{self.port}"], env=ENV,
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-            while not (self.out / "pids.json").exists():
-                assert self.proc.poll() is None, self.proc.stderr.read()
-                time.sleep(0.05)  # a file written by another process; nothing to await
-            self.run = json.loads((self.out / "pids.json").read_text())["run"]
+            self.run = wait_for_pids(self.out, self.proc, 120.0)["run"]
             self.q: queue.Queue = queue.Queue()
             self.sub = self.session.declare_subscriber(
                 f"{keys.prefix(self.run)}/**",

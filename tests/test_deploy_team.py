@@ -18,7 +18,7 @@ import zenoh
 
 from rtt.team import TeamError, check_robots, load_team, parse_team
 from rtt import cpu_latency
-from runtime_util import ENV, free_port_pair, holders, rtt, two_host_ports
+from runtime_util import ENV, free_port_pair, holders, rtt, two_host_ports, wait_for_pids
 from transport.config import free_tcp_ports
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
@@ -201,10 +201,7 @@ def test_the_one_machine_team_file_runs_a_team_of_two_hosts(tmp_path):
         # Each launcher holds the CPU latency request while its processes run: it writes
         # pids.json once they are started, and they take a second to start up.
         for h, p in procs.items():
-            pids = tmp_path / h / "pids.json"
-            deadline = time.monotonic() + 60
-            while not pids.exists() and p.poll() is None and time.monotonic() < deadline:
-                time.sleep(0.02)  # a file's creation has no event to wait on
+            wait_for_pids(tmp_path / h, p)
             assert p.pid in holders(cpu_latency.DEVICE), h
     for h, p in procs.items():
         out, err = p.communicate(timeout=120)

@@ -165,7 +165,7 @@ def _structured_hessian(layout, x, p, par, xs, meas, chains, sensor, dt) -> ca.F
     # in the positions X: BᵀDB + blocks; in the moves u: Tᵀ(…)T with T = ∂X/∂u (stage k's
     # position sums dt × every earlier stage's move), plus the control term
     held = np.zeros((h, layout.moves))
-    held[np.arange(h), [layout.move_of(k) for k in range(h)]] = 1.0
+    held[np.arange(h), layout.stage_moves] = 1.0
     t = dt * ca.kron(ca.DM(np.tril(np.ones((h, h))) @ held), ca.DM.eye(2 * m))
     effort = ca.DM(np.repeat(np.asarray(layout.blocks, float), 2 * m))
     return mx_hessian(layout, parts, lambda bm, dm, cm, c: (

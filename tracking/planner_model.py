@@ -129,9 +129,12 @@ class Layout:
     def moves(self) -> int:
         return len(self.blocks)
 
+    @property
+    def stage_moves(self) -> tuple[int, ...]:  # per stage, the control move it flies
+        return tuple(b for b, held in enumerate(self.blocks) for _ in range(held))
+
     def move_of(self, k: int) -> int:
-        """The control move stage k flies."""
-        return int(np.searchsorted(np.cumsum(self.blocks), k, side="right"))
+        return self.stage_moves[k]
 
     def move_at(self, b: int) -> slice:  # (M, 2) of move b
         m2 = 2 * self.shape.robots
@@ -189,9 +192,9 @@ class Layout:
         ax, ag = np.arange(self.n_x), np.arange(self.n_g)
         xi, gi = ax.copy(), ag.copy()
         rows = self.g_at(1)  # constraint rows of one stage
-        first = np.concatenate([[0], np.cumsum(self.blocks)[:-1]])
         for b in range(self.moves):
-            xi[self.move_at(b)] = ax[self.u_at(min(int(first[b]) + 1, h - 1))]
+            first = self.stage_moves.index(b)
+            xi[self.move_at(b)] = ax[self.u_at(min(first + 1, h - 1))]
         for k in range(h):
             src = min(k + 1, h - 1)
             gi[self.g_at(k):self.g_at(k) + rows] = ag[self.g_at(src):self.g_at(src) + rows]

@@ -106,8 +106,8 @@ class Mailbox:
         """Until `ready()` (True), `deadline` (monotonic s) or `give_up()` (False).
         Raises Stopped when the world ends the run meanwhile. What has arrived is read before
         any answer: a wait that gave up at once (the robots had left) used to return with a
-        forged stop they obeyed still unread, and so did one that was ready at once (the
-        world's lockstep wait for robots that had already left, on a busy machine)."""
+        forged stop they obeyed still unread, and so did one whose condition held at once
+        (nobody left to wait for). The world's lockstep `_collect` loop keeps the same rule."""
         self.pump(0)
         while True:
             if self.stopped:
